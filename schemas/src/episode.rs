@@ -1,0 +1,123 @@
+//! An episode being assembled in memory: PNG-encoded frames, actions and image statistics.
+
+use image::ImageEncoder;
+use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+
+use crate::error::{Error, Result};
+use crate::meta::Source;
+use crate::stats::{FeatureStats, ImageStats};
+
+/// One frame as stored: PNG bytes, the action `[forward, turn]` and the source log time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EncodedFrame {
+    /// PNG-encoded RGB8 image.
+    pub png: Vec<u8>,
+    /// `[forward, turn]`.
+    pub action: [f32; 2],
+    /// Log time of the image message.
+    pub log_time_ns: i64,
+}
+
+/// A finished episode: its frames, provenance and image statistics.
+#[derive(Debug, Clone)]
+pub struct Episode {
+    /// Where it came from.
+    pub source: Source,
+    /// Its frames in time order.
+    pub frames: Vec<EncodedFrame>,
+    /// Statistics of its images (computed from the pixels before encoding).
+    pub image_stats: FeatureStats,
+}
+
+/// Collects the frames of one episode; images go in as raw RGB8 and are PNG-encoded here, so
+/// the dataset's image format is decided in one place.
+#[derive(Debug)]
+pub struct EpisodeBuilder {
+    size: (u32, u32),
+    frames: Vec<EncodedFrame>,
+    image_stats: ImageStats,
+}
+
+impl EpisodeBuilder {
+    /// An empty episode of `size = (height, width)` images.
+    pub fn new(size: (u32, u32)) -> Self {
+        EpisodeBuilder { size, frames: Vec::new(), image_stats: ImageStats::default() }
+    }
+
+    /// Frames so far.
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// No frames yet.
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+
+    /// Appends a frame; `rgb` is interleaved RGB8 of the builder's size.
+    pub fn push(&mut self, rgb: &[u8], action: [f32; 2], log_time_ns: i64) -> Result<()> {
+        let (h, w) = self.size;
+        let expected = h as usize * w as usize * 3;
+        if rgb.len() != expected {
+            return Err(Error::Incompatible(format!(
+                "frame of {} bytes where {h}x{w} RGB8 needs {expected}",
+                rgb.len()
+            )));
+        }
+        self.image_stats.push(rgb);
+        self.frames.push(EncodedFrame { png: encode_png(rgb, w, h)?, action, log_time_ns });
+        Ok(())
+    }
+
+    /// Log time of the first and last frame.
+    pub fn time_range(&self) -> Option<(i64, i64)> {
+        Some((self.frames.first()?.log_time_ns, self.frames.last()?.log_time_ns))
+    }
+
+    /// Finishes the episode with its provenance.
+    pub fn finish(self, source: Source) -> Episode {
+        Episode { source, frames: self.frames, image_stats: self.image_stats.finish() }
+    }
+}
+
+/// PNG-encodes an RGB8 image. Fast deflate with the Sub filter: camera frames barely compress
+/// further at higher levels, and encoding is the hot path of ingest.
+pub fn encode_png(rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>> {
+    let mut out = Vec::with_capacity(rgb.len() / 2);
+    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Sub).write_image(
+        rgb,
+        width,
+        height,
+        image::ExtendedColorType::Rgb8,
+    )?;
+    Ok(out)
+}
+
+/// Decodes a stored PNG to interleaved RGB8 and its `(width, height)`.
+pub fn decode_png(png: &[u8]) -> Result<(Vec<u8>, (u32, u32))> {
+    let img = image::load_from_memory_with_format(png, image::ImageFormat::Png)?.into_rgb8();
+    let dims = img.dimensions();
+    Ok((img.into_raw(), dims))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn png_round_trip_is_lossless() {
+        let rgb: Vec<u8> = (0..4 * 3 * 3).map(|i| (i * 7) as u8).collect();
+        let png = encode_png(&rgb, 4, 3).expect("encode");
+        let (back, dims) = decode_png(&png).expect("decode");
+        assert_eq!(dims, (4, 3));
+        assert_eq!(back, rgb);
+    }
+
+    #[test]
+    fn wrong_frame_size_is_an_error() {
+        let mut b = EpisodeBuilder::new((2, 2));
+        assert!(b.push(&[0; 5], [0.0, 0.0], 0).is_err());
+        assert!(b.push(&[0; 12], [0.5, 0.0], 1).is_ok());
+        assert_eq!(b.len(), 1);
+    }
+}

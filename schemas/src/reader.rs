@@ -1,0 +1,145 @@
+//! Reads a dataset: metadata, episodes, frames and decoded images; validates the layout.
+
+use std::path::{Path, PathBuf};
+
+use crate::error::{Error, Result};
+use crate::io;
+use crate::layout;
+use crate::meta::{EpisodeMeta, Info, Source};
+use crate::tables::{self, FrameRow};
+
+/// An opened dataset: its metadata in memory, frames read on demand.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    /// The dataset folder.
+    pub root: PathBuf,
+    /// `meta/info.json`.
+    pub info: Info,
+    /// `meta/episodes/…`, in episode order.
+    pub episodes: Vec<EpisodeMeta>,
+    /// `meta/qbc/sources.parquet`, one per episode (empty for a foreign LeRobot dataset).
+    pub sources: Vec<Source>,
+    /// `meta/tasks.parquet`.
+    pub tasks: Vec<String>,
+}
+
+impl Dataset {
+    /// Opens the dataset at `root` and checks that its metadata agree with each other.
+    pub fn open(root: &Path) -> Result<Dataset> {
+        let info: Info = io::read_json(&root.join(layout::INFO))?;
+        if info.codebase_version != layout::CODEBASE_VERSION {
+            return Err(Error::layout(
+                root.join(layout::INFO),
+                format!("codebase_version {} (qbc reads {})", info.codebase_version, layout::CODEBASE_VERSION),
+            ));
+        }
+        let mut episodes = Vec::new();
+        let mut file = (0, 0);
+        loop {
+            let path = root.join(layout::episodes_file(file.0, file.1));
+            if !path.exists() {
+                break;
+            }
+            for batch in io::read_parquet(&path, None)?.0 {
+                episodes.extend(tables::episodes_from_batch(&batch)?);
+            }
+            file = layout::next_chunk_file(file.0, file.1);
+        }
+        let sources_path = root.join(layout::SOURCES);
+        let sources = if sources_path.exists() {
+            let mut out = Vec::new();
+            for batch in io::read_parquet(&sources_path, None)?.0 {
+                out.extend(tables::sources_from_batch(&batch)?);
+            }
+            out
+        } else {
+            Vec::new()
+        };
+        let mut tasks = Vec::new();
+        for batch in io::read_parquet(&root.join(layout::TASKS), None)?.0 {
+            tasks.extend(tables::tasks_from_batch(&batch)?);
+        }
+        let ds = Dataset { root: root.into(), info, episodes, sources, tasks };
+        ds.check_metadata()?;
+        Ok(ds)
+    }
+
+    fn check_metadata(&self) -> Result<()> {
+        let fail = |path: &str, m: String| Err(Error::layout(self.root.join(path), m));
+        if self.episodes.len() as u64 != self.info.total_episodes {
+            return fail(layout::INFO, format!("total_episodes {} but {} episode rows", self.info.total_episodes, self.episodes.len()));
+        }
+        let mut next = 0;
+        for (i, e) in self.episodes.iter().enumerate() {
+            if e.episode_index != i as u64 || e.dataset_from_index != next || e.dataset_to_index != next + e.length {
+                return fail("meta/episodes", format!("episode row {i} is out of order or not contiguous"));
+            }
+            next = e.dataset_to_index;
+        }
+        if next != self.info.total_frames {
+            return fail(layout::INFO, format!("total_frames {} but episodes cover {next}", self.info.total_frames));
+        }
+        if !self.sources.is_empty() && self.sources.len() != self.episodes.len() {
+            return fail(layout::SOURCES, format!("{} rows for {} episodes", self.sources.len(), self.episodes.len()));
+        }
+        if self.tasks.is_empty() || self.tasks.len() as u64 != self.info.total_tasks {
+            return fail(layout::TASKS, format!("{} tasks, info.json says {}", self.tasks.len(), self.info.total_tasks));
+        }
+        Ok(())
+    }
+
+    /// Checks every data file against the metadata: row counts, one row group per episode and
+    /// the index columns of every row. Reads all frames (but decodes no image).
+    pub fn validate(&self) -> Result<()> {
+        for e in &self.episodes {
+            let rows = self.frames(e.episode_index)?;
+            for (k, r) in rows.iter().enumerate() {
+                let ok = r.episode_index as u64 == e.episode_index
+                    && r.frame_index == k as i64
+                    && r.index as u64 == e.dataset_from_index + k as u64
+                    && (r.timestamp as f64 - k as f64 / self.info.fps as f64).abs() < 1e-3;
+                if !ok {
+                    return Err(Error::layout(
+                        self.data_path(e),
+                        format!("episode {} row {k} has wrong index columns", e.episode_index),
+                    ));
+                }
+            }
+        }
+        let mut files: Vec<(u64, u64)> = self.episodes.iter().map(|e| (e.data_chunk_index, e.data_file_index)).collect();
+        files.dedup();
+        let rows: u64 = files.iter().map(|(c, f)| io::parquet_shape(&self.root.join(layout::data_file(*c, *f))).map(|s| s.0)).sum::<Result<u64>>()?;
+        if rows != self.info.total_frames {
+            return Err(Error::layout(self.root.join("data"), format!("{rows} rows, total_frames is {}", self.info.total_frames)));
+        }
+        Ok(())
+    }
+
+    /// The data file of an episode.
+    pub fn data_path(&self, e: &EpisodeMeta) -> PathBuf {
+        self.root.join(layout::data_file(e.data_chunk_index, e.data_file_index))
+    }
+
+    /// The frames of one episode, in order.
+    pub fn frames(&self, episode_index: u64) -> Result<Vec<FrameRow>> {
+        let e = self
+            .episodes
+            .get(episode_index as usize)
+            .ok_or_else(|| Error::layout(&self.root, format!("no episode {episode_index}")))?;
+        // One row group per episode: its position is its rank among the episodes of that file.
+        let group = self.episodes[..episode_index as usize]
+            .iter()
+            .filter(|o| (o.data_chunk_index, o.data_file_index) == (e.data_chunk_index, e.data_file_index))
+            .count();
+        let path = self.data_path(e);
+        let (batches, _) = io::read_parquet(&path, Some(vec![group]))?;
+        let mut rows = Vec::with_capacity(e.length as usize);
+        for b in &batches {
+            rows.extend(tables::frame_rows(b)?);
+        }
+        if rows.len() as u64 != e.length {
+            return Err(Error::layout(path, format!("episode {episode_index} has {} rows, expected {}", rows.len(), e.length)));
+        }
+        Ok(rows)
+    }
+}

@@ -1,0 +1,339 @@
+//! Writes a dataset: logs are staged as part files (resumable), then assembled into the
+//! LeRobot v3.0 layout in a sibling folder that replaces the dataset in one rename.
+
+use std::collections::{BTreeMap, HashSet};
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::episode::Episode;
+use crate::error::{Error, Result};
+use crate::io::{self, ParquetOut};
+use crate::layout::{self, col};
+use crate::meta::{self, EpisodeMeta, Info, Source};
+use crate::reader::Dataset;
+use crate::stats::{FeatureStats, VectorStats};
+use crate::tables::{self, Placement};
+
+/// What every episode of a dataset shares.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DatasetSpec {
+    /// `(height, width)` of the stored images.
+    pub image_size: (u32, u32),
+    /// The task string of every episode.
+    pub task: String,
+}
+
+/// One converted log, ready to be staged.
+#[derive(Debug, Clone)]
+pub struct StagedLog {
+    /// Resume key (content hash of the log + conversion options).
+    pub key: String,
+    /// The log as given by the user.
+    pub file: String,
+    /// Measured image rate of the log, frames per second.
+    pub rate_hz: f64,
+    /// Its episodes, in time order.
+    pub episodes: Vec<Episode>,
+}
+
+/// What [`DatasetWriter::finish`] did.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct WriteSummary {
+    /// The dataset's frame rate.
+    pub fps: u32,
+    /// Episodes added by this run.
+    pub new_episodes: u64,
+    /// Frames added by this run.
+    pub new_frames: u64,
+    /// Episodes in the dataset now.
+    pub total_episodes: u64,
+    /// Frames in the dataset now.
+    pub total_frames: u64,
+    /// Logs that were already in the dataset and were skipped.
+    pub already_present: Vec<String>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct PartEpisode {
+    source: Source,
+    image_stats: FeatureStats,
+}
+
+#[derive(Serialize, Deserialize)]
+struct PartMeta {
+    file: String,
+    rate_hz: f64,
+    episodes: Vec<PartEpisode>,
+}
+
+const PART_META_KEY: &str = "qbc.part";
+
+/// Builds or extends the dataset at a root folder. Nothing under the root changes until
+/// [`DatasetWriter::finish`], which swaps the complete new dataset in.
+#[derive(Debug)]
+pub struct DatasetWriter {
+    root: PathBuf,
+    staging: PathBuf,
+    spec: DatasetSpec,
+    existing: Option<Dataset>,
+}
+
+impl DatasetWriter {
+    /// Opens `root` for writing: an existing dataset there is extended (its image size must
+    /// match), a missing one is created. Parts staged by an interrupted run are kept.
+    pub fn open(root: &Path, spec: DatasetSpec) -> Result<Self> {
+        let existing = if root.join(layout::INFO).exists() { Some(Dataset::open(root)?) } else { None };
+        if let Some(ds) = &existing {
+            if ds.info.image_size() != Some(spec.image_size) {
+                return Err(Error::Incompatible(format!(
+                    "{} stores {:?} images, this run makes {:?}",
+                    root.display(),
+                    ds.info.image_size(),
+                    spec.image_size
+                )));
+            }
+        } else if root.exists() && fs::read_dir(root).map_err(Error::io(root))?.next().is_some() {
+            return Err(Error::layout(root, "exists, is not empty and is not a dataset"));
+        }
+        let staging = layout::staging_dir(root);
+        fs::create_dir_all(staging.join("parts")).map_err(Error::io(&staging))?;
+        Ok(DatasetWriter { root: root.into(), staging, spec, existing })
+    }
+
+    /// The log with this key is already part of the dataset.
+    pub fn contains(&self, key: &str) -> bool {
+        self.existing.as_ref().is_some_and(|d| d.sources.iter().any(|s| s.key == key))
+    }
+
+    /// The log with this key was staged by this or an interrupted earlier run.
+    pub fn is_staged(&self, key: &str) -> bool {
+        self.part_path(key).exists()
+    }
+
+    fn part_path(&self, key: &str) -> PathBuf {
+        self.staging.join("parts").join(format!("{key}.parquet"))
+    }
+
+    /// Stages one converted log (atomically; safe to call from several threads).
+    pub fn stage(&self, log: &StagedLog) -> Result<()> {
+        let schema = tables::frame_schema(self.spec.image_size);
+        let meta = PartMeta {
+            file: log.file.clone(),
+            rate_hz: log.rate_hz,
+            episodes: log
+                .episodes
+                .iter()
+                .map(|e| PartEpisode { source: e.source.clone(), image_stats: e.image_stats.clone() })
+                .collect(),
+        };
+        let json = serde_json::to_string(&meta).map_err(|source| Error::Json { path: self.part_path(&log.key), source })?;
+        let mut out = ParquetOut::create(&self.part_path(&log.key), schema.clone(), vec![(PART_META_KEY.into(), json)])?;
+        let mut first = 0;
+        for (i, episode) in log.episodes.iter().enumerate() {
+            let at = Placement { episode_index: i as i64, first_index: first, fps: log.rate_hz.round().max(1.0) as u32 };
+            out.write_row_group(&tables::episode_batch(&schema, episode, at)?)?;
+            first += episode.frames.len() as i64;
+        }
+        out.finish()
+    }
+
+    /// Assembles the staged logs, in the order of `keys`, after the existing episodes and
+    /// swaps the result into place. `fps` overrides the rate taken from the logs.
+    pub fn finish(self, keys: &[String], fps: Option<u32>) -> Result<WriteSummary> {
+        let mut already_present = Vec::new();
+        let mut parts = Vec::new();
+        let mut seen = HashSet::new();
+        for key in keys {
+            if !seen.insert(key.clone()) {
+                continue;
+            }
+            if self.contains(key) {
+                already_present.push(key.clone());
+            } else if self.is_staged(key) {
+                let path = self.part_path(key);
+                let (batches, kv) = io::read_parquet(&path, None)?;
+                let json = kv.iter().find(|(k, _)| k == PART_META_KEY).map(|(_, v)| v.clone());
+                let json = json.ok_or_else(|| Error::layout(&path, "staged part without qbc.part metadata"))?;
+                let meta: PartMeta =
+                    serde_json::from_str(&json).map_err(|source| Error::Json { path: path.clone(), source })?;
+                parts.push((meta, batches));
+            }
+        }
+        let fps = self.choose_fps(&parts, fps)?;
+        let new_root = self.staging.join("dataset");
+        if new_root.exists() {
+            fs::remove_dir_all(&new_root).map_err(Error::io(&new_root))?;
+        }
+        let (mut episodes, mut sources, mut next_file) = match &self.existing {
+            Some(ds) => {
+                link_data_files(ds, &new_root)?;
+                let last = ds.episodes.iter().map(|e| (e.data_chunk_index, e.data_file_index)).max();
+                (ds.episodes.clone(), ds.sources.clone(), last.map_or((0, 0), |(c, f)| layout::next_chunk_file(c, f)))
+            }
+            None => (Vec::new(), Vec::new(), (0, 0)),
+        };
+        let schema = tables::frame_schema(self.spec.image_size);
+        let mut out: Option<(ParquetOut, (u64, u64))> = None;
+        let mut next_index = episodes.last().map_or(0, |e| e.dataset_to_index);
+        let (mut new_episodes, mut new_frames) = (0, 0);
+        for (meta, batches) in parts {
+            // One row group, hence one batch, per episode (batches never exceed 65536 rows here).
+            let batches: Vec<_> = batches.into_iter().filter(|b| b.num_rows() > 0).collect();
+            if batches.len() != meta.episodes.len() {
+                return Err(Error::layout(&meta.file, "staged part does not match its episode list"));
+            }
+            for (batch, part_ep) in batches.iter().zip(meta.episodes) {
+                let episode_index = episodes.len() as u64;
+                let at = Placement { episode_index: episode_index as i64, first_index: next_index as i64, fps };
+                let batch = tables::reindex_batch(&schema, batch, at)?;
+                if out.as_ref().is_some_and(|(o, _)| o.bytes_written() > (layout::DATA_FILE_SIZE_MB << 20) as usize) {
+                    if let Some((o, _)) = out.take() {
+                        o.finish()?;
+                    }
+                }
+                let (writer, (chunk, file)) = match out.take() {
+                    Some(open) => out.insert(open),
+                    None => {
+                        let (c, f) = next_file;
+                        next_file = layout::next_chunk_file(c, f);
+                        let path = new_root.join(layout::data_file(c, f));
+                        out.insert((ParquetOut::create(&path, schema.clone(), Vec::new())?, (c, f)))
+                    }
+                };
+                writer.write_row_group(&batch)?;
+                let length = batch.num_rows() as u64;
+                let mut stats = frame_stats(&batch)?;
+                stats.insert(col::IMAGE.into(), part_ep.image_stats);
+                episodes.push(EpisodeMeta {
+                    episode_index,
+                    tasks: vec![self.spec.task.clone()],
+                    length,
+                    dataset_from_index: next_index,
+                    dataset_to_index: next_index + length,
+                    data_chunk_index: *chunk,
+                    data_file_index: *file,
+                    stats,
+                });
+                sources.push(part_ep.source);
+                next_index += length;
+                new_episodes += 1;
+                new_frames += length;
+            }
+        }
+        if let Some((o, _)) = out {
+            o.finish()?;
+        }
+        if episodes.is_empty() {
+            return Err(Error::Incompatible("no episode to write: every log failed or held no drive".into()));
+        }
+        self.write_meta(&new_root, fps, &episodes, &sources)?;
+        swap_into_place(&new_root, &self.root)?;
+        fs::remove_dir_all(&self.staging).map_err(Error::io(&self.staging))?;
+        Ok(WriteSummary {
+            fps,
+            new_episodes,
+            new_frames,
+            total_episodes: episodes.len() as u64,
+            total_frames: next_index,
+            already_present,
+        })
+    }
+
+    /// The dataset's fps: the existing one, the override, or the median log rate rounded; every
+    /// new log must be within 10% of it.
+    fn choose_fps(&self, parts: &[(PartMeta, Vec<arrow::array::RecordBatch>)], fps: Option<u32>) -> Result<u32> {
+        let mut rates: Vec<f64> = parts.iter().filter(|(m, _)| !m.episodes.is_empty()).map(|(m, _)| m.rate_hz).collect();
+        rates.sort_by(f64::total_cmp);
+        let chosen = match (self.existing.as_ref().map(|d| d.info.fps), fps) {
+            (Some(existing), _) => existing,
+            (None, Some(f)) => f,
+            (None, None) => rates.get(rates.len() / 2).map_or(1, |r| r.round().max(1.0) as u32),
+        };
+        let off: Vec<String> = parts
+            .iter()
+            .filter(|(m, _)| !m.episodes.is_empty() && (m.rate_hz - chosen as f64).abs() > 0.1 * chosen as f64)
+            .map(|(m, _)| format!("{} ({:.2} Hz)", m.file, m.rate_hz))
+            .collect();
+        if !off.is_empty() {
+            return Err(Error::Incompatible(format!(
+                "image rates differ by more than 10% from {chosen} fps: {}; pass --fps to subsample to a common rate",
+                off.join(", ")
+            )));
+        }
+        Ok(chosen)
+    }
+
+    fn write_meta(&self, root: &Path, fps: u32, episodes: &[EpisodeMeta], sources: &[Source]) -> Result<()> {
+        let total_frames = episodes.last().map_or(0, |e| e.dataset_to_index);
+        let info = Info::new(fps, self.spec.image_size, episodes.len() as u64, total_frames, 1);
+        io::write_json(&root.join(layout::INFO), &info)?;
+        let mut stats = serde_json::Map::new();
+        for (name, feature) in &info.features {
+            if let Some(s) = FeatureStats::aggregate(episodes.iter().filter_map(|e| e.stats.get(name))) {
+                stats.insert(name.clone(), meta::stats_to_json(feature, &s));
+            }
+        }
+        io::write_json(&root.join(layout::STATS), &Value::Object(stats))?;
+        io::write_parquet(&root.join(layout::TASKS), &[tables::tasks_batch(std::slice::from_ref(&self.spec.task))?])?;
+        io::write_parquet(&root.join(layout::episodes_file(0, 0)), &[tables::episodes_batch(episodes, &info.features)?])?;
+        io::write_parquet(&root.join(layout::SOURCES), &[tables::sources_batch(sources)?])
+    }
+}
+
+/// Statistics of the numeric columns of one episode's batch.
+fn frame_stats(batch: &arrow::array::RecordBatch) -> Result<BTreeMap<String, FeatureStats>> {
+    let rows = tables::frame_rows(batch)?;
+    let mut out = BTreeMap::new();
+    let mut add = |name: &str, dims: usize, f: &dyn Fn(&tables::FrameRow) -> Vec<f64>| {
+        let mut s = VectorStats::new(dims);
+        rows.iter().for_each(|r| s.push(&f(r)));
+        out.insert(name.to_string(), s.finish());
+    };
+    add(col::ACTION, 2, &|r| r.action.iter().map(|v| *v as f64).collect());
+    add(col::TIMESTAMP, 1, &|r| vec![r.timestamp as f64]);
+    add(col::FRAME_INDEX, 1, &|r| vec![r.frame_index as f64]);
+    add(col::EPISODE_INDEX, 1, &|r| vec![r.episode_index as f64]);
+    add(col::INDEX, 1, &|r| vec![r.index as f64]);
+    add(col::TASK_INDEX, 1, &|_| vec![0.0]);
+    add(col::LOG_TIME_NS, 1, &|r| vec![r.log_time_ns as f64]);
+    Ok(out)
+}
+
+/// Hard-links (or copies, across file systems) the existing data files into the new tree.
+fn link_data_files(ds: &Dataset, new_root: &Path) -> Result<()> {
+    let files: std::collections::BTreeSet<(u64, u64)> =
+        ds.episodes.iter().map(|e| (e.data_chunk_index, e.data_file_index)).collect();
+    for (c, f) in files {
+        let rel = layout::data_file(c, f);
+        let (from, to) = (ds.root.join(&rel), new_root.join(&rel));
+        io::create_parent(&to)?;
+        if fs::hard_link(&from, &to).is_err() {
+            fs::copy(&from, &to).map_err(Error::io(&from))?;
+        }
+    }
+    Ok(())
+}
+
+/// Replaces `root` by `new_root`: the old tree is moved aside, the new one renamed in, the old
+/// one removed, so a reader sees either the old or the new dataset, never a mixture.
+fn swap_into_place(new_root: &Path, root: &Path) -> Result<()> {
+    let old = {
+        let mut name = root.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+        name.push(".qbc-old");
+        root.with_file_name(name)
+    };
+    if root.exists() {
+        if old.exists() {
+            fs::remove_dir_all(&old).map_err(Error::io(&old))?;
+        }
+        fs::rename(root, &old).map_err(Error::io(root))?;
+    }
+    fs::rename(new_root, root).map_err(Error::io(root))?;
+    if old.exists() {
+        fs::remove_dir_all(&old).map_err(Error::io(&old))?;
+    }
+    Ok(())
+}
