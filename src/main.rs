@@ -1,1 +1,28 @@
-fn main() {}
+//! `qbc`: the command-line front of the qbc stages. It only parses arguments, calls a stage
+//! and prints; exit codes: 0 success, 1 error, 3 some inputs failed while the rest succeeded.
+
+mod cli;
+mod commands;
+
+use std::process::ExitCode;
+
+use clap::Parser;
+
+fn main() -> ExitCode {
+    let cli = cli::Cli::parse();
+    match commands::dispatch(cli) {
+        Ok(commands::Outcome::Success) => ExitCode::SUCCESS,
+        Ok(commands::Outcome::Partial) => ExitCode::from(3),
+        Err(e) => {
+            // A closed pipe (`qbc inspect x | head`) is not an error.
+            if e.chain().any(|c| {
+                c.downcast_ref::<std::io::Error>()
+                    .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+            }) {
+                return ExitCode::SUCCESS;
+            }
+            eprintln!("qbc: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

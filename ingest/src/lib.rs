@@ -1,1 +1,187 @@
-//! x
+//! # qbc-ingest: ROS logs to LeRobot v3.0 episodes
+//!
+//! In: ROS 2 MCAP (`ros2msg` schemas, `cdr`), rosbag2 folders (`metadata.yaml` with sqlite3
+//! `.db3` or `.mcap` storage) and ROS 1 bags v2.0 (none/bz2/lz4 chunks), detected by magic.
+//! Out: a [`qbc_schemas`] dataset of 96×96 RGB frames paired with `[forward, turn]` joystick
+//! actions, split into episodes by the paper's protocol (a drive ends 3 s after the chair stops).
+//!
+//! The entry point is [`run`]; [`inspect`] reports what a log holds. Logs convert in parallel;
+//! one that fails is reported in [`IngestReport::logs`] and the others still convert. A log is
+//! identified by the hash of its bytes and of the options, so re-running skips what is done.
+//!
+//! ```no_run
+//! use qbc_ingest::{IngestOptions, run, NoProgress};
+//! let report = run(&["logs/".into()], "dataset".as_ref(), &IngestOptions::default(), &NoProgress)?;
+//! println!("{} logs failed", report.failed());
+//! # Ok::<(), qbc_ingest::Error>(())
+//! ```
+#![warn(missing_docs)]
+
+mod bag;
+mod convert;
+mod db3;
+pub mod episode;
+mod error;
+pub mod example;
+pub mod image;
+mod inspect;
+mod log;
+mod mcap;
+pub mod msg;
+mod options;
+mod rosbag2;
+pub mod select;
+mod write;
+
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+
+use qbc_schemas::{DatasetSpec, DatasetWriter, WriteSummary};
+
+pub use convert::LogReport;
+pub use error::{Error, Fault, MsgError, Result};
+pub use inspect::{Inspection, TopicInfo, inspect};
+pub use log::{Format, LogFile, Topic, detect, discover, open};
+pub use options::{IngestOptions, Stamp};
+pub use write::Ros2McapWriter;
+
+/// What became of one log.
+#[derive(Debug, Clone, Serialize)]
+#[serde(tag = "status", rename_all = "snake_case")]
+pub enum LogOutcome {
+    /// Converted by this run.
+    Converted(LogReport),
+    /// Already in the dataset with the same content and options.
+    AlreadyPresent {
+        /// The log.
+        file: String,
+    },
+    /// Staged by an interrupted earlier run; taken as it was.
+    Resumed {
+        /// The log.
+        file: String,
+    },
+    /// Could not be converted.
+    Failed {
+        /// The log.
+        file: String,
+        /// Why, in one line.
+        error: String,
+    },
+}
+
+/// What [`run`] did.
+#[derive(Debug, Clone, Serialize)]
+pub struct IngestReport {
+    /// One outcome per log, in input order.
+    pub logs: Vec<LogOutcome>,
+    /// The dataset written, if anything new was added.
+    pub dataset: Option<WriteSummary>,
+}
+
+impl IngestReport {
+    /// Logs that failed.
+    pub fn failed(&self) -> usize {
+        self.logs
+            .iter()
+            .filter(|l| matches!(l, LogOutcome::Failed { .. }))
+            .count()
+    }
+}
+
+/// Hears about progress; stages never print.
+pub trait Progress: Sync {
+    /// `total` logs were found.
+    fn start(&self, _total: usize) {}
+    /// One log is done.
+    fn done(&self, _outcome: &LogOutcome) {}
+}
+
+/// A [`Progress`] that ignores everything.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoProgress;
+impl Progress for NoProgress {}
+
+/// The resume key of a log: sha256 over its bytes and the conversion options.
+pub fn log_key(log: &LogFile, o: &IngestOptions) -> Result<String> {
+    let mut h = Sha256::new();
+    for (path, _) in &log.parts {
+        let data = log::map(path)?;
+        h.update(&data[..]);
+    }
+    h.update(o.to_json().as_bytes());
+    Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Converts the logs under `inputs` into the dataset at `out` (created or extended).
+///
+/// Errors only when the dataset itself cannot be opened or written; a log that cannot be
+/// converted is a [`LogOutcome::Failed`] and the others go on.
+pub fn run(
+    inputs: &[PathBuf],
+    out: &Path,
+    o: &IngestOptions,
+    progress: &dyn Progress,
+) -> Result<IngestReport> {
+    o.validate().map_err(|message| Error::Metadata {
+        path: out.into(),
+        message,
+    })?;
+    let logs = discover(inputs)?;
+    progress.start(logs.len());
+    let (w, h) = o.size;
+    let writer = DatasetWriter::open(
+        out,
+        DatasetSpec {
+            image_size: (h, w),
+            task: o.task.clone(),
+        },
+    )?;
+    let results: Vec<(Option<String>, LogOutcome)> = logs
+        .par_iter()
+        .map(|path| {
+            let file = path.display().to_string();
+            let outcome = (|| -> Result<(String, LogOutcome)> {
+                let log = open(path)?;
+                let key = log_key(&log, o)?;
+                if writer.contains(&key) {
+                    return Ok((key, LogOutcome::AlreadyPresent { file: file.clone() }));
+                }
+                if writer.is_staged(&key) {
+                    return Ok((key, LogOutcome::Resumed { file: file.clone() }));
+                }
+                let (staged, report) = convert::convert(&log, &key, o)?;
+                writer.stage(&staged)?;
+                Ok((key, LogOutcome::Converted(report)))
+            })();
+            let result = match outcome {
+                Ok((key, outcome)) => (Some(key), outcome),
+                Err(e) => (
+                    None,
+                    LogOutcome::Failed {
+                        file,
+                        error: e.to_string(),
+                    },
+                ),
+            };
+            progress.done(&result.1);
+            result
+        })
+        .collect();
+    let new = results
+        .iter()
+        .any(|(_, r)| matches!(r, LogOutcome::Converted(_) | LogOutcome::Resumed { .. }));
+    let keys: Vec<String> = results.iter().filter_map(|(k, _)| k.clone()).collect();
+    let dataset = if new {
+        Some(writer.finish(&keys, o.fps)?)
+    } else {
+        None
+    };
+    Ok(IngestReport {
+        logs: results.into_iter().map(|(_, r)| r).collect(),
+        dataset,
+    })
+}

@@ -41,7 +41,11 @@ pub struct EpisodeBuilder {
 impl EpisodeBuilder {
     /// An empty episode of `size = (height, width)` images.
     pub fn new(size: (u32, u32)) -> Self {
-        EpisodeBuilder { size, frames: Vec::new(), image_stats: ImageStats::default() }
+        EpisodeBuilder {
+            size,
+            frames: Vec::new(),
+            image_stats: ImageStats::default(),
+        }
     }
 
     /// Frames so far.
@@ -65,18 +69,29 @@ impl EpisodeBuilder {
             )));
         }
         self.image_stats.push(rgb);
-        self.frames.push(EncodedFrame { png: encode_png(rgb, w, h)?, action, log_time_ns });
+        self.frames.push(EncodedFrame {
+            png: encode_png(rgb, w, h)?,
+            action,
+            log_time_ns,
+        });
         Ok(())
     }
 
     /// Log time of the first and last frame.
     pub fn time_range(&self) -> Option<(i64, i64)> {
-        Some((self.frames.first()?.log_time_ns, self.frames.last()?.log_time_ns))
+        Some((
+            self.frames.first()?.log_time_ns,
+            self.frames.last()?.log_time_ns,
+        ))
     }
 
     /// Finishes the episode with its provenance.
     pub fn finish(self, source: Source) -> Episode {
-        Episode { source, frames: self.frames, image_stats: self.image_stats.finish() }
+        Episode {
+            source,
+            frames: self.frames,
+            image_stats: self.image_stats.finish(),
+        }
     }
 }
 

@@ -58,12 +58,17 @@ impl Error {
         move |source| Error::Io { path, source }
     }
     /// A Parquet error on `path`.
-    pub fn parquet(path: impl Into<PathBuf>) -> impl FnOnce(parquet::errors::ParquetError) -> Error {
+    pub fn parquet(
+        path: impl Into<PathBuf>,
+    ) -> impl FnOnce(parquet::errors::ParquetError) -> Error {
         let path = path.into();
         move |source| Error::Parquet { path, source }
     }
     /// A layout violation at `path`.
     pub fn layout(path: impl Into<PathBuf>, message: impl Into<String>) -> Error {
-        Error::Layout { path: path.into(), message: message.into() }
+        Error::Layout {
+            path: path.into(),
+            message: message.into(),
+        }
     }
 }

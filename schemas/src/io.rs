@@ -7,14 +7,17 @@ use arrow::array::RecordBatch;
 use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::basic::Compression;
-use parquet::file::properties::WriterProperties;
 use parquet::file::metadata::KeyValue;
+use parquet::file::properties::WriterProperties;
 
 use crate::error::{Error, Result};
 
 /// The temporary name a file is written under before it is renamed into place.
 pub fn temporary(path: &Path) -> PathBuf {
-    let mut name = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
     name.push(format!(".tmp-{}", std::process::id()));
     path.with_file_name(name)
 }
@@ -37,14 +40,20 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 
 /// Writes `value` as pretty JSON to `path` atomically.
 pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
-    let text = serde_json::to_vec_pretty(value).map_err(|source| Error::Json { path: path.into(), source })?;
+    let text = serde_json::to_vec_pretty(value).map_err(|source| Error::Json {
+        path: path.into(),
+        source,
+    })?;
     write_atomic(path, &text)
 }
 
 /// Reads JSON from `path`.
 pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     let text = fs::read(path).map_err(Error::io(path))?;
-    serde_json::from_slice(&text).map_err(|source| Error::Json { path: path.into(), source })
+    serde_json::from_slice(&text).map_err(|source| Error::Json {
+        path: path.into(),
+        source,
+    })
 }
 
 /// A Parquet file being written under a temporary name; [`ParquetOut::finish`] renames it.
@@ -56,22 +65,36 @@ pub struct ParquetOut {
 
 impl ParquetOut {
     /// Starts `path` with `schema` and optional key-value metadata.
-    pub fn create(path: &Path, schema: arrow::datatypes::SchemaRef, metadata: Vec<(String, String)>) -> Result<Self> {
+    pub fn create(
+        path: &Path,
+        schema: arrow::datatypes::SchemaRef,
+        metadata: Vec<(String, String)>,
+    ) -> Result<Self> {
         create_parent(path)?;
         let tmp = temporary(path);
         let file = File::create(&tmp).map_err(Error::io(&tmp))?;
-        let kv: Vec<KeyValue> = metadata.into_iter().map(|(k, v)| KeyValue::new(k, v)).collect();
+        let kv: Vec<KeyValue> = metadata
+            .into_iter()
+            .map(|(k, v)| KeyValue::new(k, v))
+            .collect();
         let props = WriterProperties::builder()
             .set_compression(Compression::SNAPPY)
             .set_key_value_metadata((!kv.is_empty()).then_some(kv))
             .build();
-        let writer = ArrowWriter::try_new(file, schema, Some(props)).map_err(Error::parquet(&tmp))?;
-        Ok(ParquetOut { writer, tmp, path: path.into() })
+        let writer =
+            ArrowWriter::try_new(file, schema, Some(props)).map_err(Error::parquet(&tmp))?;
+        Ok(ParquetOut {
+            writer,
+            tmp,
+            path: path.into(),
+        })
     }
 
     /// Writes `batch` as one row group of its own.
     pub fn write_row_group(&mut self, batch: &RecordBatch) -> Result<()> {
-        self.writer.write(batch).map_err(Error::parquet(&self.tmp))?;
+        self.writer
+            .write(batch)
+            .map_err(Error::parquet(&self.tmp))?;
         self.writer.flush().map_err(Error::parquet(&self.tmp))
     }
 
@@ -100,24 +123,40 @@ pub fn write_parquet(path: &Path, batches: &[RecordBatch]) -> Result<()> {
 }
 
 /// Reads the whole of `path` (or only `row_groups`) as batches, plus its key-value metadata.
-pub fn read_parquet(path: &Path, row_groups: Option<Vec<usize>>) -> Result<(Vec<RecordBatch>, Vec<(String, String)>)> {
+pub fn read_parquet(
+    path: &Path,
+    row_groups: Option<Vec<usize>>,
+) -> Result<(Vec<RecordBatch>, Vec<(String, String)>)> {
     let file = File::open(path).map_err(Error::io(path))?;
-    let mut builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(Error::parquet(path))?;
+    let mut builder =
+        ParquetRecordBatchReaderBuilder::try_new(file).map_err(Error::parquet(path))?;
     let kv = builder
         .metadata()
         .file_metadata()
         .key_value_metadata()
-        .map(|kv| kv.iter().map(|k| (k.key.clone(), k.value.clone().unwrap_or_default())).collect())
+        .map(|kv| {
+            kv.iter()
+                .map(|k| (k.key.clone(), k.value.clone().unwrap_or_default()))
+                .collect()
+        })
         .unwrap_or_default();
     if let Some(groups) = row_groups {
         let n = builder.metadata().num_row_groups();
         if let Some(bad) = groups.iter().find(|g| **g >= n) {
-            return Err(Error::layout(path, format!("row group {bad} of {n} requested")));
+            return Err(Error::layout(
+                path,
+                format!("row group {bad} of {n} requested"),
+            ));
         }
         builder = builder.with_row_groups(groups);
     }
-    let reader = builder.with_batch_size(1 << 16).build().map_err(Error::parquet(path))?;
-    let batches = reader.collect::<std::result::Result<Vec<_>, _>>().map_err(Error::Arrow)?;
+    let reader = builder
+        .with_batch_size(1 << 16)
+        .build()
+        .map_err(Error::parquet(path))?;
+    let batches = reader
+        .collect::<std::result::Result<Vec<_>, _>>()
+        .map_err(Error::Arrow)?;
     Ok((batches, kv))
 }
 
@@ -126,5 +165,8 @@ pub fn parquet_shape(path: &Path) -> Result<(u64, usize)> {
     let file = File::open(path).map_err(Error::io(path))?;
     let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(Error::parquet(path))?;
     let md = builder.metadata();
-    Ok((md.file_metadata().num_rows().max(0) as u64, md.num_row_groups()))
+    Ok((
+        md.file_metadata().num_rows().max(0) as u64,
+        md.num_row_groups(),
+    ))
 }

@@ -35,17 +35,26 @@ pub fn data_file(chunk: u64, file: u64) -> PathBuf {
 
 /// `meta/episodes/chunk-XXX/file-YYY.parquet`.
 pub fn episodes_file(chunk: u64, file: u64) -> PathBuf {
-    PathBuf::from(format!("meta/episodes/chunk-{chunk:03}/file-{file:03}.parquet"))
+    PathBuf::from(format!(
+        "meta/episodes/chunk-{chunk:03}/file-{file:03}.parquet"
+    ))
 }
 
 /// The (chunk, file) pair that follows `(chunk, file)`, as LeRobot's `update_chunk_file_indices`.
 pub fn next_chunk_file(chunk: u64, file: u64) -> (u64, u64) {
-    if file + 1 == CHUNKS_SIZE { (chunk + 1, 0) } else { (chunk, file + 1) }
+    if file + 1 == CHUNKS_SIZE {
+        (chunk + 1, 0)
+    } else {
+        (chunk, file + 1)
+    }
 }
 
 /// The sibling folder a dataset at `root` is staged in before it is moved into place.
 pub fn staging_dir(root: &Path) -> PathBuf {
-    let mut name = root.file_name().map(|n| n.to_os_string()).unwrap_or_else(|| "dataset".into());
+    let mut name = root
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_else(|| "dataset".into());
     name.push(STAGING_SUFFIX);
     root.with_file_name(name)
 }

@@ -37,7 +37,9 @@ mod writer;
 
 pub use episode::{EncodedFrame, Episode, EpisodeBuilder, decode_png, encode_png};
 pub use error::{Error, Result};
-pub use meta::{EpisodeMeta, Feature, Info, Source, SplitReason, features, stats_from_json, stats_to_json};
+pub use meta::{
+    EpisodeMeta, Feature, Info, Source, SplitReason, features, stats_from_json, stats_to_json,
+};
 pub use reader::Dataset;
 pub use tables::{FrameRow, frame_schema};
 pub use writer::{DatasetSpec, DatasetWriter, StagedLog, WriteSummary};

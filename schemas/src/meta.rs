@@ -82,7 +82,11 @@ impl Info {
 
 /// The features of a qbc dataset, every data-file column (LeRobot refuses undeclared columns).
 pub fn features(image_size: (u32, u32)) -> BTreeMap<String, Feature> {
-    let scalar = |dtype: &str| Feature { dtype: dtype.into(), shape: vec![1], names: None };
+    let scalar = |dtype: &str| Feature {
+        dtype: dtype.into(),
+        shape: vec![1],
+        names: None,
+    };
     let names = |n: &[&str]| Some(n.iter().map(|s| s.to_string()).collect());
     BTreeMap::from([
         (
@@ -95,7 +99,11 @@ pub fn features(image_size: (u32, u32)) -> BTreeMap<String, Feature> {
         ),
         (
             col::ACTION.to_string(),
-            Feature { dtype: "float32".into(), shape: vec![2], names: names(&col::ACTION_NAMES) },
+            Feature {
+                dtype: "float32".into(),
+                shape: vec![2],
+                names: names(&col::ACTION_NAMES),
+            },
         ),
         (col::TIMESTAMP.to_string(), scalar("float32")),
         (col::FRAME_INDEX.to_string(), scalar("int64")),
@@ -111,7 +119,11 @@ pub fn features(image_size: (u32, u32)) -> BTreeMap<String, Feature> {
 pub fn stats_to_json(feature: &Feature, stats: &FeatureStats) -> Value {
     let is_image = feature.dtype == "image";
     let shaped = |v: &[f64]| -> Value {
-        if is_image { json!(v.iter().map(|x| json!([[x]])).collect::<Vec<_>>()) } else { json!(v) }
+        if is_image {
+            json!(v.iter().map(|x| json!([[x]])).collect::<Vec<_>>())
+        } else {
+            json!(v)
+        }
     };
     let mut map = serde_json::Map::new();
     for name in FeatureStats::names() {
@@ -195,7 +207,13 @@ impl SplitReason {
     }
     /// Parses a stored name.
     pub fn parse(s: &str) -> Option<SplitReason> {
-        [SplitReason::Stop, SplitReason::CameraGap, SplitReason::EndOfLog].into_iter().find(|r| r.as_str() == s)
+        [
+            SplitReason::Stop,
+            SplitReason::CameraGap,
+            SplitReason::EndOfLog,
+        ]
+        .into_iter()
+        .find(|r| r.as_str() == s)
     }
 }
 

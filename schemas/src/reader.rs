@@ -30,7 +30,11 @@ impl Dataset {
         if info.codebase_version != layout::CODEBASE_VERSION {
             return Err(Error::layout(
                 root.join(layout::INFO),
-                format!("codebase_version {} (qbc reads {})", info.codebase_version, layout::CODEBASE_VERSION),
+                format!(
+                    "codebase_version {} (qbc reads {})",
+                    info.codebase_version,
+                    layout::CODEBASE_VERSION
+                ),
             ));
         }
         let mut episodes = Vec::new();
@@ -59,7 +63,13 @@ impl Dataset {
         for batch in io::read_parquet(&root.join(layout::TASKS), None)?.0 {
             tasks.extend(tables::tasks_from_batch(&batch)?);
         }
-        let ds = Dataset { root: root.into(), info, episodes, sources, tasks };
+        let ds = Dataset {
+            root: root.into(),
+            info,
+            episodes,
+            sources,
+            tasks,
+        };
         ds.check_metadata()?;
         Ok(ds)
     }
@@ -67,23 +77,56 @@ impl Dataset {
     fn check_metadata(&self) -> Result<()> {
         let fail = |path: &str, m: String| Err(Error::layout(self.root.join(path), m));
         if self.episodes.len() as u64 != self.info.total_episodes {
-            return fail(layout::INFO, format!("total_episodes {} but {} episode rows", self.info.total_episodes, self.episodes.len()));
+            return fail(
+                layout::INFO,
+                format!(
+                    "total_episodes {} but {} episode rows",
+                    self.info.total_episodes,
+                    self.episodes.len()
+                ),
+            );
         }
         let mut next = 0;
         for (i, e) in self.episodes.iter().enumerate() {
-            if e.episode_index != i as u64 || e.dataset_from_index != next || e.dataset_to_index != next + e.length {
-                return fail("meta/episodes", format!("episode row {i} is out of order or not contiguous"));
+            if e.episode_index != i as u64
+                || e.dataset_from_index != next
+                || e.dataset_to_index != next + e.length
+            {
+                return fail(
+                    "meta/episodes",
+                    format!("episode row {i} is out of order or not contiguous"),
+                );
             }
             next = e.dataset_to_index;
         }
         if next != self.info.total_frames {
-            return fail(layout::INFO, format!("total_frames {} but episodes cover {next}", self.info.total_frames));
+            return fail(
+                layout::INFO,
+                format!(
+                    "total_frames {} but episodes cover {next}",
+                    self.info.total_frames
+                ),
+            );
         }
         if !self.sources.is_empty() && self.sources.len() != self.episodes.len() {
-            return fail(layout::SOURCES, format!("{} rows for {} episodes", self.sources.len(), self.episodes.len()));
+            return fail(
+                layout::SOURCES,
+                format!(
+                    "{} rows for {} episodes",
+                    self.sources.len(),
+                    self.episodes.len()
+                ),
+            );
         }
         if self.tasks.is_empty() || self.tasks.len() as u64 != self.info.total_tasks {
-            return fail(layout::TASKS, format!("{} tasks, info.json says {}", self.tasks.len(), self.info.total_tasks));
+            return fail(
+                layout::TASKS,
+                format!(
+                    "{} tasks, info.json says {}",
+                    self.tasks.len(),
+                    self.info.total_tasks
+                ),
+            );
         }
         Ok(())
     }
@@ -101,23 +144,39 @@ impl Dataset {
                 if !ok {
                     return Err(Error::layout(
                         self.data_path(e),
-                        format!("episode {} row {k} has wrong index columns", e.episode_index),
+                        format!(
+                            "episode {} row {k} has wrong index columns",
+                            e.episode_index
+                        ),
                     ));
                 }
             }
         }
-        let mut files: Vec<(u64, u64)> = self.episodes.iter().map(|e| (e.data_chunk_index, e.data_file_index)).collect();
+        let mut files: Vec<(u64, u64)> = self
+            .episodes
+            .iter()
+            .map(|e| (e.data_chunk_index, e.data_file_index))
+            .collect();
         files.dedup();
-        let rows: u64 = files.iter().map(|(c, f)| io::parquet_shape(&self.root.join(layout::data_file(*c, *f))).map(|s| s.0)).sum::<Result<u64>>()?;
+        let rows: u64 = files
+            .iter()
+            .map(|(c, f)| {
+                io::parquet_shape(&self.root.join(layout::data_file(*c, *f))).map(|s| s.0)
+            })
+            .sum::<Result<u64>>()?;
         if rows != self.info.total_frames {
-            return Err(Error::layout(self.root.join("data"), format!("{rows} rows, total_frames is {}", self.info.total_frames)));
+            return Err(Error::layout(
+                self.root.join("data"),
+                format!("{rows} rows, total_frames is {}", self.info.total_frames),
+            ));
         }
         Ok(())
     }
 
     /// The data file of an episode.
     pub fn data_path(&self, e: &EpisodeMeta) -> PathBuf {
-        self.root.join(layout::data_file(e.data_chunk_index, e.data_file_index))
+        self.root
+            .join(layout::data_file(e.data_chunk_index, e.data_file_index))
     }
 
     /// The frames of one episode, in order.
@@ -129,7 +188,9 @@ impl Dataset {
         // One row group per episode: its position is its rank among the episodes of that file.
         let group = self.episodes[..episode_index as usize]
             .iter()
-            .filter(|o| (o.data_chunk_index, o.data_file_index) == (e.data_chunk_index, e.data_file_index))
+            .filter(|o| {
+                (o.data_chunk_index, o.data_file_index) == (e.data_chunk_index, e.data_file_index)
+            })
             .count();
         let path = self.data_path(e);
         let (batches, _) = io::read_parquet(&path, Some(vec![group]))?;
@@ -138,8 +199,28 @@ impl Dataset {
             rows.extend(tables::frame_rows(b)?);
         }
         if rows.len() as u64 != e.length {
-            return Err(Error::layout(path, format!("episode {episode_index} has {} rows, expected {}", rows.len(), e.length)));
+            return Err(Error::layout(
+                path,
+                format!(
+                    "episode {episode_index} has {} rows, expected {}",
+                    rows.len(),
+                    e.length
+                ),
+            ));
         }
         Ok(rows)
+    }
+
+    /// `meta/stats.json`, per feature.
+    pub fn stats(&self) -> Result<std::collections::BTreeMap<String, crate::stats::FeatureStats>> {
+        let path = self.root.join(layout::STATS);
+        let json: serde_json::Map<String, serde_json::Value> = io::read_json(&path)?;
+        json.iter()
+            .map(|(k, v)| {
+                crate::meta::stats_from_json(v)
+                    .map(|s| (k.clone(), s))
+                    .ok_or_else(|| Error::layout(&path, format!("statistics of {k} are malformed")))
+            })
+            .collect()
     }
 }

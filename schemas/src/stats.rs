@@ -3,8 +3,13 @@
 use serde::{Deserialize, Serialize};
 
 /// The quantiles LeRobot v3.0 stores, with their key names.
-pub const QUANTILES: [(&str, f64); 5] =
-    [("q01", 0.01), ("q10", 0.10), ("q50", 0.50), ("q90", 0.90), ("q99", 0.99)];
+pub const QUANTILES: [(&str, f64); 5] = [
+    ("q01", 0.01),
+    ("q10", 0.10),
+    ("q50", 0.50),
+    ("q90", 0.90),
+    ("q99", 0.99),
+];
 
 /// Statistics of one feature, one value per component (flattened; images have 3 channels).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -40,7 +45,9 @@ impl FeatureStats {
 
     /// Names of every statistic except `count`, in LeRobot's order.
     pub fn names() -> impl Iterator<Item = &'static str> {
-        ["min", "max", "mean", "std"].into_iter().chain(QUANTILES.iter().map(|(q, _)| *q))
+        ["min", "max", "mean", "std"]
+            .into_iter()
+            .chain(QUANTILES.iter().map(|(q, _)| *q))
     }
 
     /// Builds from statistic name → values (the inverse of [`FeatureStats::get`]).
@@ -59,7 +66,9 @@ impl FeatureStats {
     /// Pools per-episode statistics into dataset statistics: exact count-weighted mean, min, max
     /// and pooled variance; quantiles as the count-weighted mean of the episode quantiles (what
     /// LeRobot's `aggregate_stats` does, since exact quantiles would need every sample again).
-    pub fn aggregate<'a>(parts: impl IntoIterator<Item = &'a FeatureStats>) -> Option<FeatureStats> {
+    pub fn aggregate<'a>(
+        parts: impl IntoIterator<Item = &'a FeatureStats>,
+    ) -> Option<FeatureStats> {
         let parts: Vec<&FeatureStats> = parts.into_iter().filter(|p| p.count > 0).collect();
         let first = parts.first()?;
         let dims = first.mean.len();
@@ -74,14 +83,26 @@ impl FeatureStats {
                 .sum();
             var.max(0.0).sqrt()
         });
-        let quantile = |i: usize| per_dim(&|d| parts.iter().map(|p| w(p) * p.quantiles[i][d]).sum());
+        let quantile =
+            |i: usize| per_dim(&|d| parts.iter().map(|p| w(p) * p.quantiles[i][d]).sum());
         Some(FeatureStats {
             min: per_dim(&|d| parts.iter().map(|p| p.min[d]).fold(f64::INFINITY, f64::min)),
-            max: per_dim(&|d| parts.iter().map(|p| p.max[d]).fold(f64::NEG_INFINITY, f64::max)),
+            max: per_dim(&|d| {
+                parts
+                    .iter()
+                    .map(|p| p.max[d])
+                    .fold(f64::NEG_INFINITY, f64::max)
+            }),
             mean,
             std,
             count: total,
-            quantiles: [quantile(0), quantile(1), quantile(2), quantile(3), quantile(4)],
+            quantiles: [
+                quantile(0),
+                quantile(1),
+                quantile(2),
+                quantile(3),
+                quantile(4),
+            ],
         })
     }
 }
@@ -95,7 +116,9 @@ pub struct VectorStats {
 impl VectorStats {
     /// Statistics over `dims`-component samples.
     pub fn new(dims: usize) -> Self {
-        VectorStats { columns: vec![Vec::new(); dims] }
+        VectorStats {
+            columns: vec![Vec::new(); dims],
+        }
     }
 
     /// Adds one sample; `value.len()` must equal `dims`.
@@ -136,7 +159,10 @@ pub struct ImageStats {
 
 impl Default for ImageStats {
     fn default() -> Self {
-        ImageStats { histogram: [[0; 256]; 3], frames: 0 }
+        ImageStats {
+            histogram: [[0; 256]; 3],
+            frames: 0,
+        }
     }
 }
 
@@ -158,15 +184,24 @@ impl ImageStats {
             let n: u64 = hist.iter().sum();
             let nf = n.max(1) as f64;
             let value = |bin: usize| bin as f64 / 255.0;
-            let mean = hist.iter().enumerate().map(|(b, c)| value(b) * *c as f64).sum::<f64>() / nf;
+            let mean = hist
+                .iter()
+                .enumerate()
+                .map(|(b, c)| value(b) * *c as f64)
+                .sum::<f64>()
+                / nf;
             let var = hist
                 .iter()
                 .enumerate()
                 .map(|(b, c)| (value(b) - mean).powi(2) * *c as f64)
                 .sum::<f64>()
                 / nf;
-            stats.min.push(hist.iter().position(|c| *c > 0).map_or(0.0, value));
-            stats.max.push(hist.iter().rposition(|c| *c > 0).map_or(0.0, value));
+            stats
+                .min
+                .push(hist.iter().position(|c| *c > 0).map_or(0.0, value));
+            stats
+                .max
+                .push(hist.iter().rposition(|c| *c > 0).map_or(0.0, value));
             stats.mean.push(mean);
             stats.std.push(var.sqrt());
             // The k-th smallest sample is the bin where the cumulative count passes k.
@@ -242,7 +277,12 @@ mod tests {
         }
         let (a, b) = (img.finish(), exact.finish());
         for name in FeatureStats::names() {
-            for (x, y) in a.get(name).unwrap_or_default().iter().zip(b.get(name).unwrap_or_default()) {
+            for (x, y) in a
+                .get(name)
+                .unwrap_or_default()
+                .iter()
+                .zip(b.get(name).unwrap_or_default())
+            {
                 assert!((x - y).abs() < 1e-9, "{name}: {x} vs {y}");
             }
         }
@@ -250,7 +290,11 @@ mod tests {
 
     #[test]
     fn aggregate_pools_mean_and_variance_exactly() {
-        let (mut a, mut b, mut all) = (VectorStats::new(1), VectorStats::new(1), VectorStats::new(1));
+        let (mut a, mut b, mut all) = (
+            VectorStats::new(1),
+            VectorStats::new(1),
+            VectorStats::new(1),
+        );
         for v in [0.0, 1.0, 5.0] {
             a.push(&[v]);
             all.push(&[v]);

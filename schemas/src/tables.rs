@@ -4,8 +4,8 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 
 use arrow::array::{
-    Array, ArrayRef, AsArray, BinaryArray, FixedSizeListArray, Float32Array, Float64Array, Int64Array,
-    ListArray, RecordBatch, StringArray, StructArray,
+    Array, ArrayRef, AsArray, BinaryArray, FixedSizeListArray, Float32Array, Float64Array,
+    Int64Array, ListArray, RecordBatch, StringArray, StructArray,
 };
 use arrow::buffer::OffsetBuffer;
 use arrow::datatypes::{DataType, Field, Fields, Float64Type, Int64Type, Schema, SchemaRef};
@@ -18,7 +18,10 @@ use crate::meta::{self, EpisodeMeta, Feature, Source, SplitReason};
 use crate::stats::FeatureStats;
 
 fn image_fields() -> Fields {
-    Fields::from(vec![Field::new("bytes", DataType::Binary, true), Field::new("path", DataType::Utf8, true)])
+    Fields::from(vec![
+        Field::new("bytes", DataType::Binary, true),
+        Field::new("path", DataType::Utf8, true),
+    ])
 }
 
 fn action_item() -> Arc<Field> {
@@ -30,7 +33,9 @@ fn hf_feature(feature: &Feature) -> Value {
     match (feature.dtype.as_str(), feature.shape.as_slice()) {
         ("image", _) => json!({"_type": "Image"}),
         (dtype, [1]) => json!({"dtype": dtype, "_type": "Value"}),
-        (dtype, [n]) => json!({"feature": {"dtype": dtype, "_type": "Value"}, "length": n, "_type": "Sequence"}),
+        (dtype, [n]) => {
+            json!({"feature": {"dtype": dtype, "_type": "Value"}, "length": n, "_type": "Sequence"})
+        }
         (dtype, _) => json!({"dtype": dtype, "_type": "Value"}),
     }
 }
@@ -49,8 +54,10 @@ pub fn frame_schema(image_size: (u32, u32)) -> SchemaRef {
         col::TASK_INDEX,
         col::LOG_TIME_NS,
     ];
-    let hf: serde_json::Map<String, Value> =
-        order.iter().filter_map(|n| Some((n.to_string(), hf_feature(features.get(*n)?)))).collect();
+    let hf: serde_json::Map<String, Value> = order
+        .iter()
+        .filter_map(|n| Some((n.to_string(), hf_feature(features.get(*n)?))))
+        .collect();
     let fields = vec![
         Field::new(col::IMAGE, DataType::Struct(image_fields()), true),
         Field::new(col::ACTION, DataType::FixedSizeList(action_item(), 2), true),
@@ -61,7 +68,10 @@ pub fn frame_schema(image_size: (u32, u32)) -> SchemaRef {
         Field::new(col::TASK_INDEX, DataType::Int64, true),
         Field::new(col::LOG_TIME_NS, DataType::Int64, true),
     ];
-    let metadata = HashMap::from([("huggingface".to_string(), json!({"info": {"features": hf}}).to_string())]);
+    let metadata = HashMap::from([(
+        "huggingface".to_string(),
+        json!({"info": {"features": hf}}).to_string(),
+    )]);
     Arc::new(Schema::new_with_metadata(fields, metadata))
 }
 
@@ -81,15 +91,35 @@ pub fn episode_batch(schema: &SchemaRef, episode: &Episode, at: Placement) -> Re
     let images = BinaryArray::from_iter_values(episode.frames.iter().map(|f| f.png.as_slice()));
     let actions = Float32Array::from_iter_values(episode.frames.iter().flat_map(|f| f.action));
     let times = Int64Array::from_iter_values(episode.frames.iter().map(|f| f.log_time_ns));
-    assemble(schema, Arc::new(images), Arc::new(actions), Arc::new(times), at)
+    assemble(
+        schema,
+        Arc::new(images),
+        Arc::new(actions),
+        Arc::new(times),
+        at,
+    )
 }
 
 /// Re-places a data-file batch (the episode and index columns are rewritten).
-pub fn reindex_batch(schema: &SchemaRef, batch: &RecordBatch, at: Placement) -> Result<RecordBatch> {
-    let image = column(batch, col::IMAGE)?.as_struct_opt().ok_or_else(|| bad_column(col::IMAGE))?;
-    let action = column(batch, col::ACTION)?.as_fixed_size_list_opt().ok_or_else(|| bad_column(col::ACTION))?;
+pub fn reindex_batch(
+    schema: &SchemaRef,
+    batch: &RecordBatch,
+    at: Placement,
+) -> Result<RecordBatch> {
+    let image = column(batch, col::IMAGE)?
+        .as_struct_opt()
+        .ok_or_else(|| bad_column(col::IMAGE))?;
+    let action = column(batch, col::ACTION)?
+        .as_fixed_size_list_opt()
+        .ok_or_else(|| bad_column(col::ACTION))?;
     let times = column(batch, col::LOG_TIME_NS)?.clone();
-    assemble(schema, image.column(0).clone(), action.values().clone(), times, at)
+    assemble(
+        schema,
+        image.column(0).clone(),
+        action.values().clone(),
+        times,
+        at,
+    )
 }
 
 fn assemble(
@@ -104,14 +134,17 @@ fn assemble(
     let image = StructArray::try_new(image_fields(), vec![png, paths], None)?;
     let action = FixedSizeListArray::try_new(action_item(), 2, action_values, None)?;
     let frame = |k: usize| k as i64;
-    let timestamp = Float32Array::from_iter_values((0..n).map(|k| (k as f64 / at.fps.max(1) as f64) as f32));
+    let timestamp =
+        Float32Array::from_iter_values((0..n).map(|k| (k as f64 / at.fps.max(1) as f64) as f32));
     let columns: Vec<ArrayRef> = vec![
         Arc::new(image),
         Arc::new(action),
         Arc::new(timestamp),
         Arc::new(Int64Array::from_iter_values((0..n).map(frame))),
         Arc::new(Int64Array::from_value(at.episode_index, n)),
-        Arc::new(Int64Array::from_iter_values((0..n).map(|k| at.first_index + frame(k)))),
+        Arc::new(Int64Array::from_iter_values(
+            (0..n).map(|k| at.first_index + frame(k)),
+        )),
         Arc::new(Int64Array::from_value(0, n)),
         log_times,
     ];
@@ -123,7 +156,9 @@ fn bad_column(name: &str) -> Error {
 }
 
 fn column<'a>(batch: &'a RecordBatch, name: &str) -> Result<&'a ArrayRef> {
-    batch.column_by_name(name).ok_or_else(|| Error::layout(name, "column missing"))
+    batch
+        .column_by_name(name)
+        .ok_or_else(|| Error::layout(name, "column missing"))
 }
 
 /// A frame read back from a data file.
@@ -147,19 +182,37 @@ pub struct FrameRow {
 
 /// Reads the rows of a data-file batch.
 pub fn frame_rows(batch: &RecordBatch) -> Result<Vec<FrameRow>> {
-    let image = column(batch, col::IMAGE)?.as_struct_opt().ok_or_else(|| bad_column(col::IMAGE))?;
-    let png = image.column(0).as_binary_opt::<i32>().ok_or_else(|| bad_column(col::IMAGE))?;
-    let action = column(batch, col::ACTION)?.as_fixed_size_list_opt().ok_or_else(|| bad_column(col::ACTION))?;
-    let values = action.values().as_primitive_opt::<arrow::datatypes::Float32Type>().ok_or_else(|| bad_column(col::ACTION))?;
+    let image = column(batch, col::IMAGE)?
+        .as_struct_opt()
+        .ok_or_else(|| bad_column(col::IMAGE))?;
+    let png = image
+        .column(0)
+        .as_binary_opt::<i32>()
+        .ok_or_else(|| bad_column(col::IMAGE))?;
+    let action = column(batch, col::ACTION)?
+        .as_fixed_size_list_opt()
+        .ok_or_else(|| bad_column(col::ACTION))?;
+    let values = action
+        .values()
+        .as_primitive_opt::<arrow::datatypes::Float32Type>()
+        .ok_or_else(|| bad_column(col::ACTION))?;
     if action.value_length() != 2 || values.len() != 2 * batch.num_rows() {
         return Err(bad_column(col::ACTION));
     }
-    let ts = column(batch, col::TIMESTAMP)?.as_primitive_opt::<arrow::datatypes::Float32Type>().ok_or_else(|| bad_column(col::TIMESTAMP))?;
+    let ts = column(batch, col::TIMESTAMP)?
+        .as_primitive_opt::<arrow::datatypes::Float32Type>()
+        .ok_or_else(|| bad_column(col::TIMESTAMP))?;
     let i64col = |name: &str| -> Result<&Int64Array> {
-        column(batch, name)?.as_primitive_opt::<Int64Type>().ok_or_else(|| bad_column(name))
+        column(batch, name)?
+            .as_primitive_opt::<Int64Type>()
+            .ok_or_else(|| bad_column(name))
     };
-    let (fi, ei, ix, lt) =
-        (i64col(col::FRAME_INDEX)?, i64col(col::EPISODE_INDEX)?, i64col(col::INDEX)?, i64col(col::LOG_TIME_NS)?);
+    let (fi, ei, ix, lt) = (
+        i64col(col::FRAME_INDEX)?,
+        i64col(col::EPISODE_INDEX)?,
+        i64col(col::INDEX)?,
+        i64col(col::LOG_TIME_NS)?,
+    );
     Ok((0..batch.num_rows())
         .map(|r| FrameRow {
             png: png.value(r).to_vec(),
@@ -177,18 +230,31 @@ fn list_f64(rows: impl Iterator<Item = Vec<f64>>) -> ListArray {
     let rows: Vec<Vec<f64>> = rows.collect();
     let offsets = OffsetBuffer::from_lengths(rows.iter().map(Vec::len));
     let values = Float64Array::from_iter_values(rows.into_iter().flatten());
-    ListArray::new(Arc::new(Field::new("item", DataType::Float64, true)), offsets, Arc::new(values), None)
+    ListArray::new(
+        Arc::new(Field::new("item", DataType::Float64, true)),
+        offsets,
+        Arc::new(values),
+        None,
+    )
 }
 
 fn list_i64(rows: impl Iterator<Item = Vec<i64>>) -> ListArray {
     let rows: Vec<Vec<i64>> = rows.collect();
     let offsets = OffsetBuffer::from_lengths(rows.iter().map(Vec::len));
     let values = Int64Array::from_iter_values(rows.into_iter().flatten());
-    ListArray::new(Arc::new(Field::new("item", DataType::Int64, true)), offsets, Arc::new(values), None)
+    ListArray::new(
+        Arc::new(Field::new("item", DataType::Int64, true)),
+        offsets,
+        Arc::new(values),
+        None,
+    )
 }
 
 /// The episode table (`meta/episodes/…`) as one batch, with `stats/<feature>/<stat>` columns.
-pub fn episodes_batch(episodes: &[EpisodeMeta], features: &BTreeMap<String, Feature>) -> Result<RecordBatch> {
+pub fn episodes_batch(
+    episodes: &[EpisodeMeta],
+    features: &BTreeMap<String, Feature>,
+) -> Result<RecordBatch> {
     let mut fields = Vec::new();
     let mut columns: Vec<ArrayRef> = Vec::new();
     let mut push = |name: &str, array: ArrayRef| {
@@ -196,11 +262,15 @@ pub fn episodes_batch(episodes: &[EpisodeMeta], features: &BTreeMap<String, Feat
         columns.push(array);
     };
     let ints = |f: &dyn Fn(&EpisodeMeta) -> u64| -> ArrayRef {
-        Arc::new(Int64Array::from_iter_values(episodes.iter().map(|e| f(e) as i64)))
+        Arc::new(Int64Array::from_iter_values(
+            episodes.iter().map(|e| f(e) as i64),
+        ))
     };
     push(ep::EPISODE_INDEX, ints(&|e| e.episode_index));
-    let tasks: Vec<Option<Vec<Option<String>>>> =
-        episodes.iter().map(|e| Some(e.tasks.iter().cloned().map(Some).collect())).collect();
+    let tasks: Vec<Option<Vec<Option<String>>>> = episodes
+        .iter()
+        .map(|e| Some(e.tasks.iter().cloned().map(Some).collect()))
+        .collect();
     let task_values = StringArray::from_iter(tasks.iter().flatten().flatten().cloned());
     let task_offsets = OffsetBuffer::from_lengths(episodes.iter().map(|e| e.tasks.len()));
     push(
@@ -224,47 +294,89 @@ pub fn episodes_batch(episodes: &[EpisodeMeta], features: &BTreeMap<String, Feat
         for stat in meta::stat_names() {
             let name = meta::stats_column(feature, stat);
             if stat == "count" {
-                push(&name, Arc::new(list_i64(episodes.iter().map(|e| vec![of(e).map_or(0, |s| s.count as i64)]))));
+                push(
+                    &name,
+                    Arc::new(list_i64(
+                        episodes
+                            .iter()
+                            .map(|e| vec![of(e).map_or(0, |s| s.count as i64)]),
+                    )),
+                );
             } else {
-                let values = |e: &EpisodeMeta| of(e).and_then(|s| s.get(stat).map(<[f64]>::to_vec)).unwrap_or_default();
+                let values = |e: &EpisodeMeta| {
+                    of(e)
+                        .and_then(|s| s.get(stat).map(<[f64]>::to_vec))
+                        .unwrap_or_default()
+                };
                 push(&name, Arc::new(list_f64(episodes.iter().map(values))));
             }
         }
     }
-    Ok(RecordBatch::try_new(Arc::new(Schema::new(fields)), columns)?)
+    Ok(RecordBatch::try_new(
+        Arc::new(Schema::new(fields)),
+        columns,
+    )?)
 }
 
 /// Reads the episode table back.
 pub fn episodes_from_batch(batch: &RecordBatch) -> Result<Vec<EpisodeMeta>> {
     let int = |name: &str| -> Result<&Int64Array> {
-        column(batch, name)?.as_primitive_opt::<Int64Type>().ok_or_else(|| bad_column(name))
+        column(batch, name)?
+            .as_primitive_opt::<Int64Type>()
+            .ok_or_else(|| bad_column(name))
     };
-    let tasks = column(batch, ep::TASKS)?.as_list_opt::<i32>().ok_or_else(|| bad_column(ep::TASKS))?;
-    let (idx, len, from, to, chunk, file) =
-        (int(ep::EPISODE_INDEX)?, int(ep::LENGTH)?, int(ep::FROM)?, int(ep::TO)?, int(ep::DATA_CHUNK)?, int(ep::DATA_FILE)?);
+    let tasks = column(batch, ep::TASKS)?
+        .as_list_opt::<i32>()
+        .ok_or_else(|| bad_column(ep::TASKS))?;
+    let (idx, len, from, to, chunk, file) = (
+        int(ep::EPISODE_INDEX)?,
+        int(ep::LENGTH)?,
+        int(ep::FROM)?,
+        int(ep::TO)?,
+        int(ep::DATA_CHUNK)?,
+        int(ep::DATA_FILE)?,
+    );
     // Features with statistics, recovered from the column names.
     let mut stat_features: Vec<String> = batch
         .schema()
         .fields()
         .iter()
-        .filter_map(|f| f.name().strip_prefix(ep::STATS_PREFIX)?.strip_suffix("/count").map(str::to_string))
+        .filter_map(|f| {
+            f.name()
+                .strip_prefix(ep::STATS_PREFIX)?
+                .strip_suffix("/count")
+                .map(str::to_string)
+        })
         .collect();
     stat_features.sort();
     let u = |a: &Int64Array, r: usize| u64::try_from(a.value(r)).unwrap_or(0);
     let mut out = Vec::with_capacity(batch.num_rows());
     for r in 0..batch.num_rows() {
         let task_list = tasks.value(r);
-        let task_strings = task_list.as_string_opt::<i32>().ok_or_else(|| bad_column(ep::TASKS))?;
+        let task_strings = task_list
+            .as_string_opt::<i32>()
+            .ok_or_else(|| bad_column(ep::TASKS))?;
         let mut stats = BTreeMap::new();
         for feature in &stat_features {
             let get = |stat: &str| -> Option<Vec<f64>> {
-                let c = batch.column_by_name(&meta::stats_column(feature, stat))?.as_list_opt::<i32>()?;
-                Some(c.value(r).as_primitive_opt::<Float64Type>()?.values().to_vec())
+                let c = batch
+                    .column_by_name(&meta::stats_column(feature, stat))?
+                    .as_list_opt::<i32>()?;
+                Some(
+                    c.value(r)
+                        .as_primitive_opt::<Float64Type>()?
+                        .values()
+                        .to_vec(),
+                )
             };
             let count = batch
                 .column_by_name(&meta::stats_column(feature, "count"))
                 .and_then(|c| c.as_list_opt::<i32>())
-                .and_then(|c| c.value(r).as_primitive_opt::<Int64Type>().map(|v| v.value(0)))
+                .and_then(|c| {
+                    c.value(r)
+                        .as_primitive_opt::<Int64Type>()
+                        .map(|v| v.value(0))
+                })
                 .unwrap_or(0);
             if let Some(s) = FeatureStats::from_named(count.max(0) as u64, get) {
                 stats.insert(feature.clone(), s);
@@ -298,7 +410,10 @@ pub fn tasks_batch(tasks: &[String]) -> Result<RecordBatch> {
         "pandas_version": "2.2.3"
     });
     let schema = Schema::new_with_metadata(
-        vec![Field::new("task_index", DataType::Int64, true), Field::new("task", DataType::Utf8, true)],
+        vec![
+            Field::new("task_index", DataType::Int64, true),
+            Field::new("task", DataType::Utf8, true),
+        ],
         HashMap::from([("pandas".to_string(), pandas.to_string())]),
     );
     let columns: Vec<ArrayRef> = vec![
@@ -310,12 +425,24 @@ pub fn tasks_batch(tasks: &[String]) -> Result<RecordBatch> {
 
 /// Reads `task` strings in `task_index` order.
 pub fn tasks_from_batch(batch: &RecordBatch) -> Result<Vec<String>> {
-    let tasks = column(batch, "task")?.as_string_opt::<i32>().ok_or_else(|| bad_column("task"))?;
-    Ok(tasks.iter().map(|t| t.unwrap_or_default().to_string()).collect())
+    let tasks = column(batch, "task")?
+        .as_string_opt::<i32>()
+        .ok_or_else(|| bad_column("task"))?;
+    Ok(tasks
+        .iter()
+        .map(|t| t.unwrap_or_default().to_string())
+        .collect())
 }
 
-const SOURCE_STRINGS: [&str; 7] =
-    ["file", "key", "image_topic", "image_type", "action_topic", "action_type", "split_reason"];
+const SOURCE_STRINGS: [&str; 7] = [
+    "file",
+    "key",
+    "image_topic",
+    "image_type",
+    "action_topic",
+    "action_type",
+    "split_reason",
+];
 
 fn source_string(s: &Source, name: &str) -> String {
     match name {
@@ -333,27 +460,44 @@ fn source_string(s: &Source, name: &str) -> String {
 /// `meta/qbc/sources.parquet`: one row per episode, in episode order.
 pub fn sources_batch(sources: &[Source]) -> Result<RecordBatch> {
     let mut fields = vec![Field::new("episode_index", DataType::Int64, false)];
-    let mut columns: Vec<ArrayRef> = vec![Arc::new(Int64Array::from_iter_values(0..sources.len() as i64))];
+    let mut columns: Vec<ArrayRef> = vec![Arc::new(Int64Array::from_iter_values(
+        0..sources.len() as i64,
+    ))];
     for name in SOURCE_STRINGS.iter().chain(&["options_json"]) {
         fields.push(Field::new(*name, DataType::Utf8, false));
-        columns.push(Arc::new(StringArray::from_iter_values(sources.iter().map(|s| source_string(s, name)))));
+        columns.push(Arc::new(StringArray::from_iter_values(
+            sources.iter().map(|s| source_string(s, name)),
+        )));
     }
     for (name, f) in [("start_log_time_ns", 0), ("end_log_time_ns", 1)] {
         fields.push(Field::new(name, DataType::Int64, false));
-        columns.push(Arc::new(Int64Array::from_iter_values(
-            sources.iter().map(|s| if f == 0 { s.start_log_time_ns } else { s.end_log_time_ns }),
-        )));
+        columns.push(Arc::new(Int64Array::from_iter_values(sources.iter().map(
+            |s| {
+                if f == 0 {
+                    s.start_log_time_ns
+                } else {
+                    s.end_log_time_ns
+                }
+            },
+        ))));
     }
-    Ok(RecordBatch::try_new(Arc::new(Schema::new(fields)), columns)?)
+    Ok(RecordBatch::try_new(
+        Arc::new(Schema::new(fields)),
+        columns,
+    )?)
 }
 
 /// Reads `sources.parquet` rows back.
 pub fn sources_from_batch(batch: &RecordBatch) -> Result<Vec<Source>> {
     let s = |name: &str| -> Result<&StringArray> {
-        column(batch, name)?.as_string_opt::<i32>().ok_or_else(|| bad_column(name))
+        column(batch, name)?
+            .as_string_opt::<i32>()
+            .ok_or_else(|| bad_column(name))
     };
     let i = |name: &str| -> Result<&Int64Array> {
-        column(batch, name)?.as_primitive_opt::<Int64Type>().ok_or_else(|| bad_column(name))
+        column(batch, name)?
+            .as_primitive_opt::<Int64Type>()
+            .ok_or_else(|| bad_column(name))
     };
     let (file, key, it, ity, at, aty, split, opts) = (
         s("file")?,
@@ -377,7 +521,8 @@ pub fn sources_from_batch(batch: &RecordBatch) -> Result<Vec<Source>> {
                 action_type: aty.value(r).into(),
                 start_log_time_ns: start.value(r),
                 end_log_time_ns: end.value(r),
-                split_reason: SplitReason::parse(split.value(r)).ok_or_else(|| bad_column("split_reason"))?,
+                split_reason: SplitReason::parse(split.value(r))
+                    .ok_or_else(|| bad_column("split_reason"))?,
                 options_json: opts.value(r).into(),
             })
         })

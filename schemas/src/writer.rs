@@ -59,6 +59,7 @@ pub struct WriteSummary {
 #[derive(Serialize, Deserialize)]
 struct PartEpisode {
     source: Source,
+    length: usize,
     image_stats: FeatureStats,
 }
 
@@ -85,7 +86,11 @@ impl DatasetWriter {
     /// Opens `root` for writing: an existing dataset there is extended (its image size must
     /// match), a missing one is created. Parts staged by an interrupted run are kept.
     pub fn open(root: &Path, spec: DatasetSpec) -> Result<Self> {
-        let existing = if root.join(layout::INFO).exists() { Some(Dataset::open(root)?) } else { None };
+        let existing = if root.join(layout::INFO).exists() {
+            Some(Dataset::open(root)?)
+        } else {
+            None
+        };
         if let Some(ds) = &existing {
             if ds.info.image_size() != Some(spec.image_size) {
                 return Err(Error::Incompatible(format!(
@@ -95,17 +100,32 @@ impl DatasetWriter {
                     spec.image_size
                 )));
             }
-        } else if root.exists() && fs::read_dir(root).map_err(Error::io(root))?.next().is_some() {
-            return Err(Error::layout(root, "exists, is not empty and is not a dataset"));
+        } else if root.exists()
+            && fs::read_dir(root)
+                .map_err(Error::io(root))?
+                .next()
+                .is_some()
+        {
+            return Err(Error::layout(
+                root,
+                "exists, is not empty and is not a dataset",
+            ));
         }
         let staging = layout::staging_dir(root);
         fs::create_dir_all(staging.join("parts")).map_err(Error::io(&staging))?;
-        Ok(DatasetWriter { root: root.into(), staging, spec, existing })
+        Ok(DatasetWriter {
+            root: root.into(),
+            staging,
+            spec,
+            existing,
+        })
     }
 
     /// The log with this key is already part of the dataset.
     pub fn contains(&self, key: &str) -> bool {
-        self.existing.as_ref().is_some_and(|d| d.sources.iter().any(|s| s.key == key))
+        self.existing
+            .as_ref()
+            .is_some_and(|d| d.sources.iter().any(|s| s.key == key))
     }
 
     /// The log with this key was staged by this or an interrupted earlier run.
@@ -126,14 +146,29 @@ impl DatasetWriter {
             episodes: log
                 .episodes
                 .iter()
-                .map(|e| PartEpisode { source: e.source.clone(), image_stats: e.image_stats.clone() })
+                .map(|e| PartEpisode {
+                    source: e.source.clone(),
+                    length: e.frames.len(),
+                    image_stats: e.image_stats.clone(),
+                })
                 .collect(),
         };
-        let json = serde_json::to_string(&meta).map_err(|source| Error::Json { path: self.part_path(&log.key), source })?;
-        let mut out = ParquetOut::create(&self.part_path(&log.key), schema.clone(), vec![(PART_META_KEY.into(), json)])?;
+        let json = serde_json::to_string(&meta).map_err(|source| Error::Json {
+            path: self.part_path(&log.key),
+            source,
+        })?;
+        let mut out = ParquetOut::create(
+            &self.part_path(&log.key),
+            schema.clone(),
+            vec![(PART_META_KEY.into(), json)],
+        )?;
         let mut first = 0;
         for (i, episode) in log.episodes.iter().enumerate() {
-            let at = Placement { episode_index: i as i64, first_index: first, fps: log.rate_hz.round().max(1.0) as u32 };
+            let at = Placement {
+                episode_index: i as i64,
+                first_index: first,
+                fps: log.rate_hz.round().max(1.0) as u32,
+            };
             out.write_row_group(&tables::episode_batch(&schema, episode, at)?)?;
             first += episode.frames.len() as i64;
         }
@@ -155,10 +190,16 @@ impl DatasetWriter {
             } else if self.is_staged(key) {
                 let path = self.part_path(key);
                 let (batches, kv) = io::read_parquet(&path, None)?;
-                let json = kv.iter().find(|(k, _)| k == PART_META_KEY).map(|(_, v)| v.clone());
-                let json = json.ok_or_else(|| Error::layout(&path, "staged part without qbc.part metadata"))?;
-                let meta: PartMeta =
-                    serde_json::from_str(&json).map_err(|source| Error::Json { path: path.clone(), source })?;
+                let json = kv
+                    .iter()
+                    .find(|(k, _)| k == PART_META_KEY)
+                    .map(|(_, v)| v.clone());
+                let json = json
+                    .ok_or_else(|| Error::layout(&path, "staged part without qbc.part metadata"))?;
+                let meta: PartMeta = serde_json::from_str(&json).map_err(|source| Error::Json {
+                    path: path.clone(),
+                    source,
+                })?;
                 parts.push((meta, batches));
             }
         }
@@ -170,8 +211,16 @@ impl DatasetWriter {
         let (mut episodes, mut sources, mut next_file) = match &self.existing {
             Some(ds) => {
                 link_data_files(ds, &new_root)?;
-                let last = ds.episodes.iter().map(|e| (e.data_chunk_index, e.data_file_index)).max();
-                (ds.episodes.clone(), ds.sources.clone(), last.map_or((0, 0), |(c, f)| layout::next_chunk_file(c, f)))
+                let last = ds
+                    .episodes
+                    .iter()
+                    .map(|e| (e.data_chunk_index, e.data_file_index))
+                    .max();
+                (
+                    ds.episodes.clone(),
+                    ds.sources.clone(),
+                    last.map_or((0, 0), |(c, f)| layout::next_chunk_file(c, f)),
+                )
             }
             None => (Vec::new(), Vec::new(), (0, 0)),
         };
@@ -180,16 +229,28 @@ impl DatasetWriter {
         let mut next_index = episodes.last().map_or(0, |e| e.dataset_to_index);
         let (mut new_episodes, mut new_frames) = (0, 0);
         for (meta, batches) in parts {
-            // One row group, hence one batch, per episode (batches never exceed 65536 rows here).
-            let batches: Vec<_> = batches.into_iter().filter(|b| b.num_rows() > 0).collect();
-            if batches.len() != meta.episodes.len() {
-                return Err(Error::layout(&meta.file, "staged part does not match its episode list"));
+            // Batches may span row groups: concatenate, then cut by the recorded episode lengths.
+            let all = arrow::compute::concat_batches(&schema, &batches)?;
+            if all.num_rows() != meta.episodes.iter().map(|e| e.length).sum::<usize>() {
+                return Err(Error::layout(
+                    &meta.file,
+                    "staged part does not match its episode list",
+                ));
             }
-            for (batch, part_ep) in batches.iter().zip(meta.episodes) {
+            let mut offset = 0;
+            for part_ep in meta.episodes {
+                let batch = all.slice(offset, part_ep.length);
+                offset += part_ep.length;
                 let episode_index = episodes.len() as u64;
-                let at = Placement { episode_index: episode_index as i64, first_index: next_index as i64, fps };
-                let batch = tables::reindex_batch(&schema, batch, at)?;
-                if out.as_ref().is_some_and(|(o, _)| o.bytes_written() > (layout::DATA_FILE_SIZE_MB << 20) as usize) {
+                let at = Placement {
+                    episode_index: episode_index as i64,
+                    first_index: next_index as i64,
+                    fps,
+                };
+                let batch = tables::reindex_batch(&schema, &batch, at)?;
+                if out.as_ref().is_some_and(|(o, _)| {
+                    o.bytes_written() > (layout::DATA_FILE_SIZE_MB << 20) as usize
+                }) {
                     if let Some((o, _)) = out.take() {
                         o.finish()?;
                     }
@@ -200,7 +261,10 @@ impl DatasetWriter {
                         let (c, f) = next_file;
                         next_file = layout::next_chunk_file(c, f);
                         let path = new_root.join(layout::data_file(c, f));
-                        out.insert((ParquetOut::create(&path, schema.clone(), Vec::new())?, (c, f)))
+                        out.insert((
+                            ParquetOut::create(&path, schema.clone(), Vec::new())?,
+                            (c, f),
+                        ))
                     }
                 };
                 writer.write_row_group(&batch)?;
@@ -227,7 +291,9 @@ impl DatasetWriter {
             o.finish()?;
         }
         if episodes.is_empty() {
-            return Err(Error::Incompatible("no episode to write: every log failed or held no drive".into()));
+            return Err(Error::Incompatible(
+                "no episode to write: every log failed or held no drive".into(),
+            ));
         }
         self.write_meta(&new_root, fps, &episodes, &sources)?;
         swap_into_place(&new_root, &self.root)?;
@@ -244,17 +310,29 @@ impl DatasetWriter {
 
     /// The dataset's fps: the existing one, the override, or the median log rate rounded; every
     /// new log must be within 10% of it.
-    fn choose_fps(&self, parts: &[(PartMeta, Vec<arrow::array::RecordBatch>)], fps: Option<u32>) -> Result<u32> {
-        let mut rates: Vec<f64> = parts.iter().filter(|(m, _)| !m.episodes.is_empty()).map(|(m, _)| m.rate_hz).collect();
+    fn choose_fps(
+        &self,
+        parts: &[(PartMeta, Vec<arrow::array::RecordBatch>)],
+        fps: Option<u32>,
+    ) -> Result<u32> {
+        let mut rates: Vec<f64> = parts
+            .iter()
+            .filter(|(m, _)| !m.episodes.is_empty())
+            .map(|(m, _)| m.rate_hz)
+            .collect();
         rates.sort_by(f64::total_cmp);
         let chosen = match (self.existing.as_ref().map(|d| d.info.fps), fps) {
             (Some(existing), _) => existing,
             (None, Some(f)) => f,
-            (None, None) => rates.get(rates.len() / 2).map_or(1, |r| r.round().max(1.0) as u32),
+            (None, None) => rates
+                .get(rates.len() / 2)
+                .map_or(1, |r| r.round().max(1.0) as u32),
         };
         let off: Vec<String> = parts
             .iter()
-            .filter(|(m, _)| !m.episodes.is_empty() && (m.rate_hz - chosen as f64).abs() > 0.1 * chosen as f64)
+            .filter(|(m, _)| {
+                !m.episodes.is_empty() && (m.rate_hz - chosen as f64).abs() > 0.1 * chosen as f64
+            })
             .map(|(m, _)| format!("{} ({:.2} Hz)", m.file, m.rate_hz))
             .collect();
         if !off.is_empty() {
@@ -266,20 +344,43 @@ impl DatasetWriter {
         Ok(chosen)
     }
 
-    fn write_meta(&self, root: &Path, fps: u32, episodes: &[EpisodeMeta], sources: &[Source]) -> Result<()> {
+    fn write_meta(
+        &self,
+        root: &Path,
+        fps: u32,
+        episodes: &[EpisodeMeta],
+        sources: &[Source],
+    ) -> Result<()> {
         let total_frames = episodes.last().map_or(0, |e| e.dataset_to_index);
-        let info = Info::new(fps, self.spec.image_size, episodes.len() as u64, total_frames, 1);
+        let info = Info::new(
+            fps,
+            self.spec.image_size,
+            episodes.len() as u64,
+            total_frames,
+            1,
+        );
         io::write_json(&root.join(layout::INFO), &info)?;
         let mut stats = serde_json::Map::new();
         for (name, feature) in &info.features {
-            if let Some(s) = FeatureStats::aggregate(episodes.iter().filter_map(|e| e.stats.get(name))) {
+            if let Some(s) =
+                FeatureStats::aggregate(episodes.iter().filter_map(|e| e.stats.get(name)))
+            {
                 stats.insert(name.clone(), meta::stats_to_json(feature, &s));
             }
         }
         io::write_json(&root.join(layout::STATS), &Value::Object(stats))?;
-        io::write_parquet(&root.join(layout::TASKS), &[tables::tasks_batch(std::slice::from_ref(&self.spec.task))?])?;
-        io::write_parquet(&root.join(layout::episodes_file(0, 0)), &[tables::episodes_batch(episodes, &info.features)?])?;
-        io::write_parquet(&root.join(layout::SOURCES), &[tables::sources_batch(sources)?])
+        io::write_parquet(
+            &root.join(layout::TASKS),
+            &[tables::tasks_batch(std::slice::from_ref(&self.spec.task))?],
+        )?;
+        io::write_parquet(
+            &root.join(layout::episodes_file(0, 0)),
+            &[tables::episodes_batch(episodes, &info.features)?],
+        )?;
+        io::write_parquet(
+            &root.join(layout::SOURCES),
+            &[tables::sources_batch(sources)?],
+        )
     }
 }
 
@@ -292,7 +393,9 @@ fn frame_stats(batch: &arrow::array::RecordBatch) -> Result<BTreeMap<String, Fea
         rows.iter().for_each(|r| s.push(&f(r)));
         out.insert(name.to_string(), s.finish());
     };
-    add(col::ACTION, 2, &|r| r.action.iter().map(|v| *v as f64).collect());
+    add(col::ACTION, 2, &|r| {
+        r.action.iter().map(|v| *v as f64).collect()
+    });
     add(col::TIMESTAMP, 1, &|r| vec![r.timestamp as f64]);
     add(col::FRAME_INDEX, 1, &|r| vec![r.frame_index as f64]);
     add(col::EPISODE_INDEX, 1, &|r| vec![r.episode_index as f64]);
@@ -304,8 +407,11 @@ fn frame_stats(batch: &arrow::array::RecordBatch) -> Result<BTreeMap<String, Fea
 
 /// Hard-links (or copies, across file systems) the existing data files into the new tree.
 fn link_data_files(ds: &Dataset, new_root: &Path) -> Result<()> {
-    let files: std::collections::BTreeSet<(u64, u64)> =
-        ds.episodes.iter().map(|e| (e.data_chunk_index, e.data_file_index)).collect();
+    let files: std::collections::BTreeSet<(u64, u64)> = ds
+        .episodes
+        .iter()
+        .map(|e| (e.data_chunk_index, e.data_file_index))
+        .collect();
     for (c, f) in files {
         let rel = layout::data_file(c, f);
         let (from, to) = (ds.root.join(&rel), new_root.join(&rel));
@@ -321,7 +427,10 @@ fn link_data_files(ds: &Dataset, new_root: &Path) -> Result<()> {
 /// one removed, so a reader sees either the old or the new dataset, never a mixture.
 fn swap_into_place(new_root: &Path, root: &Path) -> Result<()> {
     let old = {
-        let mut name = root.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+        let mut name = root
+            .file_name()
+            .map(|n| n.to_os_string())
+            .unwrap_or_default();
         name.push(".qbc-old");
         root.with_file_name(name)
     };

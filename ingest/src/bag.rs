@@ -1,0 +1,282 @@
+//! ROS 1 bag v2.0: records walked linearly (so a bag whose index was never written still
+//! reads), chunks decompressed from none, bz2 or lz4 (the LZ4 *frame* format `roslz4` writes).
+//!
+//! Written by hand rather than with the `rosbag` crate: that crate slices the file by the
+//! header's `index_pos` and preallocates chunks by their claimed size, which panics or
+//! over-allocates on the truncated bags a crashed recorder leaves; the record format is small.
+
+use std::collections::HashMap;
+use std::io::Read;
+use std::path::Path;
+
+use crate::error::{Error, Fault, Result};
+use crate::log::{Scan, Topic, Visit, map};
+use crate::msg::Wire;
+
+const MAGIC: &[u8] = b"#ROSBAG V2.0\n";
+const OP_MSG_DATA: u8 = 0x02;
+const OP_BAG_HEADER: u8 = 0x03;
+const OP_CHUNK: u8 = 0x05;
+const OP_CONNECTION: u8 = 0x07;
+/// Largest decompressed chunk accepted.
+const MAX_CHUNK: u64 = 1 << 32;
+
+/// One record: its header fields and data.
+struct BagRecord<'a> {
+    header: &'a [u8],
+    data: &'a [u8],
+    offset: u64,
+}
+
+impl<'a> BagRecord<'a> {
+    /// The value of header field `name`.
+    fn field(&self, name: &str) -> Option<&'a [u8]> {
+        fields(self.header)
+            .find(|(k, _)| *k == name.as_bytes())
+            .map(|(_, v)| v)
+    }
+    fn op(&self) -> Option<u8> {
+        self.field("op").and_then(|v| v.first().copied())
+    }
+    fn u32(&self, name: &str) -> Option<u32> {
+        self.field(name)
+            .and_then(|v| Some(u32::from_le_bytes(v.try_into().ok()?)))
+    }
+}
+
+/// Iterates `[len u32]["name=value"]` fields; stops at the first malformed one.
+fn fields(mut buf: &[u8]) -> impl Iterator<Item = (&[u8], &[u8])> {
+    std::iter::from_fn(move || {
+        let len = u32::from_le_bytes(buf.get(..4)?.try_into().ok()?) as usize;
+        let field = buf.get(4..4 + len)?;
+        buf = &buf[4 + len..];
+        let eq = field.iter().position(|b| *b == b'=')?;
+        Some((&field[..eq], &field[eq + 1..]))
+    })
+}
+
+/// Walks records from `pos`; a record that does not fit is returned as `Err(offset)`.
+fn records(
+    data: &[u8],
+    mut pos: usize,
+) -> impl Iterator<Item = std::result::Result<BagRecord<'_>, u64>> {
+    std::iter::from_fn(move || {
+        if pos >= data.len() {
+            return None;
+        }
+        let start = pos;
+        let take_block = |at: usize| -> Option<(&[u8], usize)> {
+            let len = u32::from_le_bytes(data.get(at..at + 4)?.try_into().ok()?) as usize;
+            Some((data.get(at + 4..(at + 4).checked_add(len)?)?, at + 4 + len))
+        };
+        let parsed = take_block(start).and_then(|(header, next)| {
+            let (body, end) = take_block(next)?;
+            Some((header, body, end))
+        });
+        match parsed {
+            Some((header, body, end)) => {
+                pos = end;
+                Some(Ok(BagRecord {
+                    header,
+                    data: body,
+                    offset: start as u64,
+                }))
+            }
+            None => {
+                pos = data.len();
+                Some(Err(start as u64))
+            }
+        }
+    })
+}
+
+fn decompress<'a>(rec: &BagRecord<'a>) -> std::result::Result<std::borrow::Cow<'a, [u8]>, String> {
+    let compression = rec
+        .field("compression")
+        .ok_or("chunk without compression field")?;
+    let size = rec.u32("size").ok_or("chunk without size field")? as u64;
+    if size > MAX_CHUNK {
+        return Err(format!("chunk claims {size} bytes"));
+    }
+    let bounded = |r: &mut dyn Read| -> std::result::Result<Vec<u8>, String> {
+        let mut out = Vec::with_capacity(size.min(64 << 20) as usize);
+        r.take(size + 1)
+            .read_to_end(&mut out)
+            .map_err(|e| e.to_string())?;
+        Ok(out)
+    };
+    let out = match compression {
+        b"none" => std::borrow::Cow::Borrowed(rec.data),
+        b"bz2" => std::borrow::Cow::Owned(bounded(&mut bzip2::read::BzDecoder::new(rec.data))?),
+        b"lz4" => std::borrow::Cow::Owned(bounded(
+            &mut lz4::Decoder::new(rec.data).map_err(|e| e.to_string())?,
+        )?),
+        other => {
+            return Err(format!(
+                "unsupported chunk compression {:?}",
+                String::from_utf8_lossy(other)
+            ));
+        }
+    };
+    if out.len() as u64 != size {
+        return Err(format!(
+            "chunk decompressed to {} bytes, header says {size}",
+            out.len()
+        ));
+    }
+    Ok(out)
+}
+
+#[derive(Default)]
+struct Connections(HashMap<u32, Topic>);
+
+impl Connections {
+    fn learn(&mut self, rec: &BagRecord<'_>) {
+        let (Some(id), Some(topic)) = (rec.u32("conn"), rec.field("topic")) else {
+            return;
+        };
+        let msg_type = fields(rec.data)
+            .find(|(k, _)| *k == b"type")
+            .map(|(_, v)| String::from_utf8_lossy(v).into_owned())
+            .unwrap_or_default();
+        let topic = Topic {
+            name: String::from_utf8_lossy(topic).into_owned(),
+            msg_type,
+            wire: Some(Wire::Ros1),
+        };
+        self.0.insert(id, topic);
+    }
+}
+
+fn time_of(rec: &BagRecord<'_>) -> Option<i64> {
+    let t = rec.field("time")?;
+    let secs = u32::from_le_bytes(t.get(..4)?.try_into().ok()?) as i64;
+    let nsecs = u32::from_le_bytes(t.get(4..8)?.try_into().ok()?) as i64;
+    Some(secs * 1_000_000_000 + nsecs)
+}
+
+fn check_magic(path: &Path, data: &[u8]) -> Result<()> {
+    if !data.starts_with(MAGIC) {
+        return Err(Error::Container {
+            path: path.into(),
+            offset: 0,
+            message: "missing ROS bag v2.0 magic".into(),
+        });
+    }
+    Ok(())
+}
+
+/// Reads every message of a bag in file order.
+pub fn scan(
+    path: &Path,
+    scan: &mut Scan,
+    wanted: &dyn Fn(&Topic) -> bool,
+    visit: &mut Visit<'_>,
+) -> Result<()> {
+    let data = map(path)?;
+    check_magic(path, &data)?;
+    let mut conns = Connections::default();
+    let mut message =
+        |rec: &BagRecord<'_>, conns: &Connections, scan: &mut Scan, base: u64| -> Result<()> {
+            let (Some(id), Some(t)) = (rec.u32("conn"), time_of(rec)) else {
+                scan.faults.push(
+                    Fault::new("bad_record", "message without conn or time")
+                        .at(base + rec.offset)
+                        .lost(1),
+                );
+                return Ok(());
+            };
+            match conns.0.get(&id) {
+                Some(topic) => scan.message(topic, t, rec.data, wanted, visit),
+                None => {
+                    scan.faults.push(
+                        Fault::new(
+                            "unknown_channel",
+                            format!("message on undeclared connection {id}"),
+                        )
+                        .at(base + rec.offset)
+                        .lost(1),
+                    );
+                    Ok(())
+                }
+            }
+        };
+    for rec in records(&data, MAGIC.len()) {
+        let rec = match rec {
+            Ok(r) => r,
+            Err(at) => {
+                let recovered: u64 = scan.topics.values().map(|(_, c)| c.count).sum();
+                let m = format!(
+                    "truncated: record at offset {at} runs past the end; {recovered} messages recovered before it"
+                );
+                scan.faults.push(Fault::new("truncated", m).at(at));
+                break;
+            }
+        };
+        match rec.op() {
+            Some(OP_CONNECTION) => conns.learn(&rec),
+            Some(OP_MSG_DATA) => message(&rec, &conns, scan, 0)?,
+            Some(OP_CHUNK) => match decompress(&rec) {
+                Ok(inner) => {
+                    for inner_rec in records(&inner, 0) {
+                        match inner_rec {
+                            Ok(r) if r.op() == Some(OP_CONNECTION) => conns.learn(&r),
+                            Ok(r) if r.op() == Some(OP_MSG_DATA) => {
+                                message(&r, &conns, scan, rec.offset)?
+                            }
+                            Ok(_) => {}
+                            Err(at) => {
+                                let m = format!(
+                                    "record at +{at} inside chunk runs past its end; rest of chunk skipped"
+                                );
+                                scan.faults.push(Fault::new("bad_chunk", m).at(rec.offset));
+                                break;
+                            }
+                        }
+                    }
+                }
+                Err(m) => scan
+                    .faults
+                    .push(Fault::new("bad_chunk", format!("chunk skipped: {m}")).at(rec.offset)),
+            },
+            _ => {}
+        }
+    }
+    for t in conns.0.values() {
+        scan.declare(t);
+    }
+    Ok(())
+}
+
+/// The topics of a bag: from the connection records of its index section when the header
+/// points at one, else by a scan.
+pub fn topics(path: &Path) -> Result<Vec<Topic>> {
+    let data = map(path)?;
+    check_magic(path, &data)?;
+    let index_pos = records(&data, MAGIC.len())
+        .next()
+        .and_then(|r| r.ok())
+        .filter(|r| r.op() == Some(OP_BAG_HEADER))
+        .and_then(|r| {
+            r.field("index_pos")
+                .and_then(|v| Some(u64::from_le_bytes(v.try_into().ok()?)))
+        })
+        .and_then(|p| usize::try_from(p).ok())
+        .filter(|p| *p > MAGIC.len() && *p < data.len());
+    if let Some(pos) = index_pos {
+        let mut conns = Connections::default();
+        for rec in records(&data, pos).map_while(|r| r.ok()) {
+            if rec.op() == Some(OP_CONNECTION) {
+                conns.learn(&rec);
+            }
+        }
+        if !conns.0.is_empty() {
+            let mut out: Vec<Topic> = conns.0.into_values().collect();
+            out.sort_by(|a, b| a.name.cmp(&b.name));
+            return Ok(out);
+        }
+    }
+    let mut s = Scan::default();
+    scan(path, &mut s, &|_| false, &mut |_, _, _| Ok(()))?;
+    Ok(s.topics.into_values().map(|(t, _)| t).collect())
+}

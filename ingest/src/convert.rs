@@ -1,0 +1,332 @@
+//! One log to staged episodes: choose topics, read actions and image times (pass 1), plan the
+//! episodes, then decode and resize only the frames that will be kept (pass 2, in parallel).
+
+use std::collections::BTreeMap;
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use qbc_schemas::{EpisodeBuilder, Source, StagedLog};
+
+use crate::episode::{self, ActionSample, Drops, ImageStamp, Protocol};
+use crate::error::{Error, Fault, Result};
+use crate::image::{self, Rgb};
+use crate::log::{self, Format, LogFile, Topic};
+use crate::msg::{self, ActionMsg, MsgKind, Wire};
+use crate::options::{IngestOptions, Stamp};
+use crate::select::{self, Choice};
+
+/// Faults kept verbatim per log (all are counted).
+const FAULTS_KEPT: usize = 20;
+/// Images decoded per parallel batch.
+const BATCH: usize = 64;
+
+/// What happened to one converted log.
+#[derive(Debug, Clone, Serialize)]
+pub struct LogReport {
+    /// The log.
+    pub file: String,
+    /// Its storage formats.
+    pub formats: Vec<Format>,
+    /// Chosen image topic, type and why.
+    pub image_topic: (String, String, String),
+    /// Chosen action topic, type and why.
+    pub action_topic: (String, String, String),
+    /// Frame rate written (the camera's, or `--fps`).
+    pub rate_hz: f64,
+    /// Image messages read.
+    pub image_messages: u64,
+    /// Action messages read (and usable).
+    pub action_messages: u64,
+    /// Episodes staged.
+    pub episodes: u64,
+    /// Frames staged.
+    pub frames: u64,
+    /// Frames dropped while planning.
+    pub drops: Drops,
+    /// Faults and repairs, counted by kind.
+    pub fault_counts: BTreeMap<String, u64>,
+    /// The first faults in full.
+    pub faults: Vec<Fault>,
+}
+
+#[derive(Default)]
+struct Faults {
+    counts: BTreeMap<String, u64>,
+    kept: Vec<Fault>,
+}
+
+impl Faults {
+    fn push(&mut self, f: Fault) {
+        *self.counts.entry(f.kind.to_string()).or_default() += 1;
+        if self.kept.len() < FAULTS_KEPT {
+            self.kept.push(f);
+        }
+    }
+}
+
+/// Maps an action message to `[forward, turn]`; `Err(kind)` drops it.
+fn to_action(
+    m: &ActionMsg,
+    o: &IngestOptions,
+    clamped: &mut u64,
+) -> std::result::Result<[f32; 2], &'static str> {
+    let raw = match m {
+        ActionMsg::Joy { axes, .. } => {
+            let (Some(f), Some(t)) = (axes.get(o.action_axes[0]), axes.get(o.action_axes[1]))
+            else {
+                return Err("short_joy_axes");
+            };
+            [*f as f64, *t as f64]
+        }
+        ActionMsg::Twist {
+            linear_x,
+            angular_z,
+            ..
+        } => [linear_x / o.max_linear, angular_z / o.max_angular],
+    };
+    if !raw.iter().all(|v| v.is_finite()) {
+        return Err("non_finite_action");
+    }
+    if raw.iter().any(|v| v.abs() > 1.0) {
+        *clamped += 1;
+    }
+    Ok([
+        raw[0].clamp(-1.0, 1.0) as f32,
+        raw[1].clamp(-1.0, 1.0) as f32,
+    ])
+}
+
+fn image_stamp(kind: MsgKind, wire: Wire, data: &[u8]) -> std::result::Result<i64, String> {
+    match kind {
+        MsgKind::Image => msg::image(data, wire)
+            .map(|m| m.stamp_ns)
+            .map_err(|e| e.to_string()),
+        _ => msg::compressed_image(data, wire)
+            .map(|m| m.stamp_ns)
+            .map_err(|e| e.to_string()),
+    }
+}
+
+/// Decodes one image message and resizes it to the dataset size.
+fn render(
+    kind: MsgKind,
+    wire: Wire,
+    data: &[u8],
+    size: (u32, u32),
+) -> std::result::Result<Rgb, String> {
+    let rgb = match kind {
+        MsgKind::Image => image::raw_to_rgb(&msg::image(data, wire).map_err(|e| e.to_string())?)?,
+        _ => image::compressed_to_rgb(
+            &msg::compressed_image(data, wire).map_err(|e| e.to_string())?,
+        )?,
+    };
+    Ok(image::resize_area(&rgb, size.0, size.1))
+}
+
+fn wire_of(c: &Choice) -> Wire {
+    c.topic.wire.unwrap_or(Wire::Cdr)
+}
+
+/// Converts one log. `key` is its resume key.
+pub fn convert(log: &LogFile, key: &str, o: &IngestOptions) -> Result<(StagedLog, LogReport)> {
+    let topics = log::topics(log)?;
+    let img = select::image(&log.path, &topics, o.image_topic.as_deref())?;
+    let act = select::action(&log.path, &topics, o.action_topic.as_deref())?;
+    if o.stamp == Stamp::Header && act.kind == MsgKind::Twist {
+        return Err(Error::BadTopic {
+            path: log.path.clone(),
+            topic: act.topic.name.clone(),
+            message: "geometry_msgs/Twist has no header stamp; use --stamp log".into(),
+        });
+    }
+    let (img_wire, act_wire) = (wire_of(&img), wire_of(&act));
+    let mut faults = Faults::default();
+    let mut actions: Vec<ActionSample> = Vec::new();
+    let mut images: Vec<ImageStamp> = Vec::new();
+    let mut clamped = 0;
+    let mut seq = 0usize;
+    let wanted = |t: &Topic| t.name == img.topic.name || t.name == act.topic.name;
+
+    // Pass 1: every action, and the time of every image.
+    let scan = log::scan(log, &wanted, &mut |t, log_time, data| {
+        if t.name == act.topic.name {
+            match msg::action(data, act_wire, act.kind) {
+                Ok(m) => match to_action(&m, o, &mut clamped) {
+                    Ok(a) => {
+                        let time_ns = match (&m, o.stamp) {
+                            (ActionMsg::Joy { stamp_ns, .. }, Stamp::Header) => *stamp_ns,
+                            (
+                                ActionMsg::Twist {
+                                    stamp_ns: Some(s), ..
+                                },
+                                Stamp::Header,
+                            ) => *s,
+                            _ => log_time,
+                        };
+                        actions.push(ActionSample { time_ns, action: a });
+                    }
+                    Err(kind) => faults.push(
+                        Fault::new(kind, format!("action at log time {log_time} dropped"))
+                            .topic(&t.name),
+                    ),
+                },
+                Err(e) => faults.push(
+                    Fault::new("decode", format!("action at log time {log_time}: {e}"))
+                        .topic(&t.name),
+                ),
+            }
+        } else {
+            let time_ns = match o.stamp {
+                Stamp::Log => Ok(log_time),
+                Stamp::Header => image_stamp(img.kind, img_wire, data),
+            };
+            match time_ns {
+                Ok(time_ns) => images.push(ImageStamp {
+                    seq,
+                    time_ns,
+                    log_time_ns: log_time,
+                }),
+                Err(e) => faults.push(
+                    Fault::new("decode", format!("image at log time {log_time}: {e}"))
+                        .topic(&t.name),
+                ),
+            }
+            seq += 1;
+        }
+        Ok(())
+    })?;
+    for f in scan.faults {
+        faults.push(f);
+    }
+    if clamped > 0 {
+        faults.counts.insert("clamped_action".into(), clamped);
+    }
+    actions.sort_by_key(|a| a.time_ns);
+    images.sort_by_key(|i| i.time_ns);
+    let image_messages = seq as u64;
+    let rate_hz = episode::median_interval(&images).map_or(1.0, |dt| 1e9 / dt as f64);
+    let protocol = Protocol {
+        still: o.still,
+        split_on_stop_s: o.split_on_stop_s,
+        max_age_s: o.max_age_s,
+        split: o.split,
+        fps: o.fps,
+    };
+    let (planned, drops) = episode::plan(&images, &actions, &protocol);
+    if planned.is_empty() {
+        let message = format!(
+            "{} image and {} action messages, but no frame is inside a drive (dropped: {drops:?})",
+            image_messages,
+            actions.len()
+        );
+        return Err(Error::NoFrames {
+            path: log.path.clone(),
+            message,
+        });
+    }
+
+    // Pass 2: decode and resize the kept frames, a batch at a time in parallel.
+    let mut needed = vec![false; seq];
+    for f in planned.iter().flat_map(|e| &e.frames) {
+        needed[f.image.seq] = true;
+    }
+    let mut rendered: Vec<Option<Vec<u8>>> = vec![None; seq];
+    let mut batch: Vec<(usize, Vec<u8>)> = Vec::with_capacity(BATCH);
+    let mut first_error: Option<String> = None;
+    let mut flush = |batch: &mut Vec<(usize, Vec<u8>)>,
+                     rendered: &mut Vec<Option<Vec<u8>>>,
+                     faults: &mut Faults| {
+        let out: Vec<(usize, std::result::Result<Rgb, String>)> = batch
+            .par_drain(..)
+            .map(|(s, data)| (s, render(img.kind, img_wire, &data, o.size)))
+            .collect();
+        for (s, r) in out {
+            match r {
+                Ok(rgb) => rendered[s] = Some(rgb.data),
+                Err(e) => {
+                    first_error.get_or_insert_with(|| e.clone());
+                    faults.push(
+                        Fault::new("bad_image", format!("image #{s}: {e}")).topic(&img.topic.name),
+                    );
+                }
+            }
+        }
+    };
+    let mut k = 0usize;
+    log::scan(log, &|t| t.name == img.topic.name, &mut |_, _, data| {
+        if needed.get(k).copied().unwrap_or(false) {
+            batch.push((k, data.to_vec()));
+            if batch.len() == BATCH {
+                flush(&mut batch, &mut rendered, &mut faults);
+            }
+        }
+        k += 1;
+        Ok(())
+    })?;
+    flush(&mut batch, &mut rendered, &mut faults);
+
+    let (w, h) = o.size;
+    let options_json = o.to_json();
+    let mut episodes = Vec::new();
+    for p in &planned {
+        let mut b = EpisodeBuilder::new((h, w));
+        for f in &p.frames {
+            if let Some(rgb) = rendered[f.image.seq].take() {
+                b.push(&rgb, f.action, f.image.log_time_ns)?;
+            }
+        }
+        let Some((start, end)) = b.time_range() else {
+            continue;
+        };
+        let source = Source {
+            file: log.path.display().to_string(),
+            key: key.into(),
+            image_topic: img.topic.name.clone(),
+            image_type: img.topic.msg_type.clone(),
+            action_topic: act.topic.name.clone(),
+            action_type: act.topic.msg_type.clone(),
+            start_log_time_ns: start,
+            end_log_time_ns: end,
+            split_reason: p.reason,
+            options_json: options_json.clone(),
+        };
+        episodes.push(b.finish(source));
+    }
+    if episodes.is_empty() {
+        return Err(Error::Image {
+            path: log.path.clone(),
+            topic: img.topic.name.clone(),
+            message: first_error.unwrap_or_else(|| "no image could be decoded".into()),
+        });
+    }
+    let report = LogReport {
+        file: log.path.display().to_string(),
+        formats: log.parts.iter().map(|(_, f)| *f).collect(),
+        image_topic: (
+            img.topic.name.clone(),
+            img.topic.msg_type.clone(),
+            img.reason.clone(),
+        ),
+        action_topic: (
+            act.topic.name.clone(),
+            act.topic.msg_type.clone(),
+            act.reason.clone(),
+        ),
+        rate_hz: o.fps.map_or(rate_hz, |f| rate_hz.min(f as f64)),
+        image_messages,
+        action_messages: actions.len() as u64,
+        episodes: episodes.len() as u64,
+        frames: episodes.iter().map(|e| e.frames.len() as u64).sum(),
+        drops,
+        fault_counts: faults.counts,
+        faults: faults.kept,
+    };
+    let staged = StagedLog {
+        key: key.into(),
+        file: report.file.clone(),
+        rate_hz: report.rate_hz,
+        episodes,
+    };
+    Ok((staged, report))
+}

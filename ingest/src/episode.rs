@@ -1,0 +1,297 @@
+//! Pairing frames with actions (as-of, bounded age) and splitting a log into episodes by the
+//! paper's protocol: an episode runs from the first motion until the chair has stood still for
+//! `split_on_stop` seconds, timed on the action stream. Pure functions over timestamps.
+
+use serde::Serialize;
+
+use qbc_schemas::SplitReason;
+
+/// One decoded action message.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ActionSample {
+    /// Time on the chosen clock, ns.
+    pub time_ns: i64,
+    /// `[forward, turn]`.
+    pub action: [f32; 2],
+}
+
+/// One camera message, before decoding.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImageStamp {
+    /// Position among the image topic's messages, in file order.
+    pub seq: usize,
+    /// Time on the chosen clock, ns.
+    pub time_ns: i64,
+    /// Log time, ns (stored in the dataset).
+    pub log_time_ns: i64,
+}
+
+/// A frame that will be written.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlannedFrame {
+    /// The image message.
+    pub image: ImageStamp,
+    /// Its as-of action.
+    pub action: [f32; 2],
+}
+
+/// An episode that will be written.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedEpisode {
+    /// Its frames in time order.
+    pub frames: Vec<PlannedFrame>,
+    /// Why it ended.
+    pub reason: SplitReason,
+}
+
+/// Frames dropped while planning, by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct Drops {
+    /// No action message at or before the frame.
+    pub no_action: u64,
+    /// The latest action was older than `max_age`.
+    pub stale_action: u64,
+    /// Between episodes (standing still).
+    pub idle: u64,
+    /// Removed by `--fps` subsampling.
+    pub subsampled: u64,
+}
+
+/// The parameters of planning (a subset of the ingest options).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Protocol {
+    /// Still thresholds `[forward, turn]`.
+    pub still: [f32; 2],
+    /// Seconds of stillness that end an episode.
+    pub split_on_stop_s: f64,
+    /// Oldest acceptable action, seconds.
+    pub max_age_s: f64,
+    /// Split at all.
+    pub split: bool,
+    /// Subsampling rate.
+    pub fps: Option<u32>,
+}
+
+/// Motion intervals `[start, end]` in action time: from the first non-still action until the
+/// action at which the chair has been still for `split_on_stop_s`.
+pub fn motion_intervals(
+    actions: &[ActionSample],
+    still: [f32; 2],
+    split_on_stop_s: f64,
+) -> Vec<(i64, i64, SplitReason)> {
+    let split_ns = (split_on_stop_s * 1e9).round() as i64;
+    let is_still = |a: &[f32; 2]| a[0].abs() <= still[0] && a[1].abs() <= still[1];
+    let mut out = Vec::new();
+    let mut start: Option<i64> = None;
+    let mut still_since: Option<i64> = None;
+    for a in actions {
+        match (start, is_still(&a.action)) {
+            (None, false) => (start, still_since) = (Some(a.time_ns), None),
+            (None, true) => {}
+            (Some(_), false) => still_since = None,
+            (Some(s), true) => {
+                let since = *still_since.get_or_insert(a.time_ns);
+                if a.time_ns - since >= split_ns {
+                    out.push((s, a.time_ns, SplitReason::Stop));
+                    (start, still_since) = (None, None);
+                }
+            }
+        }
+    }
+    if let (Some(s), Some(last)) = (start, actions.last()) {
+        out.push((s, last.time_ns, SplitReason::EndOfLog));
+    }
+    out
+}
+
+/// The median interval between consecutive images, ns (`None` with fewer than two).
+pub fn median_interval(images: &[ImageStamp]) -> Option<i64> {
+    let mut dts: Vec<i64> = images
+        .windows(2)
+        .map(|w| w[1].time_ns - w[0].time_ns)
+        .filter(|d| *d > 0)
+        .collect();
+    if dts.is_empty() {
+        return None;
+    }
+    let mid = dts.len() / 2;
+    Some(*dts.select_nth_unstable(mid).1)
+}
+
+/// Plans the episodes of one log. `images` and `actions` must be sorted by time.
+pub fn plan(
+    images: &[ImageStamp],
+    actions: &[ActionSample],
+    p: &Protocol,
+) -> (Vec<PlannedEpisode>, Drops) {
+    let mut drops = Drops::default();
+    let median = median_interval(images).unwrap_or(1_000_000_000);
+    // Subsample to a grid of 1/fps: keep the first frame in each slot.
+    let mut kept = Vec::with_capacity(images.len());
+    let mut last_slot = None;
+    for im in images {
+        if let Some(fps) = p.fps {
+            let t0 = images.first().map_or(0, |i| i.time_ns);
+            let slot = ((im.time_ns - t0) as i128 * fps as i128 / 1_000_000_000) as i64;
+            if last_slot == Some(slot) {
+                drops.subsampled += 1;
+                continue;
+            }
+            last_slot = Some(slot);
+        }
+        kept.push(*im);
+    }
+    let max_age = (p.max_age_s * 1e9).round() as i64;
+    let intervals = if p.split {
+        motion_intervals(actions, p.still, p.split_on_stop_s)
+    } else {
+        vec![(i64::MIN, i64::MAX, SplitReason::EndOfLog)]
+    };
+    let mut episodes: Vec<PlannedEpisode> = Vec::new();
+    let mut current: Option<(usize, i64)> = None; // (interval, time of the previous frame)
+    for im in kept {
+        let i = actions.partition_point(|a| a.time_ns <= im.time_ns);
+        let Some(a) = i.checked_sub(1).map(|i| actions[i]) else {
+            drops.no_action += 1;
+            continue;
+        };
+        if im.time_ns - a.time_ns > max_age {
+            drops.stale_action += 1;
+            continue;
+        }
+        let Some(k) = intervals
+            .iter()
+            .position(|(s, e, _)| *s <= a.time_ns && a.time_ns <= *e)
+        else {
+            drops.idle += 1;
+            continue;
+        };
+        let gap = current
+            .is_some_and(|(_, prev)| p.split && (im.time_ns - prev) as f64 > 2.5 * median as f64);
+        let new_episode = current.is_none_or(|(ck, _)| ck != k) || gap;
+        if new_episode {
+            if gap {
+                if let Some(last) = episodes.last_mut() {
+                    last.reason = SplitReason::CameraGap;
+                }
+            }
+            episodes.push(PlannedEpisode {
+                frames: Vec::new(),
+                reason: intervals[k].2,
+            });
+        }
+        if let Some(e) = episodes.last_mut() {
+            e.frames.push(PlannedFrame {
+                image: im,
+                action: a.action,
+            });
+        }
+        current = Some((k, im.time_ns));
+    }
+    (episodes, drops)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: i64 = 1_000_000;
+
+    fn actions(pattern: &[(i64, [f32; 2])]) -> Vec<ActionSample> {
+        // (duration ms, action) runs at 50 Hz.
+        let mut out = Vec::new();
+        let mut t = 0;
+        for (ms, a) in pattern {
+            for _ in 0..ms / 20 {
+                out.push(ActionSample {
+                    time_ns: t,
+                    action: *a,
+                });
+                t += 20 * MS;
+            }
+        }
+        out
+    }
+
+    fn camera(until_ms: i64, every_ms: i64) -> Vec<ImageStamp> {
+        (0..until_ms / every_ms)
+            .map(|k| ImageStamp {
+                seq: k as usize,
+                time_ns: k * every_ms * MS,
+                log_time_ns: k * every_ms * MS,
+            })
+            .collect()
+    }
+
+    const P: Protocol = Protocol {
+        still: [0.02, 0.1],
+        split_on_stop_s: 3.0,
+        max_age_s: 0.2,
+        split: true,
+        fps: None,
+    };
+
+    #[test]
+    fn a_drive_ends_three_seconds_into_its_stop() {
+        let a = actions(&[
+            (1000, [0.0, 0.0]),
+            (2000, [0.5, 0.2]),
+            (4000, [0.0, 0.05]),
+            (1000, [0.6, 0.0]),
+            (500, [0.0, 0.0]),
+        ]);
+        let iv = motion_intervals(&a, P.still, P.split_on_stop_s);
+        assert_eq!(iv.len(), 2);
+        assert_eq!(
+            (iv[0].0, iv[0].1, iv[0].2),
+            (1000 * MS, 6000 * MS, SplitReason::Stop)
+        );
+        assert_eq!(iv[1].2, SplitReason::EndOfLog);
+        let (eps, drops) = plan(&camera(8500, 100), &a, &P);
+        assert_eq!(eps.len(), 2);
+        // Frames at 1.0 .. 6.0 s (the stop's first three seconds kept), then 7.0 .. 8.4 s.
+        assert_eq!(eps[0].frames.len(), 51);
+        assert_eq!(eps[0].frames[0].image.time_ns, 1000 * MS);
+        assert_eq!(drops.idle, 10 + 9);
+        assert_eq!(eps[1].frames.len(), 15);
+    }
+
+    #[test]
+    fn as_of_pairing_never_uses_a_later_action_and_bounds_its_age() {
+        let a = vec![
+            ActionSample {
+                time_ns: 100 * MS,
+                action: [0.5, 0.0],
+            },
+            ActionSample {
+                time_ns: 500 * MS,
+                action: [0.7, 0.0],
+            },
+        ];
+        let images = camera(800, 50);
+        let (eps, drops) = plan(&images, &a, &Protocol { split: false, ..P });
+        assert_eq!(drops.no_action, 2); // 0 and 50 ms
+        assert_eq!(drops.stale_action, 3); // 350..450 ms are > 200 ms after the 100 ms action
+        for f in &eps[0].frames {
+            let expected = if f.image.time_ns >= 500 * MS {
+                0.7
+            } else {
+                0.5
+            };
+            assert_eq!(f.action[0], expected);
+        }
+    }
+
+    #[test]
+    fn camera_gap_and_subsampling() {
+        let a = actions(&[(10_000, [0.5, 0.0])]);
+        let mut images = camera(10_000, 100);
+        images.retain(|i| !(4000 * MS..5000 * MS).contains(&i.time_ns));
+        let (eps, _) = plan(&images, &a, &P);
+        assert_eq!(eps.len(), 2);
+        assert_eq!(eps[0].reason, SplitReason::CameraGap);
+        let (eps, drops) = plan(&camera(2000, 100), &a, &Protocol { fps: Some(5), ..P });
+        assert_eq!(eps[0].frames.len(), 10);
+        assert_eq!(drops.subsampled, 10);
+    }
+}

@@ -1,0 +1,215 @@
+//! A small synthetic ROS 2 recording of wheelchair drives, written with [`Ros2McapWriter`]:
+//! the built-in default for `qbc demo` and the logs the tests generate for themselves.
+//!
+//! Each drive approaches a stop sign along a corridor; the joystick (`/whill/states/joy`, 50 Hz,
+//! axes `[turn, forward]`) steers back to the centre line and stops for 3 s in front of the sign.
+//! The camera (`/camera/camera/color/image_raw/compressed`, JPEG) shows a dark stripe where the
+//! corridor's vanishing point is and a red disk that grows as the sign comes closer.
+
+use std::path::Path;
+
+use image::ImageEncoder;
+
+use crate::error::{Error, Result};
+use crate::write::Ros2McapWriter;
+
+/// The kind of one drive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Drive {
+    /// Steers to the centre line and stops 3 s at the sign.
+    Clean,
+    /// Weaves from side to side (a wrong operation).
+    Zigzag,
+    /// Never stops at the sign (a wrong operation).
+    NoStop,
+}
+
+/// What the example log holds, for checks.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ExampleLog {
+    /// Each drive: kind and log time of its first and last action message.
+    pub drives: Vec<(Drive, i64, i64)>,
+    /// Camera messages written.
+    pub frames: u64,
+    /// Joystick messages written.
+    pub actions: u64,
+}
+
+/// Image topic of the example log.
+pub const IMAGE_TOPIC: &str = "/camera/camera/color/image_raw/compressed";
+/// Action topic of the example log.
+pub const ACTION_TOPIC: &str = "/whill/states/joy";
+const START_NS: i64 = 1_720_000_000_000_000_000;
+const ACTION_HZ: i64 = 50;
+const CAMERA_HZ: i64 = 10;
+const SIZE: (u32, u32) = (160, 120);
+
+struct State {
+    y: f64,
+    h: f64,
+    d: f64,
+}
+
+/// Renders what the camera sees in state `s` as JPEG.
+fn render(s: &State) -> Result<Vec<u8>> {
+    let (w, h) = SIZE;
+    let stripe = (w as f64 / 2.0 + 120.0 * s.h + 40.0 * s.y).clamp(4.0, w as f64 - 4.0);
+    let radius = if s.d > 0.0 {
+        (60.0 / (s.d + 1.0)).min(40.0)
+    } else {
+        40.0
+    };
+    let (cx, cy) = (w as f64 * 0.75, h as f64 * 0.35);
+    let mut px = Vec::with_capacity((w * h * 3) as usize);
+    for yy in 0..h {
+        for xx in 0..w {
+            let (x, y) = (xx as f64, yy as f64);
+            let floor = if yy > h / 2 {
+                90 + (yy - h / 2) as u8
+            } else {
+                170
+            };
+            let mut c = [floor, floor, (floor as f64 * 0.9) as u8];
+            if (x - stripe).abs() < 4.0 {
+                c = [30, 30, 40];
+            }
+            if (x - cx).powi(2) + (y - cy).powi(2) < radius * radius {
+                c = [200, 20, 20];
+            }
+            px.extend_from_slice(&c);
+        }
+    }
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 85)
+        .write_image(&px, w, h, image::ExtendedColorType::Rgb8)
+        .map_err(|e| Error::Image {
+            path: "example".into(),
+            topic: IMAGE_TOPIC.into(),
+            message: e.to_string(),
+        })?;
+    Ok(jpeg)
+}
+
+/// Writes `drives` (2 s lead-in, 5 s still gaps, 2 s lead-out) to `path`. Deterministic.
+pub fn write_example(path: &Path, drives: &[Drive]) -> Result<ExampleLog> {
+    let mut out = Ros2McapWriter::create(path)?;
+    let tick = 1_000_000_000 / ACTION_HZ;
+    let mut k: i64 = 0;
+    let mut log = ExampleLog {
+        drives: Vec::new(),
+        frames: 0,
+        actions: 0,
+    };
+    let mut state = State {
+        y: 0.0,
+        h: 0.0,
+        d: 12.0,
+    };
+    // A deterministic jitter in [0, 3 ms) on log times, as real recorders have.
+    let jitter = |k: i64| (k * 7_919 % 3_000) * 1_000;
+    let emit = |out: &mut Ros2McapWriter,
+                k: i64,
+                action: [f32; 2],
+                s: &State,
+                log: &mut ExampleLog|
+     -> Result<()> {
+        let stamp = START_NS + k * tick;
+        out.joy(
+            ACTION_TOPIC,
+            stamp + jitter(k),
+            stamp,
+            &[action[1], action[0]],
+        )?;
+        log.actions += 1;
+        if k % (ACTION_HZ / CAMERA_HZ) == 0 {
+            out.compressed_image(
+                IMAGE_TOPIC,
+                stamp + jitter(k + 1),
+                stamp,
+                "jpeg",
+                &render(s)?,
+            )?;
+            log.frames += 1;
+        }
+        Ok(())
+    };
+    let idle = |out: &mut Ros2McapWriter,
+                k: &mut i64,
+                secs: i64,
+                s: &State,
+                log: &mut ExampleLog|
+     -> Result<()> {
+        for _ in 0..secs * ACTION_HZ {
+            emit(out, *k, [0.0, 0.0], s, log)?;
+            *k += 1;
+        }
+        Ok(())
+    };
+    idle(&mut out, &mut k, 2, &state, &mut log)?;
+    for (i, drive) in drives.iter().enumerate() {
+        state = State {
+            y: 0.3 * if i % 2 == 0 { 1.0 } else { -1.0 },
+            h: 0.05,
+            d: 12.0,
+        };
+        let first = k;
+        let mut still_ticks = 0;
+        let mut t = 0.0;
+        loop {
+            let dt = 1.0 / ACTION_HZ as f64;
+            let pursuit = (-1.2 * state.y - 1.5 * state.h).clamp(-0.5, 0.5);
+            let (forward, turn) = match drive {
+                Drive::NoStop => (0.7, pursuit),
+                Drive::Zigzag => (
+                    if state.d > 0.8 { 0.6 } else { 0.0 },
+                    0.6 * (t * std::f64::consts::PI).sin(),
+                ),
+                Drive::Clean => (
+                    if state.d > 0.8 {
+                        (0.6f64).min(0.3 + 0.3 * state.d)
+                    } else {
+                        0.0
+                    },
+                    pursuit,
+                ),
+            };
+            // Small steering corrections while stopped: a still chair, not a still joystick.
+            let turn = if forward == 0.0 {
+                0.03 * (t * 3.0).sin()
+            } else if turn == 0.0 {
+                1e-3
+            } else {
+                turn
+            };
+            emit(&mut out, k, [forward as f32, turn as f32], &state, &mut log)?;
+            let v = 0.8 * forward;
+            state.h += 1.0 * turn * dt;
+            state.y += v * state.h.sin() * dt;
+            state.d -= v * dt;
+            k += 1;
+            t += dt;
+            if forward == 0.0 {
+                still_ticks += 1;
+            }
+            let done = match drive {
+                Drive::NoStop => state.d < -2.0,
+                _ => still_ticks > 3 * ACTION_HZ,
+            };
+            if done {
+                break;
+            }
+        }
+        let stamp = |k: i64| START_NS + k * tick + jitter(k);
+        log.drives.push((*drive, stamp(first), stamp(k - 1)));
+        idle(
+            &mut out,
+            &mut k,
+            if i + 1 == drives.len() { 2 } else { 5 },
+            &state,
+            &mut log,
+        )?;
+    }
+    out.finish()?;
+    Ok(log)
+}

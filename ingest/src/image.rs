@@ -1,0 +1,217 @@
+//! Camera images to RGB8 at the dataset size: decoding, colour conversion and area resizing.
+
+use crate::msg::{CompressedImageMsg, ImageMsg};
+
+/// An RGB8 image, interleaved.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rgb {
+    /// Columns.
+    pub width: u32,
+    /// Rows.
+    pub height: u32,
+    /// `height * width * 3` bytes.
+    pub data: Vec<u8>,
+}
+
+/// Converts a raw `sensor_msgs/Image` to RGB8. Rejects data shorter than `height * step`.
+pub fn raw_to_rgb(msg: &ImageMsg<'_>) -> Result<Rgb, String> {
+    let (w, h) = (msg.width as usize, msg.height as usize);
+    let bpp = match msg.encoding {
+        "rgb8" | "bgr8" => 3,
+        "rgba8" | "bgra8" => 4,
+        "mono8" | "8UC1" => 1,
+        "mono16" | "16UC1" => 2,
+        other => return Err(format!("unsupported image encoding {other:?}")),
+    };
+    let step = msg.step as usize;
+    if w == 0 || h == 0 {
+        return Err(format!("empty image {w}x{h}"));
+    }
+    if step < w * bpp {
+        return Err(format!("step {step} is less than width {w} x {bpp} bytes"));
+    }
+    let need = h.checked_mul(step).ok_or("image size overflows")?;
+    if msg.data.len() < need {
+        return Err(format!(
+            "image data is {} bytes, height x step needs {need}",
+            msg.data.len()
+        ));
+    }
+    let mut out = Vec::with_capacity(w * h * 3);
+    for row in msg.data[..need].chunks_exact(step) {
+        let row = &row[..w * bpp];
+        match msg.encoding {
+            "rgb8" => out.extend_from_slice(row),
+            "bgr8" => row
+                .chunks_exact(3)
+                .for_each(|p| out.extend_from_slice(&[p[2], p[1], p[0]])),
+            "rgba8" => row
+                .chunks_exact(4)
+                .for_each(|p| out.extend_from_slice(&p[..3])),
+            "bgra8" => row
+                .chunks_exact(4)
+                .for_each(|p| out.extend_from_slice(&[p[2], p[1], p[0]])),
+            "mono8" | "8UC1" => row
+                .iter()
+                .for_each(|v| out.extend_from_slice(&[*v, *v, *v])),
+            _ => row.chunks_exact(2).for_each(|p| {
+                let v = if msg.is_bigendian { p[0] } else { p[1] };
+                out.extend_from_slice(&[v, v, v]);
+            }),
+        }
+    }
+    Ok(Rgb {
+        width: w as u32,
+        height: h as u32,
+        data: out,
+    })
+}
+
+/// Decodes a `sensor_msgs/CompressedImage`. The bytes are decoded as what they are (JPEG or
+/// PNG by magic): RealSense writes the format `"rgb8; jpeg compressed bgr8"` for plain JPEG.
+pub fn compressed_to_rgb(msg: &CompressedImageMsg<'_>) -> Result<Rgb, String> {
+    let format = image::guess_format(msg.data)
+        .map_err(|_| format!("format {:?}: bytes are neither JPEG nor PNG", msg.format))?;
+    if !matches!(format, image::ImageFormat::Jpeg | image::ImageFormat::Png) {
+        return Err(format!(
+            "format {:?}: {format:?} images are not supported",
+            msg.format
+        ));
+    }
+    let img = image::load_from_memory_with_format(msg.data, format)
+        .map_err(|e| format!("format {:?}: {e}", msg.format))?;
+    let rgb = img.into_rgb8();
+    let (width, height) = rgb.dimensions();
+    Ok(Rgb {
+        width,
+        height,
+        data: rgb.into_raw(),
+    })
+}
+
+/// For each output pixel along one axis, the source pixels it covers and their weights: the
+/// exact fractional overlap of the output pixel's footprint, so each output is the mean of the
+/// source area it covers (OpenCV's `INTER_AREA`; the `image` crate has no area filter).
+fn area_weights(src: usize, dst: usize) -> Vec<Vec<(usize, f32)>> {
+    let scale = src as f64 / dst as f64;
+    (0..dst)
+        .map(|o| {
+            let (lo, hi) = (o as f64 * scale, (o + 1) as f64 * scale);
+            let mut w = Vec::new();
+            let mut i = lo.floor() as usize;
+            while (i as f64) < hi && i < src {
+                let overlap = (hi.min(i as f64 + 1.0) - lo.max(i as f64)).max(0.0);
+                if overlap > 0.0 {
+                    w.push((i, (overlap / scale) as f32));
+                }
+                i += 1;
+            }
+            w
+        })
+        .collect()
+}
+
+/// Resizes RGB8 to `width x height` by area averaging (upscaling repeats pixels).
+pub fn resize_area(img: &Rgb, width: u32, height: u32) -> Rgb {
+    let (sw, sh, dw, dh) = (
+        img.width as usize,
+        img.height as usize,
+        width as usize,
+        height as usize,
+    );
+    if (sw, sh) == (dw, dh) {
+        return img.clone();
+    }
+    let (wx, wy) = (area_weights(sw, dw), area_weights(sh, dh));
+    // Horizontal pass into f32 rows, then vertical pass with rounding.
+    let mut rows = vec![0f32; sh * dw * 3];
+    for y in 0..sh {
+        let src = &img.data[y * sw * 3..(y + 1) * sw * 3];
+        let dst = &mut rows[y * dw * 3..(y + 1) * dw * 3];
+        for (x, weights) in wx.iter().enumerate() {
+            let mut acc = [0f32; 3];
+            for &(i, w) in weights {
+                for c in 0..3 {
+                    acc[c] += w * src[i * 3 + c] as f32;
+                }
+            }
+            dst[x * 3..x * 3 + 3].copy_from_slice(&acc);
+        }
+    }
+    let mut out = vec![0u8; dh * dw * 3];
+    for (y, weights) in wy.iter().enumerate() {
+        let dst = &mut out[y * dw * 3..(y + 1) * dw * 3];
+        let mut acc = vec![0f32; dw * 3];
+        for &(i, w) in weights {
+            for (a, s) in acc.iter_mut().zip(&rows[i * dw * 3..(i + 1) * dw * 3]) {
+                *a += w * s;
+            }
+        }
+        for (d, a) in dst.iter_mut().zip(acc) {
+            *d = a.round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    Rgb {
+        width,
+        height,
+        data: out,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn area_resize_averages_blocks_exactly() {
+        // 4x2 -> 2x1: each output is the mean of a 2x2 block.
+        let data = vec![
+            0, 0, 0, 10, 10, 10, 100, 100, 100, 200, 200, 200, //
+            20, 20, 20, 30, 30, 30, 50, 50, 50, 250, 250, 250,
+        ];
+        let out = resize_area(
+            &Rgb {
+                width: 4,
+                height: 2,
+                data,
+            },
+            2,
+            1,
+        );
+        assert_eq!(out.data, vec![15, 15, 15, 150, 150, 150]);
+    }
+
+    #[test]
+    fn fractional_weights_sum_to_one() {
+        for (s, d) in [(320, 96), (160, 96), (240, 96), (7, 3)] {
+            for w in area_weights(s, d) {
+                let sum: f32 = w.iter().map(|(_, x)| x).sum();
+                assert!((sum - 1.0).abs() < 1e-5, "{s}->{d}: {sum}");
+            }
+        }
+    }
+
+    #[test]
+    fn bgr_is_swapped_and_short_data_rejected() {
+        let msg = ImageMsg {
+            stamp_ns: 0,
+            height: 1,
+            width: 2,
+            encoding: "bgr8",
+            is_bigendian: false,
+            step: 6,
+            data: &[1, 2, 3, 4, 5, 6],
+        };
+        assert_eq!(raw_to_rgb(&msg).expect("bgr").data, vec![3, 2, 1, 6, 5, 4]);
+        let short = ImageMsg {
+            data: &[1, 2, 3],
+            ..msg.clone()
+        };
+        assert!(raw_to_rgb(&short).is_err());
+        let odd = ImageMsg {
+            encoding: "yuv422",
+            ..msg
+        };
+        assert!(raw_to_rgb(&odd).expect_err("yuv").contains("yuv422"));
+    }
+}

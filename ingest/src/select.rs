@@ -1,0 +1,219 @@
+//! Which topic is the camera and which the joystick: command-line choice, else DESIGN.md §4's
+//! preference lists, else the only topic of the kind; anything else is an error listing them.
+
+use std::path::Path;
+
+use crate::error::{Error, Result};
+use crate::log::Topic;
+use crate::msg::MsgKind;
+
+/// Image topics in order of preference: raw before compressed.
+const IMAGE_PREFERRED: [&str; 4] = [
+    "/camera/camera/color/image_raw",
+    "/camera/color/image_raw",
+    "/camera/camera/color/image_raw/compressed",
+    "/camera/color/image_raw/compressed",
+];
+/// Action topics in order of preference (a Joy on another name comes before `/cmd_vel`).
+const JOY_PREFERRED: [&str; 2] = ["/whill/states/joy", "/whill/controller/joy"];
+const TWIST_PREFERRED: &str = "/cmd_vel";
+
+/// A chosen topic and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Choice {
+    /// The topic.
+    pub topic: Topic,
+    /// Its kind.
+    pub kind: MsgKind,
+    /// Why it was chosen.
+    pub reason: String,
+}
+
+fn listing(topics: &[Topic]) -> Vec<String> {
+    topics
+        .iter()
+        .map(|t| format!("{} [{}]", t.name, t.msg_type))
+        .collect()
+}
+
+fn named(
+    path: &Path,
+    topics: &[Topic],
+    name: &str,
+    ok: fn(MsgKind) -> bool,
+    what: &str,
+) -> Result<Choice> {
+    let t = topics
+        .iter()
+        .find(|t| t.name == name)
+        .ok_or_else(|| Error::BadTopic {
+            path: path.into(),
+            topic: name.into(),
+            message: format!("not in the log (topics: {})", listing(topics).join(", ")),
+        })?;
+    match t.kind() {
+        Some(kind) if ok(kind) => Ok(Choice {
+            topic: t.clone(),
+            kind,
+            reason: format!("named by --{what}-topic"),
+        }),
+        _ => Err(Error::BadTopic {
+            path: path.into(),
+            topic: name.into(),
+            message: format!("type {} is not a supported {what} type", t.msg_type),
+        }),
+    }
+}
+
+fn pick(
+    path: &Path,
+    topics: &[Topic],
+    what: &'static str,
+    tiers: &[(&[&str], fn(MsgKind) -> bool, &str)],
+) -> Result<Choice> {
+    for (names, ok, label) in tiers {
+        let fitting: Vec<&Topic> = topics
+            .iter()
+            .filter(|t| t.kind().is_some_and(*ok))
+            .collect();
+        if names.is_empty() {
+            match fitting.as_slice() {
+                [] => continue,
+                [one] => {
+                    let kind = one.kind().ok_or_else(|| Error::NoTopic {
+                        path: path.into(),
+                        what,
+                        candidates: listing(topics),
+                    })?;
+                    return Ok(Choice {
+                        topic: (*one).clone(),
+                        kind,
+                        reason: format!("the only {label} topic"),
+                    });
+                }
+                many => {
+                    return Err(Error::AmbiguousTopic {
+                        path: path.into(),
+                        what,
+                        candidates: many
+                            .iter()
+                            .map(|t| format!("{} [{}]", t.name, t.msg_type))
+                            .collect(),
+                    });
+                }
+            }
+        }
+        for name in *names {
+            if let Some(t) = fitting.iter().find(|t| t.name == *name) {
+                let kind = t.kind().ok_or_else(|| Error::NoTopic {
+                    path: path.into(),
+                    what,
+                    candidates: listing(topics),
+                })?;
+                return Ok(Choice {
+                    topic: (*t).clone(),
+                    kind,
+                    reason: format!("preferred {label} topic name"),
+                });
+            }
+        }
+    }
+    Err(Error::NoTopic {
+        path: path.into(),
+        what,
+        candidates: listing(topics),
+    })
+}
+
+/// Chooses the image topic.
+pub fn image(path: &Path, topics: &[Topic], named_topic: Option<&str>) -> Result<Choice> {
+    if let Some(name) = named_topic {
+        return named(path, topics, name, MsgKind::is_image, "image");
+    }
+    pick(
+        path,
+        topics,
+        "image",
+        &[
+            (&IMAGE_PREFERRED, MsgKind::is_image, "camera"),
+            (&[], MsgKind::is_image, "image"),
+        ],
+    )
+}
+
+/// Chooses the action topic.
+pub fn action(path: &Path, topics: &[Topic], named_topic: Option<&str>) -> Result<Choice> {
+    if let Some(name) = named_topic {
+        return named(path, topics, name, MsgKind::is_action, "action");
+    }
+    let joy = |k: MsgKind| k == MsgKind::Joy;
+    let twist = |k: MsgKind| matches!(k, MsgKind::Twist | MsgKind::TwistStamped);
+    pick(
+        path,
+        topics,
+        "action",
+        &[
+            (&JOY_PREFERRED, joy, "joystick"),
+            (&[], joy, "Joy"),
+            (&[TWIST_PREFERRED], twist, "velocity"),
+            (&[], twist, "Twist"),
+        ],
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::msg::Wire;
+
+    fn t(name: &str, ty: &str) -> Topic {
+        Topic {
+            name: name.into(),
+            msg_type: ty.into(),
+            wire: Some(Wire::Cdr),
+        }
+    }
+
+    #[test]
+    fn raw_is_preferred_over_compressed_and_joy_over_cmd_vel() {
+        let topics = vec![
+            t(
+                "/camera/camera/color/image_raw/compressed",
+                "sensor_msgs/msg/CompressedImage",
+            ),
+            t("/camera/camera/color/image_raw", "sensor_msgs/msg/Image"),
+            t("/cmd_vel", "geometry_msgs/msg/Twist"),
+            t("/joy", "sensor_msgs/msg/Joy"),
+        ];
+        let p = Path::new("x.mcap");
+        assert_eq!(
+            image(p, &topics, None).expect("image").topic.name,
+            "/camera/camera/color/image_raw"
+        );
+        assert_eq!(action(p, &topics, None).expect("action").topic.name, "/joy");
+        assert_eq!(
+            action(p, &topics, Some("/cmd_vel")).expect("named").kind,
+            MsgKind::Twist
+        );
+    }
+
+    #[test]
+    fn ambiguity_lists_the_candidates() {
+        let topics = vec![
+            t("/a", "sensor_msgs/msg/Image"),
+            t("/b", "sensor_msgs/msg/Image"),
+            t("/tf", "tf2_msgs/msg/TFMessage"),
+        ];
+        let e = image(Path::new("x.mcap"), &topics, None)
+            .expect_err("ambiguous")
+            .to_string();
+        assert!(
+            e.contains("/a") && e.contains("/b") && !e.contains("/tf"),
+            "{e}"
+        );
+        let e = action(Path::new("x.mcap"), &topics, None)
+            .expect_err("none")
+            .to_string();
+        assert!(e.contains("no action topic") && e.contains("/tf"), "{e}");
+    }
+}

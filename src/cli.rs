@@ -1,0 +1,170 @@
+//! Command-line definitions (clap). Values are turned into stage options in `commands/`.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+/// qbc: turn a wheelchair driver's ROS logs into a noise-robust (Tsallis q-BC) driving policy.
+#[derive(Debug, Parser)]
+#[command(name = "qbc", version, about, long_about = None)]
+pub struct Cli {
+    /// The command.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The commands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the main job on a built-in example: write a synthetic ROS 2 MCAP, ingest it, report.
+    Demo(DemoArgs),
+    /// Show a log's topics, types, counts, rates, time range and the topics ingest would use.
+    Inspect(InspectArgs),
+    /// Convert ROS logs (files or folders, searched recursively) into a LeRobot v3.0 dataset.
+    Ingest(IngestArgs),
+    /// Show and validate a dataset: episodes, frames, fps, sources, action statistics.
+    Info(InfoArgs),
+}
+
+/// `qbc demo`.
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Output folder (log, dataset).
+    #[arg(long, default_value = "qbc-demo")]
+    pub out: PathBuf,
+    /// Fewer drives, for a fast smoke run.
+    #[arg(long)]
+    pub quick: bool,
+    /// Print a machine-readable summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `qbc inspect`.
+#[derive(Debug, Args)]
+pub struct InspectArgs {
+    /// Log files or rosbag2 folders.
+    #[arg(required = true)]
+    pub logs: Vec<PathBuf>,
+    /// Topic choice, as for ingest.
+    #[command(flatten)]
+    pub topics: TopicArgs,
+    /// Print a machine-readable summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Topic overrides.
+#[derive(Debug, Args, Clone)]
+pub struct TopicArgs {
+    /// Image topic (default: automatic, see README).
+    #[arg(long)]
+    pub image_topic: Option<String>,
+    /// Action topic: sensor_msgs/Joy, geometry_msgs/Twist or TwistStamped (default: automatic).
+    #[arg(long)]
+    pub action_topic: Option<String>,
+}
+
+/// Which clock times messages.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum StampArg {
+    /// The recorder's log time.
+    Log,
+    /// `header.stamp` of each message.
+    Header,
+}
+
+/// `qbc ingest`.
+#[derive(Debug, Args)]
+pub struct IngestArgs {
+    /// Log files, rosbag2 folders, or folders to search for logs.
+    #[arg(required = true)]
+    pub inputs: Vec<PathBuf>,
+    /// The dataset folder (created, or extended with logs it does not hold yet).
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// Topic choice.
+    #[command(flatten)]
+    pub topics: TopicArgs,
+    /// Joy axes read as forward,turn (WHILL convention: 1,0).
+    #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = [1, 0])]
+    pub action_axes: Vec<usize>,
+    /// Twist linear.x that means full forward deflection.
+    #[arg(long, default_value_t = 1.0)]
+    pub max_linear: f64,
+    /// Twist angular.z that means full left deflection.
+    #[arg(long, default_value_t = 1.0)]
+    pub max_angular: f64,
+    /// Clock for pairing and splitting.
+    #[arg(long, value_enum, default_value_t = StampArg::Log)]
+    pub stamp: StampArg,
+    /// Subsample every log's camera to this rate (frames per second).
+    #[arg(long)]
+    pub fps: Option<u32>,
+    /// Oldest action (seconds before the frame) that may label it.
+    #[arg(long, default_value_t = 0.2)]
+    pub max_age: f64,
+    /// Still thresholds |forward|,|turn| below which the chair stands still.
+    #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = [0.02, 0.1])]
+    pub still: Vec<f32>,
+    /// Seconds of standing still that end an episode.
+    #[arg(long, default_value_t = 3.0)]
+    pub split_on_stop: f64,
+    /// Keep every log as one episode.
+    #[arg(long)]
+    pub no_split: bool,
+    /// Stored image size, WIDTHxHEIGHT.
+    #[arg(long, default_value = "96x96", value_parser = parse_size)]
+    pub size: (u32, u32),
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Print a machine-readable summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `qbc info`.
+#[derive(Debug, Args)]
+pub struct InfoArgs {
+    /// The dataset folder.
+    pub dataset: PathBuf,
+    /// Print a machine-readable summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Parses `WIDTHxHEIGHT`.
+pub fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("expected WIDTHxHEIGHT, got {s:?}"))?;
+    let n = |v: &str| v.trim().parse::<u32>().map_err(|e| format!("{v:?}: {e}"));
+    Ok((n(w)?, n(h)?))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ingest_defaults_follow_the_design() {
+        let cli = Cli::try_parse_from(["qbc", "ingest", "a.mcap", "-o", "ds"]).expect("parse");
+        let Command::Ingest(a) = cli.command else {
+            panic!("not ingest")
+        };
+        assert_eq!(
+            (a.action_axes, a.still, a.size),
+            (vec![1, 0], vec![0.02, 0.1], (96, 96))
+        );
+        assert_eq!((a.max_age, a.split_on_stop, a.no_split), (0.2, 3.0, false));
+    }
+
+    #[test]
+    fn size_and_required_arguments() {
+        assert_eq!(parse_size("160x120"), Ok((160, 120)));
+        assert!(parse_size("160").is_err());
+        assert!(Cli::try_parse_from(["qbc", "ingest", "a.mcap"]).is_err());
+        assert!(Cli::try_parse_from(["qbc", "inspect"]).is_err());
+    }
+}

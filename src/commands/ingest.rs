@@ -1,0 +1,154 @@
+//! `qbc ingest LOG_OR_DIR... -o DATASET`.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use indicatif::{ProgressBar, ProgressStyle};
+
+use qbc_ingest::{IngestOptions, IngestReport, LogOutcome, Progress, Stamp};
+
+use crate::cli::{IngestArgs, StampArg};
+use crate::commands::{Outcome, print_json};
+
+/// Turns the arguments into ingest options.
+pub fn options(a: &IngestArgs) -> IngestOptions {
+    IngestOptions {
+        action_axes: [a.action_axes[0], a.action_axes[1]],
+        max_age_s: a.max_age,
+        still: [a.still[0], a.still[1]],
+        split_on_stop_s: a.split_on_stop,
+        ..IngestOptions::default()
+    }
+    .image_topic(a.topics.image_topic.clone())
+    .action_topic(a.topics.action_topic.clone())
+    .twist_scale(a.max_linear, a.max_angular)
+    .stamp(match a.stamp {
+        StampArg::Log => Stamp::Log,
+        StampArg::Header => Stamp::Header,
+    })
+    .fps(a.fps)
+    .split(!a.no_split)
+    .size(a.size)
+}
+
+struct Bar(ProgressBar);
+
+impl Progress for Bar {
+    fn start(&self, total: usize) {
+        self.0.set_length(total as u64);
+    }
+    fn done(&self, outcome: &LogOutcome) {
+        if let LogOutcome::Failed { error, .. } = outcome {
+            self.0.println(format!("qbc: {error}"));
+        }
+        self.0.inc(1);
+    }
+}
+
+/// Runs ingest with a progress bar on stderr and prints the report.
+pub fn ingest(
+    inputs: &[PathBuf],
+    out: &Path,
+    o: &IngestOptions,
+    quiet: bool,
+) -> anyhow::Result<IngestReport> {
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(0)
+    };
+    bar.set_style(ProgressStyle::with_template(
+        "{spinner} ingest [{bar:30}] {pos}/{len} logs {elapsed_precise} (eta {eta})",
+    )?);
+    bar.enable_steady_tick(std::time::Duration::from_millis(200));
+    let report = qbc_ingest::run(inputs, out, o, &Bar(bar.clone()))?;
+    bar.finish_and_clear();
+    Ok(report)
+}
+
+/// Prints a report as text.
+pub fn print_report(r: &IngestReport, out: &Path) -> anyhow::Result<()> {
+    let mut w = std::io::stdout().lock();
+    for log in &r.logs {
+        match log {
+            LogOutcome::Converted(c) => {
+                writeln!(
+                    w,
+                    "converted {}: {} episodes, {} frames at {:.2} Hz ({} <- {}, action <- {})",
+                    c.file,
+                    c.episodes,
+                    c.frames,
+                    c.rate_hz,
+                    c.image_topic.0,
+                    c.image_topic.1,
+                    c.action_topic.0
+                )?;
+                let d = &c.drops;
+                writeln!(
+                    w,
+                    "  dropped frames: {} idle, {} without action, {} stale action, {} subsampled",
+                    d.idle, d.no_action, d.stale_action, d.subsampled
+                )?;
+                for (kind, n) in &c.fault_counts {
+                    writeln!(w, "  {kind}: {n}")?;
+                }
+                for f in c
+                    .faults
+                    .iter()
+                    .filter(|f| matches!(f.kind, "truncated" | "bad_chunk" | "no_summary"))
+                {
+                    writeln!(w, "  warning: {}", f.message)?;
+                }
+            }
+            LogOutcome::AlreadyPresent { file } => {
+                writeln!(w, "skipped {file}: already in the dataset")?
+            }
+            LogOutcome::Resumed { file } => {
+                writeln!(w, "resumed {file}: staged by an interrupted run")?
+            }
+            LogOutcome::Failed { file, error } => writeln!(w, "FAILED {file}: {error}")?,
+        }
+    }
+    match &r.dataset {
+        Some(s) => writeln!(
+            w,
+            "{}: +{} episodes, +{} frames; now {} episodes, {} frames at {} fps",
+            out.display(),
+            s.new_episodes,
+            s.new_frames,
+            s.total_episodes,
+            s.total_frames,
+            s.fps
+        )?,
+        None => writeln!(w, "{}: unchanged", out.display())?,
+    }
+    Ok(())
+}
+
+pub fn run(a: &IngestArgs) -> anyhow::Result<Outcome> {
+    if let Some(jobs) = a.jobs {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(jobs)
+            .build_global()?;
+    }
+    let o = options(a);
+    let report = ingest(&a.inputs, &a.out, &o, a.json)?;
+    if a.json {
+        print_json(&report)?
+    } else {
+        print_report(&report, &a.out)?
+    }
+    let failed = report.failed();
+    if failed == report.logs.len() {
+        anyhow::bail!(
+            "{} of {} logs failed; nothing was written",
+            failed,
+            report.logs.len()
+        );
+    }
+    Ok(if failed > 0 {
+        Outcome::Partial
+    } else {
+        Outcome::Success
+    })
+}

@@ -1,0 +1,40 @@
+//! One file per command: turn arguments into stage options, call the stage, print.
+
+mod demo;
+mod info;
+mod ingest;
+mod inspect;
+
+use crate::cli::{Cli, Command};
+
+/// How a command ended, for the exit code.
+pub enum Outcome {
+    /// Everything worked.
+    Success,
+    /// Some inputs failed, the rest were processed.
+    Partial,
+}
+
+/// Runs the command.
+pub fn dispatch(cli: Cli) -> anyhow::Result<Outcome> {
+    match cli.command {
+        Command::Demo(a) => demo::run(&a),
+        Command::Inspect(a) => inspect::run(&a),
+        Command::Ingest(a) => ingest::run(&a),
+        Command::Info(a) => info::run(&a),
+    }
+}
+
+/// Prints `value` as pretty JSON on stdout.
+pub fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    serde_json::to_writer_pretty(&mut out, value)?;
+    writeln!(out)?;
+    Ok(())
+}
+
+/// Formats log-time nanoseconds as seconds.
+pub fn secs(ns: i64) -> String {
+    format!("{:.3}", ns as f64 / 1e9)
+}
