@@ -44,7 +44,7 @@ use qbc_schemas::{DatasetSpec, DatasetWriter, WriteSummary};
 pub use convert::LogReport;
 pub use error::{Error, Fault, MsgError, Result};
 pub use inspect::{Inspection, TopicInfo, inspect};
-pub use log::{Format, LogFile, Topic, detect, discover, open};
+pub use log::{Format, LogFile, Scan, Topic, TopicCount, Visit, detect, discover, open, scan};
 pub use options::{IngestOptions, Stamp};
 pub use write::Ros2McapWriter;
 

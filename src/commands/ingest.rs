@@ -37,10 +37,7 @@ impl Progress for Bar {
     fn start(&self, total: usize) {
         self.0.set_length(total as u64);
     }
-    fn done(&self, outcome: &LogOutcome) {
-        if let LogOutcome::Failed { error, .. } = outcome {
-            self.0.println(format!("qbc: {error}"));
-        }
+    fn done(&self, _outcome: &LogOutcome) {
         self.0.inc(1);
     }
 }
@@ -63,6 +60,11 @@ pub fn ingest(
     bar.enable_steady_tick(std::time::Duration::from_millis(200));
     let report = qbc_ingest::run(inputs, out, o, &Bar(bar.clone()))?;
     bar.finish_and_clear();
+    for log in &report.logs {
+        if let LogOutcome::Failed { error, .. } = log {
+            eprintln!("qbc: {error}");
+        }
+    }
     Ok(report)
 }
 

@@ -1,0 +1,356 @@
+//! The shared fixtures (logs written by independent ROS tooling) against their truth files:
+//! episode boundaries by the ingest rule, every action, and the image content.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use qbc_schemas::{Dataset, decode_png};
+use serde_json::Value;
+
+use crate::util::{Dir, fixtures, json, qbc, qbc_ok, text, truth};
+
+const SECOND: i64 = 1_000_000_000;
+
+/// Frames of the truth keyed by log time (unique within a file).
+fn by_log_time(truth: &Value) -> HashMap<i64, (usize, &Value)> {
+    truth["frames"]
+        .as_array()
+        .expect("frames")
+        .iter()
+        .enumerate()
+        .map(|(i, f)| (f["log_time_ns"].as_i64().expect("t"), (i, f)))
+        .collect()
+}
+
+/// Expected `[first, last]` truth frame of each episode under the ingest rule: clean drives
+/// end 3 s after the chair stopped, bad drives 3 s into the idle gap that follows them.
+fn expected_episodes(truth: &Value, last_frame: usize) -> Vec<(usize, usize)> {
+    let frames = truth["frames"].as_array().expect("frames");
+    truth["episodes"]
+        .as_array()
+        .expect("episodes")
+        .iter()
+        .filter(|e| {
+            e["first_frame"]
+                .as_u64()
+                .is_some_and(|f| f as usize <= last_frame)
+        })
+        .map(|e| {
+            let still_from = match e["label"].as_str() {
+                Some("clean") => e["stop_log_time_ns"].as_i64().expect("stop"),
+                _ => e["end_log_time_ns"].as_i64().expect("end") + 20_000_000,
+            };
+            let end = still_from + 3 * SECOND;
+            let first = e["first_frame"].as_u64().expect("first") as usize;
+            let last = frames
+                .iter()
+                .enumerate()
+                .take(last_frame + 1)
+                .filter(|(_, f)| {
+                    f["action"]["log_time_ns"]
+                        .as_i64()
+                        .is_some_and(|t| t <= end)
+                })
+                .map(|(i, _)| i)
+                .max()
+                .expect("frames");
+            (first, last)
+        })
+        .collect()
+}
+
+/// An independent area-average resize: nearest-upsample both axes to a common multiple of
+/// source and target size, then average whole blocks (exact for any ratio).
+fn box_resize(rgb: &[u8], w: usize, h: usize, ow: usize, oh: usize) -> Vec<u8> {
+    fn gcd(a: usize, b: usize) -> usize {
+        if b == 0 { a } else { gcd(b, a % b) }
+    }
+    let (lx, ly) = (w * ow / gcd(w, ow), h * oh / gcd(h, oh));
+    let (ux, uy, bx, by) = (lx / w, ly / h, lx / ow, ly / oh);
+    let mut out = Vec::with_capacity(ow * oh * 3);
+    for oy in 0..oh {
+        for ox in 0..ow {
+            for c in 0..3 {
+                let mut sum = 0u64;
+                for sy in oy * by..(oy + 1) * by {
+                    for sx in ox * bx..(ox + 1) * bx {
+                        sum += rgb[((sy / uy) * w + sx / ux) * 3 + c] as u64;
+                    }
+                }
+                out.push(((sum as f64) / (bx * by) as f64).round() as u8);
+            }
+        }
+    }
+    out
+}
+
+fn sha256(b: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(b)
+        .iter()
+        .map(|x| format!("{x:02x}"))
+        .collect()
+}
+
+/// The source RGB of every camera message, keyed by log time. The bytes come through qbc's
+/// reader but are proved against the truth's `data_sha256` before they are used.
+fn source_images(log: &Path, truth: &Value) -> HashMap<i64, Vec<u8>> {
+    use qbc_ingest::msg::{self, MsgKind};
+    let frames = by_log_time(truth);
+    let topic = truth["camera"]["topic"]
+        .as_str()
+        .expect("topic")
+        .to_string();
+    let mut out = HashMap::new();
+    let log = qbc_ingest::open(log).expect("open log");
+    qbc_ingest::scan(&log, &|t| t.name == topic, &mut |t, time, data| {
+        let wire = t.wire.expect("wire");
+        let (bytes, rgb) = match t.kind() {
+            Some(MsgKind::Image) => {
+                let m = msg::image(data, wire).expect("image");
+                let mut rgb = m.data.to_vec();
+                if m.encoding == "bgr8" {
+                    rgb.chunks_exact_mut(3).for_each(|p| p.swap(0, 2));
+                }
+                (m.data.to_vec(), rgb)
+            }
+            _ => {
+                let m = msg::compressed_image(data, wire).expect("compressed");
+                let rgb = image::load_from_memory(m.data)
+                    .expect("jpeg")
+                    .into_rgb8()
+                    .into_raw();
+                (m.data.to_vec(), rgb)
+            }
+        };
+        if let Some((_, f)) = frames.get(&time) {
+            assert_eq!(
+                sha256(&bytes),
+                f["data_sha256"].as_str().expect("sha"),
+                "source bytes at {time}"
+            );
+            if let Some(h) = f["rgb_sha256"].as_str() {
+                assert_eq!(sha256(&rgb), h, "source RGB at {time}");
+            }
+        }
+        out.insert(time, rgb);
+        Ok(())
+    })
+    .expect("scan");
+    out
+}
+
+struct Expect<'a> {
+    stem: &'a str,
+    twist_scale: Option<(f64, f64)>,
+    last_frame: Option<usize>,
+}
+
+/// Ingests `log` and checks the dataset against the truth file `stem`.
+fn check(dir: &Path, log: &Path, x: Expect<'_>, extra: &[&str]) -> Value {
+    let t = truth(dir, x.stem);
+    let tmp = Dir::new();
+    let out = tmp.path("ds");
+    let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![&"ingest", &log, &"-o", &out, &"--json"];
+    for e in extra {
+        args.push(e);
+    }
+    let report = json(&qbc_ok(&args));
+    let ds = Dataset::open(&out).expect("open dataset");
+    ds.validate().expect("valid layout");
+    let frames = by_log_time(&t);
+    let n_frames = t["frames"].as_array().expect("frames").len();
+    let expected = expected_episodes(&t, x.last_frame.unwrap_or(n_frames - 1));
+    assert_eq!(
+        ds.episodes.len(),
+        expected.len(),
+        "{}: episode count",
+        x.stem
+    );
+    let (w, h) = (
+        t["camera"]["width"].as_u64().expect("w") as usize,
+        t["camera"]["height"].as_u64().expect("h") as usize,
+    );
+    let sources = source_images(log, &t);
+    let mut worst = 0u8;
+    for (e, (first, last)) in ds.episodes.iter().zip(&expected) {
+        let rows = ds.frames(e.episode_index).expect("frames");
+        let index_of = |row: &qbc_schemas::FrameRow| {
+            frames
+                .get(&row.log_time_ns)
+                .map(|(i, _)| *i)
+                .expect("frame is a camera message")
+        };
+        let (got_first, got_last) = (index_of(&rows[0]), index_of(&rows[rows.len() - 1]));
+        assert!(
+            got_first.abs_diff(*first) <= 1,
+            "{} episode {}: first frame {got_first}, expected {first}",
+            x.stem,
+            e.episode_index
+        );
+        assert!(
+            got_last.abs_diff(*last) <= 1,
+            "{} episode {}: last frame {got_last}, expected {last}",
+            x.stem,
+            e.episode_index
+        );
+        for row in &rows {
+            let (_, f) = frames[&row.log_time_ns];
+            let a = &f["action"];
+            let (forward, turn) = match x.twist_scale {
+                None => (
+                    a["forward"].as_f64().expect("forward"),
+                    a["turn"].as_f64().expect("turn"),
+                ),
+                Some((lin, ang)) => (
+                    a["linear_x"].as_f64().expect("lx") / lin,
+                    a["angular_z"].as_f64().expect("az") / ang,
+                ),
+            };
+            assert!(
+                (row.action[0] as f64 - forward).abs() <= 1e-6,
+                "{}: forward {} vs {forward}",
+                x.stem,
+                row.action[0]
+            );
+            assert!(
+                (row.action[1] as f64 - turn).abs() <= 1e-6,
+                "{}: turn {} vs {turn}",
+                x.stem,
+                row.action[1]
+            );
+            let (rgb, dims) = decode_png(&row.png).expect("png");
+            assert_eq!(dims, (96, 96));
+            let want = box_resize(&sources[&row.log_time_ns], w, h, 96, 96);
+            worst = worst.max(
+                rgb.iter()
+                    .zip(&want)
+                    .map(|(a, b)| a.abs_diff(*b))
+                    .max()
+                    .unwrap_or(0),
+            );
+        }
+    }
+    // Rounding of f32 weights may move a value by one level; anything more is a resize bug.
+    assert!(
+        worst <= 1,
+        "{}: a pixel differs by {worst} from the box-filter resize of its source",
+        x.stem
+    );
+    report
+}
+
+#[test]
+fn ros2_mcap_jpeg_matches_truth() {
+    let Some(dir) = fixtures() else { return };
+    check(
+        &dir,
+        &dir.join("ros2_jpeg.mcap"),
+        Expect {
+            stem: "ros2_jpeg",
+            twist_scale: None,
+            last_frame: None,
+        },
+        &[],
+    );
+}
+
+#[test]
+fn rosbag2_db3_rgb8_twist_matches_truth() {
+    let Some(dir) = fixtures() else { return };
+    let log = dir.join("ros2_rgb8_twist");
+    let x = Expect {
+        stem: "ros2_rgb8_twist",
+        twist_scale: Some((0.8, 1.0)),
+        last_frame: None,
+    };
+    check(
+        &dir,
+        &log,
+        x,
+        &["--max-linear", "0.8", "--max-angular", "1.0"],
+    );
+}
+
+#[test]
+fn ros1_bag_bgr8_lz4_matches_truth() {
+    let Some(dir) = fixtures() else { return };
+    check(
+        &dir,
+        &dir.join("ros1_bgr8.bag"),
+        Expect {
+            stem: "ros1_bgr8",
+            twist_scale: None,
+            last_frame: None,
+        },
+        &[],
+    );
+}
+
+#[test]
+fn truncated_mcap_recovers_every_complete_chunk() {
+    let Some(dir) = fixtures() else { return };
+    let fault = &truth(&dir, "ros2_jpeg_truncated")["fault"];
+    let log = dir.join("ros2_jpeg_truncated.mcap");
+    // inspect: exactly the messages of the complete chunks, per topic, and a truncation warning.
+    let inspected = json(&qbc_ok(&[&"inspect", &log, &"--json"]));
+    let topics = inspected[0]["topics"].as_array().expect("topics");
+    for (name, n) in fault["recoverable_messages_by_topic"]
+        .as_object()
+        .expect("by topic")
+    {
+        let got = topics
+            .iter()
+            .find(|t| t["name"] == *name)
+            .map(|t| t["count"].clone());
+        assert_eq!(got, Some(n.clone()), "{name}");
+    }
+    let faults = inspected[0]["faults"].as_array().expect("faults");
+    assert!(
+        faults.iter().any(|f| f["kind"] == "truncated"),
+        "{faults:?}"
+    );
+    // ingest: frames 0..553 of the full file's truth, episodes 0 and 1.
+    let last = fault["recoverable_frame_range"][1].as_u64().expect("range") as usize;
+    let report = check(
+        &dir,
+        &log,
+        Expect {
+            stem: "ros2_jpeg",
+            twist_scale: None,
+            last_frame: Some(last),
+        },
+        &[],
+    );
+    let counts = &report["logs"][0]["fault_counts"];
+    assert_eq!(counts["truncated"], 1, "{report}");
+}
+
+#[test]
+fn garbage_fails_alone_with_a_clear_error() {
+    let Some(dir) = fixtures() else { return };
+    let tmp = Dir::new();
+    let garbage = dir.join("garbage.bin");
+    let out = qbc(&[&"ingest", &garbage, &"-o", &tmp.path("ds")]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        text(&out.stderr).contains("garbage.bin: unknown format"),
+        "{}",
+        text(&out.stderr)
+    );
+    assert!(
+        !tmp.path("ds").join("meta").exists(),
+        "nothing written for a failed log"
+    );
+    // Beside a good log: the good one converts, the exit code says one failed.
+    let good = dir.join("ros1_bgr8.bag");
+    let out = qbc(&[&"ingest", &garbage, &good, &"-o", &tmp.path("ds")]);
+    assert_eq!(out.status.code(), Some(3), "{}", text(&out.stderr));
+    assert_eq!(
+        Dataset::open(&tmp.path("ds"))
+            .expect("dataset")
+            .episodes
+            .len(),
+        2
+    );
+}

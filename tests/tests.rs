@@ -1,0 +1,8 @@
+//! End-to-end tests of the `qbc` binary, one module per theme (the ripgrep layout).
+
+mod util;
+
+mod bad_input;
+mod dataset;
+mod fixtures;
+mod python;

@@ -1,0 +1,80 @@
+//! Test helpers: a temporary folder, the `qbc` binary, generated logs and the shared fixtures.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use qbc_ingest::example::{Drive, ExampleLog, write_example};
+
+/// A temporary folder removed on drop.
+pub struct Dir(tempfile::TempDir);
+
+impl Dir {
+    pub fn new() -> Dir {
+        Dir(tempfile::tempdir().expect("temp dir"))
+    }
+    pub fn path(&self, name: &str) -> PathBuf {
+        self.0.path().join(name)
+    }
+}
+
+/// Runs `qbc` with `args`.
+pub fn qbc(args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_qbc"));
+    for a in args {
+        cmd.arg(a);
+    }
+    cmd.output().expect("run qbc")
+}
+
+/// Runs `qbc` and expects success; returns stdout.
+pub fn qbc_ok(args: &[&dyn AsRef<std::ffi::OsStr>]) -> String {
+    let out = qbc(args);
+    assert!(
+        out.status.success(),
+        "qbc failed ({:?}):\n{}\n{}",
+        out.status,
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+    text(&out.stdout)
+}
+
+pub fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// Parses JSON printed by `qbc ... --json`.
+pub fn json(stdout: &str) -> serde_json::Value {
+    serde_json::from_str(stdout).unwrap_or_else(|e| panic!("not JSON ({e}):\n{stdout}"))
+}
+
+/// Writes the example recording with `drives` to `path`.
+pub fn example(path: &Path, drives: &[Drive]) -> ExampleLog {
+    write_example(path, drives).expect("write example log")
+}
+
+/// The shared fixtures folder, if `QBC_FIXTURES` names one. When it is set, the folder must
+/// hold the fixtures (CI sets it); when unset the fixture tests say they were skipped.
+pub fn fixtures() -> Option<PathBuf> {
+    match std::env::var_os("QBC_FIXTURES") {
+        None => {
+            eprintln!("QBC_FIXTURES is not set: fixture tests SKIPPED (CI sets it)");
+            None
+        }
+        Some(dir) => {
+            let dir = PathBuf::from(dir);
+            assert!(
+                dir.join("ros2_jpeg.truth.json").is_file(),
+                "QBC_FIXTURES={} holds no fixtures",
+                dir.display()
+            );
+            Some(dir)
+        }
+    }
+}
+
+/// Reads a truth file.
+pub fn truth(dir: &Path, stem: &str) -> serde_json::Value {
+    let path = dir.join(format!("{stem}.truth.json"));
+    serde_json::from_slice(&std::fs::read(&path).expect("truth file")).expect("truth JSON")
+}
