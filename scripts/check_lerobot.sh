@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Loads a qbc dataset with LeRobot itself (not run by CI: lerobot pulls in torch).
 #   bash scripts/check_lerobot.sh DATASET_DIR
+# lerobot 0.4.4 is the newest release for Python 3.11 (0.6 needs 3.12) and reads v3.0 datasets.
 # Installs lerobot into a venv (default .venv-lerobot, override with LEROBOT_VENV) and iterates
 # a few frames through `LeRobotDataset("local/qbc", root=DATASET_DIR)`, offline.
 set -euo pipefail
@@ -9,7 +10,7 @@ venv=${LEROBOT_VENV:-.venv-lerobot}
 if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
   "$venv/bin/pip" install --quiet --upgrade pip
-  "$venv/bin/pip" install --quiet "lerobot==0.6.1"
+  "$venv/bin/pip" install --quiet "lerobot==0.4.4"
 fi
 HF_HUB_OFFLINE=1 HF_DATASETS_OFFLINE=1 "$venv/bin/python" - "$dataset" <<'PY'
 import sys

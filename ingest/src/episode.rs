@@ -271,7 +271,8 @@ mod tests {
         let images = camera(800, 50);
         let (eps, drops) = plan(&images, &a, &Protocol { split: false, ..P });
         assert_eq!(drops.no_action, 2); // 0 and 50 ms
-        assert_eq!(drops.stale_action, 3); // 350..450 ms are > 200 ms after the 100 ms action
+        // 350..450 ms are more than 200 ms after the 100 ms action, 750 ms after the 500 ms one.
+        assert_eq!(drops.stale_action, 4);
         for f in &eps[0].frames {
             let expected = if f.image.time_ns >= 500 * MS {
                 0.7

@@ -178,6 +178,7 @@ pub fn run(
     let dataset = if new {
         Some(writer.finish(&keys, o.fps)?)
     } else {
+        writer.close_unchanged()?;
         None
     };
     Ok(IngestReport {

@@ -175,6 +175,17 @@ impl DatasetWriter {
         out.finish()
     }
 
+    /// Leaves the dataset as it is; the staging folder goes too unless it holds parts of an
+    /// interrupted run (kept for the next run to resume).
+    pub fn close_unchanged(self) -> Result<()> {
+        let parts = self.staging.join("parts");
+        let empty = fs::read_dir(&parts).map_err(Error::io(&parts))?.next().is_none();
+        if empty {
+            fs::remove_dir_all(&self.staging).map_err(Error::io(&self.staging))?;
+        }
+        Ok(())
+    }
+
     /// Assembles the staged logs, in the order of `keys`, after the existing episodes and
     /// swaps the result into place. `fps` overrides the rate taken from the logs.
     pub fn finish(self, keys: &[String], fps: Option<u32>) -> Result<WriteSummary> {
