@@ -19,12 +19,18 @@ fn write_log(path: &Path, image_bytes: Option<usize>, bad_axis: Option<f32>, wit
     for k in 0..500i64 {
         let t = T0 + k * 20 * MS;
         if with_joy {
-            let forward = if k % 5 == 0 { bad_axis.unwrap_or(0.5) } else { 0.5 };
-            w.joy("/whill/states/joy", t, t, &[0.1, forward]).expect("joy");
+            let forward = if k % 5 == 0 {
+                bad_axis.unwrap_or(0.5)
+            } else {
+                0.5
+            };
+            w.joy("/whill/states/joy", t, t, &[0.1, forward])
+                .expect("joy");
         }
         if k % 5 == 1 {
             let px = vec![128u8; image_bytes.unwrap_or(16 * 12 * 3)];
-            w.rgb8_image("/camera/color/image_raw", t, t, 16, 12, &px).expect("image");
+            w.rgb8_image("/camera/color/image_raw", t, t, 16, 12, &px)
+                .expect("image");
         }
     }
     w.finish().expect("finish");
@@ -35,8 +41,18 @@ fn nan_and_inf_joystick_values_never_become_labels() {
     let tmp = Dir::new();
     let log = tmp.path("nan.mcap");
     write_log(&log, None, Some(f32::NAN), true);
-    let report = json(&qbc_ok(&[&"ingest", &log, &"-o", &tmp.path("ds"), &"--no-split", &"--json"]));
-    assert_eq!(report["logs"][0]["fault_counts"]["non_finite_action"], 100, "{report}");
+    let report = json(&qbc_ok(&[
+        &"ingest",
+        &log,
+        &"-o",
+        &tmp.path("ds"),
+        &"--no-split",
+        &"--json",
+    ]));
+    assert_eq!(
+        report["logs"][0]["fault_counts"]["non_finite_action"], 100,
+        "{report}"
+    );
     let ds = Dataset::open(&tmp.path("ds")).expect("open");
     for row in ds.frames(0).expect("frames") {
         assert!(row.action.iter().all(|v| v.is_finite()));
@@ -51,7 +67,12 @@ fn short_images_are_rejected_and_counted() {
     let out = qbc(&[&"ingest", &log, &"-o", &tmp.path("ds"), &"--no-split"]);
     assert_eq!(out.status.code(), Some(1));
     let err = text(&out.stderr);
-    assert!(err.contains("short.mcap") && err.contains("/camera/color/image_raw") && err.contains("height x step"), "{err}");
+    assert!(
+        err.contains("short.mcap")
+            && err.contains("/camera/color/image_raw")
+            && err.contains("height x step"),
+        "{err}"
+    );
     assert!(!tmp.path("ds").join("meta").exists());
 }
 
@@ -63,13 +84,21 @@ fn a_log_without_an_action_topic_names_the_file_and_its_topics() {
     let out = qbc(&[&"ingest", &log, &"-o", &tmp.path("ds")]);
     assert_eq!(out.status.code(), Some(1));
     let err = text(&out.stderr);
-    assert!(err.contains("camera_only.mcap: no action topic") && err.contains("/camera/color/image_raw"), "{err}");
+    assert!(
+        err.contains("camera_only.mcap: no action topic")
+            && err.contains("/camera/color/image_raw"),
+        "{err}"
+    );
 }
 
 #[test]
 fn empty_and_garbage_files_fail_alone() {
     let tmp = Dir::new();
-    let (empty, junk, good) = (tmp.path("empty.mcap"), tmp.path("junk.bag"), tmp.path("good.mcap"));
+    let (empty, junk, good) = (
+        tmp.path("empty.mcap"),
+        tmp.path("junk.bag"),
+        tmp.path("good.mcap"),
+    );
     std::fs::write(&empty, b"").expect("write");
     std::fs::write(&junk, b"#ROSBAG V2.0\n\xff\xff\xff\xff garbage").expect("write");
     example(&good, &[Drive::Clean]);
@@ -78,14 +107,23 @@ fn empty_and_garbage_files_fail_alone() {
     let err = text(&out.stderr);
     assert!(err.contains("empty.mcap: empty file"), "{err}");
     assert!(err.contains("junk.bag"), "{err}");
-    assert_eq!(Dataset::open(&tmp.path("ds")).expect("open").episodes.len(), 1);
+    assert_eq!(
+        Dataset::open(&tmp.path("ds")).expect("open").episodes.len(),
+        1
+    );
 }
 
 /// Offsets of the chunk records of an MCAP, from its summary.
 fn chunk_offsets(path: &Path) -> Vec<(u64, u64)> {
     let data = std::fs::read(path).expect("read");
-    let summary = mcap::Summary::read(&data).expect("summary").expect("has summary");
-    summary.chunk_indexes.iter().map(|c| (c.chunk_start_offset, c.chunk_length)).collect()
+    let summary = mcap::Summary::read(&data)
+        .expect("summary")
+        .expect("has summary");
+    summary
+        .chunk_indexes
+        .iter()
+        .map(|c| (c.chunk_start_offset, c.chunk_length))
+        .collect()
 }
 
 #[test]
@@ -93,7 +131,13 @@ fn a_corrupt_chunk_is_skipped_and_reported_and_the_rest_kept() {
     let tmp = Dir::new();
     let log = tmp.path("drives.mcap");
     example(&log, &[Drive::Clean, Drive::Clean, Drive::Clean]);
-    let clean = json(&qbc_ok(&[&"ingest", &log, &"-o", &tmp.path("clean"), &"--json"]));
+    let clean = json(&qbc_ok(&[
+        &"ingest",
+        &log,
+        &"-o",
+        &tmp.path("clean"),
+        &"--json",
+    ]));
     let chunks = chunk_offsets(&log);
     assert!(chunks.len() >= 3, "{chunks:?}");
     let (offset, length) = chunks[chunks.len() / 2];
@@ -102,12 +146,27 @@ fn a_corrupt_chunk_is_skipped_and_reported_and_the_rest_kept() {
     let mid = (offset + length / 2) as usize;
     bytes[mid..mid + 64].iter_mut().for_each(|b| *b ^= 0x5a);
     std::fs::write(&log, &bytes).expect("write");
-    let report = json(&qbc_ok(&[&"ingest", &log, &"-o", &tmp.path("ds"), &"--json"]));
+    let report = json(&qbc_ok(&[
+        &"ingest",
+        &log,
+        &"-o",
+        &tmp.path("ds"),
+        &"--json",
+    ]));
     let faults = report["logs"][0]["faults"].as_array().expect("faults");
-    let bad = faults.iter().find(|f| f["kind"] == "bad_chunk").unwrap_or_else(|| panic!("{report}"));
+    let bad = faults
+        .iter()
+        .find(|f| f["kind"] == "bad_chunk")
+        .unwrap_or_else(|| panic!("{report}"));
     assert_eq!(bad["offset"], offset);
-    let (before, after) = (clean["dataset"]["total_frames"].as_u64().expect("n"), report["dataset"]["total_frames"].as_u64().expect("n"));
-    assert!(after < before && after >= before / 3, "kept {after} of {before} frames");
+    let (before, after) = (
+        clean["dataset"]["total_frames"].as_u64().expect("n"),
+        report["dataset"]["total_frames"].as_u64().expect("n"),
+    );
+    assert!(
+        after < before && after >= before / 3,
+        "kept {after} of {before} frames"
+    );
 }
 
 #[test]
@@ -121,7 +180,16 @@ fn truncating_a_log_anywhere_never_panics() {
         std::fs::write(&path, &bytes[..cut]).expect("write");
         let out = qbc(&[&"inspect", &path]);
         // Readable (with a truncation warning) or a clean error; never a crash.
-        assert!(matches!(out.status.code(), Some(0) | Some(1)), "cut at {cut}: {:?} {}", out.status, text(&out.stderr));
-        assert!(!text(&out.stderr).contains("panicked"), "cut at {cut}: {}", text(&out.stderr));
+        assert!(
+            matches!(out.status.code(), Some(0) | Some(1)),
+            "cut at {cut}: {:?} {}",
+            out.status,
+            text(&out.stderr)
+        );
+        assert!(
+            !text(&out.stderr).contains("panicked"),
+            "cut at {cut}: {}",
+            text(&out.stderr)
+        );
     }
 }

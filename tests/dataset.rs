@@ -10,7 +10,10 @@ use crate::util::{Dir, example, json, qbc_ok};
 fn example_drives_become_episodes() {
     let tmp = Dir::new();
     let log = tmp.path("drives.mcap");
-    let truth = example(&log, &[Drive::Clean, Drive::Zigzag, Drive::NoStop, Drive::Clean]);
+    let truth = example(
+        &log,
+        &[Drive::Clean, Drive::Zigzag, Drive::NoStop, Drive::Clean],
+    );
     let ds_path = tmp.path("ds");
     qbc_ok(&[&"ingest", &log, &"-o", &ds_path]);
     let ds = Dataset::open(&ds_path).expect("open");
@@ -19,7 +22,10 @@ fn example_drives_become_episodes() {
     assert_eq!(ds.episodes.len(), truth.drives.len());
     for (s, (_, start, _)) in ds.sources.iter().zip(&truth.drives) {
         // The first frame of each episode is the first camera frame after the drive starts.
-        assert!(s.start_log_time_ns >= *start && s.start_log_time_ns - start < 100_000_000, "{s:?}");
+        assert!(
+            s.start_log_time_ns >= *start && s.start_log_time_ns - start < 100_000_000,
+            "{s:?}"
+        );
     }
     // Frames are contiguous at 10 fps and the global index runs through.
     let rows = ds.frames(1).expect("frames");
@@ -51,7 +57,13 @@ fn rerun_skips_converted_logs_and_appends_new_ones() {
     assert_eq!(ds.sources[0].file, a.display().to_string());
     assert_eq!(ds.sources[2].file, b.display().to_string());
     // Nothing new: the dataset is left as it is.
-    let third = json(&qbc_ok(&[&"ingest", &tmp.path(""), &"-o", &ds_path, &"--json"]));
+    let third = json(&qbc_ok(&[
+        &"ingest",
+        &tmp.path(""),
+        &"-o",
+        &ds_path,
+        &"--json",
+    ]));
     assert!(third["dataset"].is_null(), "{third}");
     assert!(!tmp.path("ds.qbc-partial").exists());
 }
@@ -61,18 +73,42 @@ fn no_split_keeps_one_episode_per_log_and_fps_subsamples() {
     let tmp = Dir::new();
     let log = tmp.path("x.mcap");
     example(&log, &[Drive::Clean, Drive::Clean]);
-    let out = json(&qbc_ok(&[&"ingest", &log, &"-o", &tmp.path("one"), &"--no-split", &"--json"]));
+    let out = json(&qbc_ok(&[
+        &"ingest",
+        &log,
+        &"-o",
+        &tmp.path("one"),
+        &"--no-split",
+        &"--json",
+    ]));
     assert_eq!(out["dataset"]["total_episodes"], 1);
-    let out = json(&qbc_ok(&[&"ingest", &log, &"-o", &tmp.path("five"), &"--fps", &"5", &"--json"]));
+    let out = json(&qbc_ok(&[
+        &"ingest",
+        &log,
+        &"-o",
+        &tmp.path("five"),
+        &"--fps",
+        &"5",
+        &"--json",
+    ]));
     assert_eq!(out["dataset"]["fps"], 5);
     assert!(out["logs"][0]["drops"]["subsampled"].as_u64().expect("n") > 100);
-    Dataset::open(&tmp.path("five")).expect("open").validate().expect("layout");
+    Dataset::open(&tmp.path("five"))
+        .expect("open")
+        .validate()
+        .expect("layout");
 }
 
 #[test]
 fn demo_runs_end_to_end() {
     let tmp = Dir::new();
-    let out = json(&qbc_ok(&[&"demo", &"--quick", &"--out", &tmp.path("demo"), &"--json"]));
+    let out = json(&qbc_ok(&[
+        &"demo",
+        &"--quick",
+        &"--out",
+        &tmp.path("demo"),
+        &"--json",
+    ]));
     assert_eq!(out["dataset"]["episodes"], 3);
     let info = json(&qbc_ok(&[&"info", &tmp.path("demo/dataset"), &"--json"]));
     assert_eq!(info["frames"], out["dataset"]["frames"]);

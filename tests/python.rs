@@ -36,9 +36,14 @@ print("ok", len(ds), "frames", img.size, img.mode)
 
 #[test]
 fn pyarrow_and_hf_datasets_read_the_dataset() {
-    let has = Command::new("python3").args(["-c", "import pyarrow, datasets"]).output();
+    let has = Command::new("python3")
+        .args(["-c", "import pyarrow, datasets"])
+        .output();
     if !has.as_ref().is_ok_and(|o| o.status.success()) {
-        assert!(std::env::var_os("QBC_REQUIRE_PYTHON").is_none(), "QBC_REQUIRE_PYTHON is set but python3 lacks pyarrow/datasets");
+        assert!(
+            std::env::var_os("QBC_REQUIRE_PYTHON").is_none(),
+            "QBC_REQUIRE_PYTHON is set but python3 lacks pyarrow/datasets"
+        );
         eprintln!("python3 with pyarrow and datasets not found: round-trip test SKIPPED");
         return;
     }
@@ -54,6 +59,11 @@ fn pyarrow_and_hf_datasets_read_the_dataset() {
         .env("HF_DATASETS_CACHE", tmp.path("hf-cache"))
         .output()
         .expect("python3");
-    assert!(out.status.success(), "python check failed:\n{}\n{}", text(&out.stdout), text(&out.stderr));
+    assert!(
+        out.status.success(),
+        "python check failed:\n{}\n{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
     assert!(text(&out.stdout).starts_with("ok"), "{}", text(&out.stdout));
 }

@@ -280,3 +280,129 @@ pub fn topics(path: &Path) -> Result<Vec<Topic>> {
     scan(path, &mut s, &|_| false, &mut |_, _, _| Ok(()))?;
     Ok(s.topics.into_values().map(|(t, _)| t).collect())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Write;
+
+    fn field(name: &str, value: &[u8]) -> Vec<u8> {
+        let mut f = ((name.len() + 1 + value.len()) as u32)
+            .to_le_bytes()
+            .to_vec();
+        f.extend_from_slice(name.as_bytes());
+        f.push(b'=');
+        f.extend_from_slice(value);
+        f
+    }
+
+    fn record(header: &[Vec<u8>], data: &[u8]) -> Vec<u8> {
+        let h: Vec<u8> = header.concat();
+        let mut r = (h.len() as u32).to_le_bytes().to_vec();
+        r.extend_from_slice(&h);
+        r.extend_from_slice(&(data.len() as u32).to_le_bytes());
+        r.extend_from_slice(data);
+        r
+    }
+
+    /// An unindexed bag (as a recorder that crashed leaves it) with one chunk per compression.
+    fn bag(compressions: &[&str]) -> Vec<u8> {
+        let mut out = MAGIC.to_vec();
+        out.extend(record(
+            &[
+                field("op", &[OP_BAG_HEADER]),
+                field("index_pos", &0u64.to_le_bytes()),
+            ],
+            &[b' '; 16],
+        ));
+        for (i, c) in compressions.iter().enumerate() {
+            let conn_data = [field("type", b"sensor_msgs/Joy"), field("md5sum", b"x")].concat();
+            let mut inner = record(
+                &[
+                    field("op", &[OP_CONNECTION]),
+                    field("conn", &0u32.to_le_bytes()),
+                    field("topic", b"/joy"),
+                ],
+                &conn_data,
+            );
+            let mut time = (i as u32 + 1).to_le_bytes().to_vec();
+            time.extend_from_slice(&5u32.to_le_bytes());
+            inner.extend(record(
+                &[
+                    field("op", &[OP_MSG_DATA]),
+                    field("conn", &0u32.to_le_bytes()),
+                    field("time", &time),
+                ],
+                b"payload",
+            ));
+            let body = match *c {
+                "bz2" => {
+                    let mut e =
+                        bzip2::write::BzEncoder::new(Vec::new(), bzip2::Compression::fast());
+                    e.write_all(&inner).expect("bz2");
+                    e.finish().expect("bz2")
+                }
+                "lz4" => {
+                    let mut e = lz4::EncoderBuilder::new().build(Vec::new()).expect("lz4");
+                    e.write_all(&inner).expect("lz4");
+                    e.finish().0
+                }
+                _ => inner.clone(),
+            };
+            let size = (inner.len() as u32).to_le_bytes();
+            out.extend(record(
+                &[
+                    field("op", &[OP_CHUNK]),
+                    field("compression", c.as_bytes()),
+                    field("size", &size),
+                ],
+                &body,
+            ));
+        }
+        out
+    }
+
+    fn scan_bytes(bytes: &[u8]) -> Result<Scan> {
+        let dir = tempfile::tempdir().expect("tmp");
+        let path = dir.path().join("x.bag");
+        std::fs::write(&path, bytes).expect("write");
+        let mut s = Scan::default();
+        scan(&path, &mut s, &|_| true, &mut |_, _, _| Ok(()))?;
+        Ok(s)
+    }
+
+    #[test]
+    fn unindexed_bag_with_none_bz2_and_lz4_chunks_reads_every_message() {
+        let s = scan_bytes(&bag(&["none", "bz2", "lz4"])).expect("scan");
+        let (topic, count) = &s.topics["/joy"];
+        assert_eq!(
+            (topic.msg_type.as_str(), count.count),
+            ("sensor_msgs/Joy", 3)
+        );
+        assert_eq!(
+            (count.first_ns, count.last_ns),
+            (1_000_000_005, 3_000_000_005)
+        );
+        assert!(s.faults.is_empty(), "{:?}", s.faults);
+    }
+
+    #[test]
+    fn mutated_bags_never_panic() {
+        let good = bag(&["none", "bz2", "lz4"]);
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        for round in 0..300 {
+            let mut b = good.clone();
+            for _ in 0..1 + round % 8 {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                let i = (x as usize) % b.len();
+                b[i] = (x >> 32) as u8;
+            }
+            if round % 5 == 0 {
+                b.truncate((x as usize >> 3) % b.len());
+            }
+            let _ = scan_bytes(&b);
+        }
+    }
+}

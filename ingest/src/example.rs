@@ -43,7 +43,24 @@ pub const ACTION_TOPIC: &str = "/whill/states/joy";
 const START_NS: i64 = 1_720_000_000_000_000_000;
 const ACTION_HZ: i64 = 50;
 const CAMERA_HZ: i64 = 10;
-const SIZE: (u32, u32) = (160, 120);
+
+/// How the example camera looks and how the drives vary.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExampleOptions {
+    /// Camera image `(width, height)`.
+    pub size: (u32, u32),
+    /// Varies start offsets and log-time jitter, so logs of the same drives differ.
+    pub seed: u64,
+}
+
+impl Default for ExampleOptions {
+    fn default() -> Self {
+        ExampleOptions {
+            size: (160, 120),
+            seed: 0,
+        }
+    }
+}
 
 struct State {
     y: f64,
@@ -52,14 +69,17 @@ struct State {
 }
 
 /// Renders what the camera sees in state `s` as JPEG.
-fn render(s: &State) -> Result<Vec<u8>> {
-    let (w, h) = SIZE;
-    let stripe = (w as f64 / 2.0 + 120.0 * s.h + 40.0 * s.y).clamp(4.0, w as f64 - 4.0);
-    let radius = if s.d > 0.0 {
-        (60.0 / (s.d + 1.0)).min(40.0)
-    } else {
-        40.0
-    };
+fn render(s: &State, (w, h): (u32, u32)) -> Result<Vec<u8>> {
+    // Geometry is drawn for 160 pixels across and scaled to the camera's width.
+    let px_scale = w as f64 / 160.0;
+    let stripe =
+        (w as f64 / 2.0 + px_scale * (120.0 * s.h + 40.0 * s.y)).clamp(4.0, w as f64 - 4.0);
+    let radius = px_scale
+        * if s.d > 0.0 {
+            (60.0 / (s.d + 1.0)).min(40.0)
+        } else {
+            40.0
+        };
     let (cx, cy) = (w as f64 * 0.75, h as f64 * 0.35);
     let mut px = Vec::with_capacity((w * h * 3) as usize);
     for yy in 0..h {
@@ -71,7 +91,7 @@ fn render(s: &State) -> Result<Vec<u8>> {
                 170
             };
             let mut c = [floor, floor, (floor as f64 * 0.9) as u8];
-            if (x - stripe).abs() < 4.0 {
+            if (x - stripe).abs() < 4.0 * px_scale {
                 c = [30, 30, 40];
             }
             if (x - cx).powi(2) + (y - cy).powi(2) < radius * radius {
@@ -91,8 +111,18 @@ fn render(s: &State) -> Result<Vec<u8>> {
     Ok(jpeg)
 }
 
-/// Writes `drives` (2 s lead-in, 5 s still gaps, 2 s lead-out) to `path`. Deterministic.
+/// Writes `drives` (2 s lead-in, 5 s still gaps, 2 s lead-out) to `path` with the default
+/// camera. Deterministic.
 pub fn write_example(path: &Path, drives: &[Drive]) -> Result<ExampleLog> {
+    write_example_with(path, drives, ExampleOptions::default())
+}
+
+/// [`write_example`] with a chosen camera size and seed.
+pub fn write_example_with(
+    path: &Path,
+    drives: &[Drive],
+    opts: ExampleOptions,
+) -> Result<ExampleLog> {
     let mut out = Ros2McapWriter::create(path)?;
     let tick = 1_000_000_000 / ACTION_HZ;
     let mut k: i64 = 0;
@@ -107,7 +137,8 @@ pub fn write_example(path: &Path, drives: &[Drive]) -> Result<ExampleLog> {
         d: 12.0,
     };
     // A deterministic jitter in [0, 3 ms) on log times, as real recorders have.
-    let jitter = |k: i64| (k * 7_919 % 3_000) * 1_000;
+    let seed = (opts.seed % 1_000) as i64;
+    let jitter = |k: i64| ((k + seed * 131) * 7_919 % 3_000) * 1_000;
     let emit = |out: &mut Ros2McapWriter,
                 k: i64,
                 action: [f32; 2],
@@ -128,7 +159,7 @@ pub fn write_example(path: &Path, drives: &[Drive]) -> Result<ExampleLog> {
                 stamp + jitter(k + 1),
                 stamp,
                 "jpeg",
-                &render(s)?,
+                &render(s, opts.size)?,
             )?;
             log.frames += 1;
         }
@@ -148,8 +179,9 @@ pub fn write_example(path: &Path, drives: &[Drive]) -> Result<ExampleLog> {
     };
     idle(&mut out, &mut k, 2, &state, &mut log)?;
     for (i, drive) in drives.iter().enumerate() {
+        let offset = 0.3 + 0.01 * (seed % 10) as f64;
         state = State {
-            y: 0.3 * if i % 2 == 0 { 1.0 } else { -1.0 },
+            y: offset * if i % 2 == 0 { 1.0 } else { -1.0 },
             h: 0.05,
             d: 12.0,
         };

@@ -2,6 +2,11 @@
 
 use crate::msg::{CompressedImageMsg, ImageMsg};
 
+/// Largest width or height of a compressed camera frame accepted.
+const MAX_SIDE: u32 = 8192;
+/// Largest decoding allocation for one compressed frame.
+const MAX_DECODED_BYTES: u64 = 256 << 20;
+
 /// An RGB8 image, interleaved.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Rgb {
@@ -78,7 +83,15 @@ pub fn compressed_to_rgb(msg: &CompressedImageMsg<'_>) -> Result<Rgb, String> {
             msg.format
         ));
     }
-    let img = image::load_from_memory_with_format(msg.data, format)
+    // A few header bytes can claim a gigapixel image: bound what one camera frame may allocate.
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_SIDE);
+    limits.max_image_height = Some(MAX_SIDE);
+    limits.max_alloc = Some(MAX_DECODED_BYTES);
+    let mut reader = image::ImageReader::with_format(std::io::Cursor::new(msg.data), format);
+    reader.limits(limits);
+    let img = reader
+        .decode()
         .map_err(|e| format!("format {:?}: {e}", msg.format))?;
     let rgb = img.into_rgb8();
     let (width, height) = rgb.dimensions();
@@ -187,6 +200,34 @@ mod tests {
             for w in area_weights(s, d) {
                 let sum: f32 = w.iter().map(|(_, x)| x).sum();
                 assert!((sum - 1.0).abs() < 1e-5, "{s}->{d}: {sum}");
+            }
+        }
+    }
+
+    #[test]
+    fn mutated_jpegs_decode_or_fail_cleanly() {
+        let mut jpeg = Vec::new();
+        let px: Vec<u8> = (0..32 * 24 * 3).map(|i| (i * 13 % 251) as u8).collect();
+        image::codecs::jpeg::JpegEncoder::new(&mut jpeg)
+            .encode(&px, 32, 24, image::ExtendedColorType::Rgb8)
+            .expect("encode");
+        let mut x = 0x1234_5678_9abc_def1u64;
+        for round in 0..500 {
+            let mut b = jpeg.clone();
+            for _ in 0..1 + round % 6 {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                let i = 2 + (x as usize) % (b.len() - 2);
+                b[i] = (x >> 40) as u8;
+            }
+            let msg = CompressedImageMsg {
+                stamp_ns: 0,
+                format: "jpeg",
+                data: &b,
+            };
+            if let Ok(rgb) = compressed_to_rgb(&msg) {
+                assert_eq!(rgb.data.len(), (rgb.width * rgb.height * 3) as usize);
             }
         }
     }

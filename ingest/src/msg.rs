@@ -479,3 +479,33 @@ mod tests {
         );
     }
 }
+
+#[cfg(test)]
+mod fuzz {
+    use super::*;
+
+    /// Random payloads through every decoder, both wire formats: errors, never panics.
+    #[test]
+    fn random_payloads_never_panic() {
+        let mut x = 0xdead_beef_cafe_f00du64;
+        let mut buf = Vec::new();
+        for round in 0..20_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            buf.clear();
+            buf.extend((0..(x % 96) as usize).map(|i| (x >> (i % 56)) as u8));
+            if round % 2 == 0 && buf.len() >= 2 {
+                buf[0] = 0;
+                buf[1] = 1;
+            }
+            for wire in [Wire::Ros1, Wire::Cdr] {
+                let _ = image(&buf, wire);
+                let _ = compressed_image(&buf, wire);
+                for kind in [MsgKind::Joy, MsgKind::Twist, MsgKind::TwistStamped] {
+                    let _ = action(&buf, wire, kind);
+                }
+            }
+        }
+    }
+}

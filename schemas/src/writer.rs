@@ -179,7 +179,10 @@ impl DatasetWriter {
     /// interrupted run (kept for the next run to resume).
     pub fn close_unchanged(self) -> Result<()> {
         let parts = self.staging.join("parts");
-        let empty = fs::read_dir(&parts).map_err(Error::io(&parts))?.next().is_none();
+        let empty = fs::read_dir(&parts)
+            .map_err(Error::io(&parts))?
+            .next()
+            .is_none();
         if empty {
             fs::remove_dir_all(&self.staging).map_err(Error::io(&self.staging))?;
         }
