@@ -116,6 +116,9 @@ pub struct IngestArgs {
     /// Stored image size, WIDTHxHEIGHT.
     #[arg(long, default_value = "96x96", value_parser = parse_size)]
     pub size: (u32, u32),
+    /// Data files roll over at this size in MB (LeRobot's default).
+    #[arg(long, default_value_t = 100)]
+    pub data_file_mb: u64,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub jobs: Option<usize>,

@@ -77,6 +77,40 @@ fn short_images_are_rejected_and_counted() {
 }
 
 #[test]
+fn an_unknown_image_encoding_is_a_clear_error() {
+    let tmp = Dir::new();
+    let log = tmp.path("yuv.mcap");
+    let mut w = Ros2McapWriter::create(&log).expect("create");
+    for k in 0..100i64 {
+        let t = T0 + k * 20 * MS;
+        w.joy("/whill/states/joy", t, t, &[0.0, 0.5]).expect("joy");
+        let mut m = qbc_ingest::msg::CdrWriter::new();
+        m.header(t, "cam")
+            .u32(2)
+            .u32(2)
+            .string("yuv422")
+            .u8(0)
+            .u32(4)
+            .bytes(&[0; 8]);
+        w.raw(
+            "/camera/color/image_raw",
+            "sensor_msgs/msg/Image",
+            t,
+            &m.finish(),
+        )
+        .expect("image");
+    }
+    w.finish().expect("finish");
+    let out = qbc(&[&"ingest", &log, &"-o", &tmp.path("ds")]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("yuv.mcap") && err.contains("unsupported image encoding \"yuv422\""),
+        "{err}"
+    );
+}
+
+#[test]
 fn a_log_without_an_action_topic_names_the_file_and_its_topics() {
     let tmp = Dir::new();
     let log = tmp.path("camera_only.mcap");

@@ -113,3 +113,51 @@ fn demo_runs_end_to_end() {
     let info = json(&qbc_ok(&[&"info", &tmp.path("demo/dataset"), &"--json"]));
     assert_eq!(info["frames"], out["dataset"]["frames"]);
 }
+
+#[test]
+fn data_files_roll_over_and_read_back_in_order() {
+    let tmp = Dir::new();
+    let log = tmp.path("big.mcap");
+    example(&log, &[Drive::Clean; 8]);
+    let ds_path = tmp.path("ds");
+    qbc_ok(&[&"ingest", &log, &"-o", &ds_path, &"--data-file-mb", &"1"]);
+    let ds = Dataset::open(&ds_path).expect("open");
+    ds.validate().expect("layout");
+    let files: std::collections::BTreeSet<_> = ds
+        .episodes
+        .iter()
+        .map(|e| (e.data_chunk_index, e.data_file_index))
+        .collect();
+    assert!(
+        files.len() > 1,
+        "expected several data files, got {files:?}"
+    );
+    assert_eq!(ds.info.data_files_size_in_mb, 1);
+    let last = ds.episodes.len() as u64 - 1;
+    let rows = ds.frames(last).expect("last episode");
+    assert_eq!(
+        rows.last().map(|r| r.index as u64 + 1),
+        Some(ds.info.total_frames)
+    );
+}
+
+#[test]
+fn rosbag2_folder_with_mcap_storage() {
+    let tmp = Dir::new();
+    let bag = tmp.path("ride");
+    std::fs::create_dir_all(&bag).expect("mkdir");
+    example(&bag.join("ride_0.mcap"), &[Drive::Clean]);
+    let meta = "rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n  relative_file_paths:\n  - ride_0.mcap\n  compression_format: ''\n  compression_mode: ''\n";
+    std::fs::write(bag.join("metadata.yaml"), meta).expect("metadata");
+    // The folder is found inside a parent folder, and read once (not also as a loose .mcap).
+    let out = json(&qbc_ok(&[
+        &"ingest",
+        &tmp.path(""),
+        &"-o",
+        &tmp.path("ds"),
+        &"--json",
+    ]));
+    assert_eq!(out["logs"].as_array().map(Vec::len), Some(1), "{out}");
+    assert_eq!(out["logs"][0]["formats"][0], "mcap");
+    assert_eq!(out["dataset"]["total_episodes"], 1);
+}

@@ -136,8 +136,8 @@ pub fn run(
     let writer = DatasetWriter::open(
         out,
         DatasetSpec {
-            image_size: (h, w),
-            task: o.task.clone(),
+            data_file_bytes: o.data_file_mb << 20,
+            ..DatasetSpec::new((h, w), o.task.clone())
         },
     )?;
     let results: Vec<(Option<String>, LogOutcome)> = logs

@@ -42,6 +42,8 @@ pub struct IngestOptions {
     pub size: (u32, u32),
     /// Task string of every episode.
     pub task: String,
+    /// Data files roll over at this size, MB (LeRobot's default 100).
+    pub data_file_mb: u64,
 }
 
 impl Default for IngestOptions {
@@ -60,6 +62,7 @@ impl Default for IngestOptions {
             split: true,
             size: (96, 96),
             task: qbc_schemas::layout::DEFAULT_TASK.into(),
+            data_file_mb: qbc_schemas::layout::DATA_FILE_SIZE_MB,
         }
     }
 }
@@ -119,6 +122,9 @@ impl IngestOptions {
                 "--size {}x{} is out of range",
                 self.size.0, self.size.1
             ));
+        }
+        if self.data_file_mb == 0 {
+            return Err("--data-file-mb must be at least 1".into());
         }
         if self.fps == Some(0) {
             return Err("--fps must be at least 1".into());

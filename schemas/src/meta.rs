@@ -51,8 +51,16 @@ pub struct Info {
 }
 
 impl Info {
-    /// The `info.json` of a dataset with `fps`, `image_size = (height, width)` and the given totals.
-    pub fn new(fps: u32, image_size: (u32, u32), episodes: u64, frames: u64, tasks: u64) -> Info {
+    /// The `info.json` of a dataset with `fps`, `image_size = (height, width)`, data files of
+    /// `data_file_mb` and the given totals.
+    pub fn new(
+        fps: u32,
+        image_size: (u32, u32),
+        data_file_mb: u64,
+        episodes: u64,
+        frames: u64,
+        tasks: u64,
+    ) -> Info {
         Info {
             codebase_version: layout::CODEBASE_VERSION.into(),
             robot_type: Some(layout::ROBOT_TYPE.into()),
@@ -60,7 +68,7 @@ impl Info {
             total_frames: frames,
             total_tasks: tasks,
             chunks_size: layout::CHUNKS_SIZE,
-            data_files_size_in_mb: layout::DATA_FILE_SIZE_MB,
+            data_files_size_in_mb: data_file_mb,
             video_files_size_in_mb: layout::VIDEO_FILE_SIZE_MB,
             fps,
             splits: BTreeMap::from([("train".to_string(), format!("0:{episodes}"))]),

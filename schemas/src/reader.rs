@@ -196,7 +196,7 @@ impl Dataset {
         let (batches, _) = io::read_parquet(&path, Some(vec![group]))?;
         let mut rows = Vec::with_capacity(e.length as usize);
         for b in &batches {
-            rows.extend(tables::frame_rows(b)?);
+            rows.extend(tables::frame_rows(b, true)?);
         }
         if rows.len() as u64 != e.length {
             return Err(Error::layout(

@@ -180,8 +180,8 @@ pub struct FrameRow {
     pub log_time_ns: i64,
 }
 
-/// Reads the rows of a data-file batch.
-pub fn frame_rows(batch: &RecordBatch) -> Result<Vec<FrameRow>> {
+/// Reads the rows of a data-file batch; without `with_png` the image bytes are left empty.
+pub fn frame_rows(batch: &RecordBatch, with_png: bool) -> Result<Vec<FrameRow>> {
     let image = column(batch, col::IMAGE)?
         .as_struct_opt()
         .ok_or_else(|| bad_column(col::IMAGE))?;
@@ -215,7 +215,11 @@ pub fn frame_rows(batch: &RecordBatch) -> Result<Vec<FrameRow>> {
     );
     Ok((0..batch.num_rows())
         .map(|r| FrameRow {
-            png: png.value(r).to_vec(),
+            png: if with_png {
+                png.value(r).to_vec()
+            } else {
+                Vec::new()
+            },
             action: [values.value(2 * r), values.value(2 * r + 1)],
             timestamp: ts.value(r),
             frame_index: fi.value(r),

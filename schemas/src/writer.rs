@@ -24,6 +24,20 @@ pub struct DatasetSpec {
     pub image_size: (u32, u32),
     /// The task string of every episode.
     pub task: String,
+    /// A data file rolls over once it holds this many bytes (LeRobot's default: 100 MB; whole
+    /// MB, as `info.json` records it).
+    pub data_file_bytes: u64,
+}
+
+impl DatasetSpec {
+    /// A spec with LeRobot's default data-file size.
+    pub fn new(image_size: (u32, u32), task: impl Into<String>) -> Self {
+        DatasetSpec {
+            image_size,
+            task: task.into(),
+            data_file_bytes: layout::DATA_FILE_SIZE_MB << 20,
+        }
+    }
 }
 
 /// One converted log, ready to be staged.
@@ -262,9 +276,10 @@ impl DatasetWriter {
                     fps,
                 };
                 let batch = tables::reindex_batch(&schema, &batch, at)?;
-                if out.as_ref().is_some_and(|(o, _)| {
-                    o.bytes_written() > (layout::DATA_FILE_SIZE_MB << 20) as usize
-                }) {
+                if out
+                    .as_ref()
+                    .is_some_and(|(o, _)| o.bytes_written() as u64 > self.spec.data_file_bytes)
+                {
                     if let Some((o, _)) = out.take() {
                         o.finish()?;
                     }
@@ -369,6 +384,7 @@ impl DatasetWriter {
         let info = Info::new(
             fps,
             self.spec.image_size,
+            (self.spec.data_file_bytes >> 20).max(1),
             episodes.len() as u64,
             total_frames,
             1,
@@ -400,7 +416,7 @@ impl DatasetWriter {
 
 /// Statistics of the numeric columns of one episode's batch.
 fn frame_stats(batch: &arrow::array::RecordBatch) -> Result<BTreeMap<String, FeatureStats>> {
-    let rows = tables::frame_rows(batch)?;
+    let rows = tables::frame_rows(batch, false)?;
     let mut out = BTreeMap::new();
     let mut add = |name: &str, dims: usize, f: &dyn Fn(&tables::FrameRow) -> Vec<f64>| {
         let mut s = VectorStats::new(dims);
@@ -459,4 +475,90 @@ fn swap_into_place(new_root: &Path, root: &Path) -> Result<()> {
         fs::remove_dir_all(&old).map_err(Error::io(&old))?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::episode::EpisodeBuilder;
+    use crate::meta::SplitReason;
+
+    fn staged(key: &str, frames: usize) -> StagedLog {
+        let mut b = EpisodeBuilder::new((4, 4));
+        for k in 0..frames {
+            b.push(&[k as u8; 48], [0.5, -0.1], 1_000 + k as i64)
+                .expect("push");
+        }
+        let source = Source {
+            file: format!("{key}.mcap"),
+            key: key.into(),
+            image_topic: "/cam".into(),
+            image_type: "sensor_msgs/msg/Image".into(),
+            action_topic: "/joy".into(),
+            action_type: "sensor_msgs/msg/Joy".into(),
+            start_log_time_ns: 1_000,
+            end_log_time_ns: 1_000 + frames as i64,
+            split_reason: SplitReason::Stop,
+            options_json: "{}".into(),
+        };
+        StagedLog {
+            key: key.into(),
+            file: source.file.clone(),
+            rate_hz: 10.0,
+            episodes: vec![b.finish(source)],
+        }
+    }
+
+    #[test]
+    fn a_crash_before_finish_leaves_no_dataset_and_resumes() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let root = dir.path().join("ds");
+        let spec = DatasetSpec::new((4, 4), "task");
+        let w = DatasetWriter::open(&root, spec.clone()).expect("open");
+        w.stage(&staged("a", 5)).expect("stage");
+        drop(w); // the process dies here
+        assert!(
+            !root.join(layout::INFO).exists(),
+            "nothing half-written at the root"
+        );
+        let w = DatasetWriter::open(&root, spec.clone()).expect("reopen");
+        assert!(w.is_staged("a"));
+        w.stage(&staged("b", 3)).expect("stage");
+        let summary = w.finish(&["a".into(), "b".into()], None).expect("finish");
+        assert_eq!(
+            (summary.total_episodes, summary.total_frames, summary.fps),
+            (2, 8, 10)
+        );
+        assert!(!layout::staging_dir(&root).exists());
+        let ds = Dataset::open(&root).expect("dataset");
+        ds.validate().expect("valid");
+        assert_eq!(ds.sources[1].file, "b.mcap");
+        // Appending goes after the existing episodes, into a new data file.
+        let w = DatasetWriter::open(&root, spec).expect("append");
+        assert!(w.contains("a") && !w.contains("c"));
+        w.stage(&staged("c", 2)).expect("stage");
+        w.finish(&["a".into(), "c".into()], None).expect("finish");
+        let ds = Dataset::open(&root).expect("dataset");
+        ds.validate().expect("valid after append");
+        assert_eq!(ds.episodes[2].dataset_from_index, 8);
+        assert_eq!(ds.episodes[2].data_file_index, 1);
+        assert_eq!(ds.stats().expect("stats")["action"].count, 10);
+    }
+
+    #[test]
+    fn rates_more_than_ten_percent_apart_are_refused_with_the_logs_named() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let root = dir.path().join("ds");
+        let w = DatasetWriter::open(&root, DatasetSpec::new((4, 4), "task")).expect("open");
+        w.stage(&staged("a", 2)).expect("stage");
+        let mut slow = staged("b", 2);
+        slow.rate_hz = 5.0;
+        w.stage(&slow).expect("stage");
+        let e = w
+            .finish(&["a".into(), "b".into()], None)
+            .expect_err("mismatch")
+            .to_string();
+        assert!(e.contains("b.mcap (5.00 Hz)") && e.contains("--fps"), "{e}");
+        assert!(!root.exists());
+    }
 }

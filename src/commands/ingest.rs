@@ -17,6 +17,7 @@ pub fn options(a: &IngestArgs) -> IngestOptions {
         max_age_s: a.max_age,
         still: [a.still[0], a.still[1]],
         split_on_stop_s: a.split_on_stop,
+        data_file_mb: a.data_file_mb,
         ..IngestOptions::default()
     }
     .image_topic(a.topics.image_topic.clone())
