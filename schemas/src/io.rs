@@ -122,24 +122,11 @@ pub fn write_parquet(path: &Path, batches: &[RecordBatch]) -> Result<()> {
     out.finish()
 }
 
-/// Reads the whole of `path` (or only `row_groups`) as batches, plus its key-value metadata.
-pub fn read_parquet(
-    path: &Path,
-    row_groups: Option<Vec<usize>>,
-) -> Result<(Vec<RecordBatch>, Vec<(String, String)>)> {
+/// Reads the whole of `path` (or only `row_groups`) as batches.
+pub fn read_parquet(path: &Path, row_groups: Option<Vec<usize>>) -> Result<Vec<RecordBatch>> {
     let file = File::open(path).map_err(Error::io(path))?;
     let mut builder =
         ParquetRecordBatchReaderBuilder::try_new(file).map_err(Error::parquet(path))?;
-    let kv = builder
-        .metadata()
-        .file_metadata()
-        .key_value_metadata()
-        .map(|kv| {
-            kv.iter()
-                .map(|k| (k.key.clone(), k.value.clone().unwrap_or_default()))
-                .collect()
-        })
-        .unwrap_or_default();
     if let Some(groups) = row_groups {
         let n = builder.metadata().num_row_groups();
         if let Some(bad) = groups.iter().find(|g| **g >= n) {
@@ -157,7 +144,19 @@ pub fn read_parquet(
     let batches = reader
         .collect::<std::result::Result<Vec<_>, _>>()
         .map_err(Error::Arrow)?;
-    Ok((batches, kv))
+    Ok(batches)
+}
+
+/// The value of key-value metadata `key` of a Parquet file, from its footer only.
+pub fn parquet_key_value(path: &Path, key: &str) -> Result<Option<String>> {
+    let file = File::open(path).map_err(Error::io(path))?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(Error::parquet(path))?;
+    let kv = builder.metadata().file_metadata().key_value_metadata();
+    Ok(kv.and_then(|kv| {
+        kv.iter()
+            .find(|k| k.key == key)
+            .and_then(|k| k.value.clone())
+    }))
 }
 
 /// Row count and row-group count of a Parquet file, from its footer only.

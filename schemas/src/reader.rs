@@ -44,7 +44,7 @@ impl Dataset {
             if !path.exists() {
                 break;
             }
-            for batch in io::read_parquet(&path, None)?.0 {
+            for batch in io::read_parquet(&path, None)? {
                 episodes.extend(tables::episodes_from_batch(&batch)?);
             }
             file = layout::next_chunk_file(file.0, file.1);
@@ -52,7 +52,7 @@ impl Dataset {
         let sources_path = root.join(layout::SOURCES);
         let sources = if sources_path.exists() {
             let mut out = Vec::new();
-            for batch in io::read_parquet(&sources_path, None)?.0 {
+            for batch in io::read_parquet(&sources_path, None)? {
                 out.extend(tables::sources_from_batch(&batch)?);
             }
             out
@@ -60,7 +60,7 @@ impl Dataset {
             Vec::new()
         };
         let mut tasks = Vec::new();
-        for batch in io::read_parquet(&root.join(layout::TASKS), None)?.0 {
+        for batch in io::read_parquet(&root.join(layout::TASKS), None)? {
             tasks.extend(tables::tasks_from_batch(&batch)?);
         }
         let ds = Dataset {
@@ -193,7 +193,7 @@ impl Dataset {
             })
             .count();
         let path = self.data_path(e);
-        let (batches, _) = io::read_parquet(&path, Some(vec![group]))?;
+        let batches = io::read_parquet(&path, Some(vec![group]))?;
         let mut rows = Vec::with_capacity(e.length as usize);
         for b in &batches {
             rows.extend(tables::frame_rows(b, true)?);

@@ -438,28 +438,23 @@ pub fn tasks_from_batch(batch: &RecordBatch) -> Result<Vec<String>> {
         .collect())
 }
 
-const SOURCE_STRINGS: [&str; 7] = [
-    "file",
-    "key",
-    "image_topic",
-    "image_type",
-    "action_topic",
-    "action_type",
-    "split_reason",
+/// The string columns of `sources.parquet`, with their getters.
+const SOURCE_STRINGS: [(&str, fn(&Source) -> String); 8] = [
+    ("file", |s| s.file.clone()),
+    ("key", |s| s.key.clone()),
+    ("image_topic", |s| s.image_topic.clone()),
+    ("image_type", |s| s.image_type.clone()),
+    ("action_topic", |s| s.action_topic.clone()),
+    ("action_type", |s| s.action_type.clone()),
+    ("split_reason", |s| s.split_reason.as_str().to_string()),
+    ("options_json", |s| s.options_json.clone()),
 ];
 
-fn source_string(s: &Source, name: &str) -> String {
-    match name {
-        "file" => s.file.clone(),
-        "key" => s.key.clone(),
-        "image_topic" => s.image_topic.clone(),
-        "image_type" => s.image_type.clone(),
-        "action_topic" => s.action_topic.clone(),
-        "action_type" => s.action_type.clone(),
-        "split_reason" => s.split_reason.as_str().to_string(),
-        _ => s.options_json.clone(),
-    }
-}
+/// The time columns of `sources.parquet`, with their getters.
+const SOURCE_TIMES: [(&str, fn(&Source) -> i64); 2] = [
+    ("start_log_time_ns", |s| s.start_log_time_ns),
+    ("end_log_time_ns", |s| s.end_log_time_ns),
+];
 
 /// `meta/qbc/sources.parquet`: one row per episode, in episode order.
 pub fn sources_batch(sources: &[Source]) -> Result<RecordBatch> {
@@ -467,23 +462,17 @@ pub fn sources_batch(sources: &[Source]) -> Result<RecordBatch> {
     let mut columns: Vec<ArrayRef> = vec![Arc::new(Int64Array::from_iter_values(
         0..sources.len() as i64,
     ))];
-    for name in SOURCE_STRINGS.iter().chain(&["options_json"]) {
-        fields.push(Field::new(*name, DataType::Utf8, false));
+    for (name, get) in SOURCE_STRINGS {
+        fields.push(Field::new(name, DataType::Utf8, false));
         columns.push(Arc::new(StringArray::from_iter_values(
-            sources.iter().map(|s| source_string(s, name)),
+            sources.iter().map(get),
         )));
     }
-    for (name, f) in [("start_log_time_ns", 0), ("end_log_time_ns", 1)] {
+    for (name, get) in SOURCE_TIMES {
         fields.push(Field::new(name, DataType::Int64, false));
-        columns.push(Arc::new(Int64Array::from_iter_values(sources.iter().map(
-            |s| {
-                if f == 0 {
-                    s.start_log_time_ns
-                } else {
-                    s.end_log_time_ns
-                }
-            },
-        ))));
+        columns.push(Arc::new(Int64Array::from_iter_values(
+            sources.iter().map(get),
+        )));
     }
     Ok(RecordBatch::try_new(
         Arc::new(Schema::new(fields)),

@@ -126,7 +126,14 @@ impl DatasetWriter {
             ));
         }
         let staging = layout::staging_dir(root);
-        fs::create_dir_all(staging.join("parts")).map_err(Error::io(&staging))?;
+        let parts = staging.join("parts");
+        fs::create_dir_all(&parts).map_err(Error::io(&staging))?;
+        // Parts a killed run left half-written (still under their temporary names) are useless.
+        for entry in fs::read_dir(&parts).map_err(Error::io(&parts))?.flatten() {
+            if entry.file_name().to_string_lossy().contains(".tmp-") {
+                fs::remove_file(entry.path()).map_err(Error::io(entry.path()))?;
+            }
+        }
         Ok(DatasetWriter {
             root: root.into(),
             staging,
@@ -216,19 +223,15 @@ impl DatasetWriter {
             if self.contains(key) {
                 already_present.push(key.clone());
             } else if self.is_staged(key) {
+                // Only the footer now; the frames are streamed one part at a time below.
                 let path = self.part_path(key);
-                let (batches, kv) = io::read_parquet(&path, None)?;
-                let json = kv
-                    .iter()
-                    .find(|(k, _)| k == PART_META_KEY)
-                    .map(|(_, v)| v.clone());
-                let json = json
+                let json = io::parquet_key_value(&path, PART_META_KEY)?
                     .ok_or_else(|| Error::layout(&path, "staged part without qbc.part metadata"))?;
                 let meta: PartMeta = serde_json::from_str(&json).map_err(|source| Error::Json {
                     path: path.clone(),
                     source,
                 })?;
-                parts.push((meta, batches));
+                parts.push((path, meta));
             }
         }
         let fps = self.choose_fps(&parts, fps)?;
@@ -256,7 +259,8 @@ impl DatasetWriter {
         let mut out: Option<(ParquetOut, (u64, u64))> = None;
         let mut next_index = episodes.last().map_or(0, |e| e.dataset_to_index);
         let (mut new_episodes, mut new_frames) = (0, 0);
-        for (meta, batches) in parts {
+        for (path, meta) in parts {
+            let batches = io::read_parquet(&path, None)?;
             // Batches may span row groups: concatenate, then cut by the recorded episode lengths.
             let all = arrow::compute::concat_batches(&schema, &batches)?;
             if all.num_rows() != meta.episodes.iter().map(|e| e.length).sum::<usize>() {
@@ -339,15 +343,11 @@ impl DatasetWriter {
 
     /// The dataset's fps: the existing one, the override, or the median log rate rounded; every
     /// new log must be within 10% of it.
-    fn choose_fps(
-        &self,
-        parts: &[(PartMeta, Vec<arrow::array::RecordBatch>)],
-        fps: Option<u32>,
-    ) -> Result<u32> {
+    fn choose_fps(&self, parts: &[(PathBuf, PartMeta)], fps: Option<u32>) -> Result<u32> {
         let mut rates: Vec<f64> = parts
             .iter()
-            .filter(|(m, _)| !m.episodes.is_empty())
-            .map(|(m, _)| m.rate_hz)
+            .filter(|(_, m)| !m.episodes.is_empty())
+            .map(|(_, m)| m.rate_hz)
             .collect();
         rates.sort_by(f64::total_cmp);
         let chosen = match (self.existing.as_ref().map(|d| d.info.fps), fps) {
@@ -359,10 +359,10 @@ impl DatasetWriter {
         };
         let off: Vec<String> = parts
             .iter()
-            .filter(|(m, _)| {
+            .filter(|(_, m)| {
                 !m.episodes.is_empty() && (m.rate_hz - chosen as f64).abs() > 0.1 * chosen as f64
             })
-            .map(|(m, _)| format!("{} ({:.2} Hz)", m.file, m.rate_hz))
+            .map(|(_, m)| format!("{} ({:.2} Hz)", m.file, m.rate_hz))
             .collect();
         if !off.is_empty() {
             return Err(Error::Incompatible(format!(
