@@ -125,50 +125,40 @@ fn area_weights(src: usize, dst: usize) -> Vec<Vec<(usize, f32)>> {
 }
 
 /// Resizes RGB8 to `width x height` by area averaging (upscaling repeats pixels).
+///
+/// Separable, vertical pass first: each output row is a weighted sum of whole source rows (a
+/// contiguous loop the compiler vectorises), then each output pixel a weighted sum of a few
+/// columns of that row. Both passes use the exact weights of [`area_weights`].
 pub fn resize_area(img: &Rgb, width: u32, height: u32) -> Rgb {
-    let (sw, sh, dw, dh) = (
-        img.width as usize,
-        img.height as usize,
-        width as usize,
-        height as usize,
-    );
+    let (sw, sh, dw, dh) = (img.width as usize, img.height as usize, width as usize, height as usize);
     if (sw, sh) == (dw, dh) {
         return img.clone();
     }
     let (wx, wy) = (area_weights(sw, dw), area_weights(sh, dh));
-    // Horizontal pass into f32 rows, then vertical pass with rounding.
-    let mut rows = vec![0f32; sh * dw * 3];
-    for y in 0..sh {
-        let src = &img.data[y * sw * 3..(y + 1) * sw * 3];
-        let dst = &mut rows[y * dw * 3..(y + 1) * dw * 3];
-        for (x, weights) in wx.iter().enumerate() {
-            let mut acc = [0f32; 3];
-            for &(i, w) in weights {
-                for c in 0..3 {
-                    acc[c] += w * src[i * 3 + c] as f32;
-                }
-            }
-            dst[x * 3..x * 3 + 3].copy_from_slice(&acc);
-        }
-    }
-    let mut out = vec![0u8; dh * dw * 3];
-    for (y, weights) in wy.iter().enumerate() {
-        let dst = &mut out[y * dw * 3..(y + 1) * dw * 3];
-        let mut acc = vec![0f32; dw * 3];
-        for &(i, w) in weights {
-            for (a, s) in acc.iter_mut().zip(&rows[i * dw * 3..(i + 1) * dw * 3]) {
-                *a += w * s;
+    let row_len = sw * 3;
+    let mut acc = vec![0f32; row_len];
+    let mut out = Vec::with_capacity(dh * dw * 3);
+    for weights in &wy {
+        acc.fill(0.0);
+        for &(sy, w) in weights {
+            let row = &img.data[sy * row_len..(sy + 1) * row_len];
+            for (a, &v) in acc.iter_mut().zip(row) {
+                *a += w * v as f32;
             }
         }
-        for (d, a) in dst.iter_mut().zip(acc) {
-            *d = a.round().clamp(0.0, 255.0) as u8;
+        for weights in &wx {
+            let mut px = [0f32; 3];
+            for &(sx, w) in weights {
+                let src = &acc[sx * 3..sx * 3 + 3];
+                px[0] += w * src[0];
+                px[1] += w * src[1];
+                px[2] += w * src[2];
+            }
+            // A convex combination of bytes: within [0, 255], so `as` only rounds.
+            out.extend(px.map(|v| (v + 0.5) as u8));
         }
     }
-    Rgb {
-        width,
-        height,
-        data: out,
-    }
+    Rgb { width, height, data: out }
 }
 
 #[cfg(test)]
