@@ -28,6 +28,7 @@ frames = r["dataset"]["total_frames"]
 print(f"qbc {sys.argv[5] or '(all cores)'}: {frames} frames in {t:.2f} s: {frames / t:.1f} frames/s, {mb / t:.2f} MB/s")
 PY
 }
-run_qbc
-run_qbc --jobs 1
-python3 bench/ingest_reference.py "$work/logs" "$work/reference"
+# Three runs each; report every run (the median is the one to quote).
+for _ in 1 2 3; do run_qbc; done
+for _ in 1 2 3; do run_qbc --jobs 1; done
+for _ in 1 2 3; do python3 bench/ingest_reference.py "$work/logs" "$work/reference"; done
