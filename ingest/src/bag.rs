@@ -389,19 +389,7 @@ mod tests {
     #[test]
     fn mutated_bags_never_panic() {
         let good = bag(&["none", "bz2", "lz4"]);
-        let mut x = 0x9e37_79b9_7f4a_7c15u64;
-        for round in 0..300 {
-            let mut b = good.clone();
-            for _ in 0..1 + round % 8 {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                let i = (x as usize) % b.len();
-                b[i] = (x >> 32) as u8;
-            }
-            if round % 5 == 0 {
-                b.truncate((x as usize >> 3) % b.len());
-            }
+        for b in crate::testutil::mutants(&good, 300, MAGIC.len(), 0x9e37_79b9_7f4a_7c15) {
             let _ = scan_bytes(&b);
         }
     }

@@ -170,10 +170,8 @@ pub fn plan(
             .is_some_and(|(_, prev)| p.split && (im.time_ns - prev) as f64 > 2.5 * median as f64);
         let new_episode = current.is_none_or(|(ck, _)| ck != k) || gap;
         if new_episode {
-            if gap {
-                if let Some(last) = episodes.last_mut() {
-                    last.reason = SplitReason::CameraGap;
-                }
+            if let Some(last) = episodes.last_mut().filter(|_| gap) {
+                last.reason = SplitReason::CameraGap;
             }
             episodes.push(PlannedEpisode {
                 frames: Vec::new(),

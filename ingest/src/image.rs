@@ -130,7 +130,12 @@ fn area_weights(src: usize, dst: usize) -> Vec<Vec<(usize, f32)>> {
 /// contiguous loop the compiler vectorises), then each output pixel a weighted sum of a few
 /// columns of that row. Both passes use the exact weights of [`area_weights`].
 pub fn resize_area(img: &Rgb, width: u32, height: u32) -> Rgb {
-    let (sw, sh, dw, dh) = (img.width as usize, img.height as usize, width as usize, height as usize);
+    let (sw, sh, dw, dh) = (
+        img.width as usize,
+        img.height as usize,
+        width as usize,
+        height as usize,
+    );
     if (sw, sh) == (dw, dh) {
         return img.clone();
     }
@@ -158,7 +163,11 @@ pub fn resize_area(img: &Rgb, width: u32, height: u32) -> Rgb {
             out.extend(px.map(|v| (v + 0.5) as u8));
         }
     }
-    Rgb { width, height, data: out }
+    Rgb {
+        width,
+        height,
+        data: out,
+    }
 }
 
 #[cfg(test)]
@@ -201,16 +210,7 @@ mod tests {
         image::codecs::jpeg::JpegEncoder::new(&mut jpeg)
             .encode(&px, 32, 24, image::ExtendedColorType::Rgb8)
             .expect("encode");
-        let mut x = 0x1234_5678_9abc_def1u64;
-        for round in 0..500 {
-            let mut b = jpeg.clone();
-            for _ in 0..1 + round % 6 {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                let i = 2 + (x as usize) % (b.len() - 2);
-                b[i] = (x >> 40) as u8;
-            }
+        for b in crate::testutil::mutants(&jpeg, 500, 2, 0x1234_5678_9abc_def1) {
             let msg = CompressedImageMsg {
                 stamp_ns: 0,
                 format: "jpeg",

@@ -31,6 +31,8 @@ pub mod msg;
 mod options;
 mod rosbag2;
 pub mod select;
+#[cfg(test)]
+mod testutil;
 mod write;
 
 use std::path::{Path, PathBuf};
@@ -53,7 +55,7 @@ pub use write::Ros2McapWriter;
 #[serde(tag = "status", rename_all = "snake_case")]
 pub enum LogOutcome {
     /// Converted by this run.
-    Converted(LogReport),
+    Converted(Box<LogReport>),
     /// Already in the dataset with the same content and options.
     AlreadyPresent {
         /// The log.
@@ -155,7 +157,7 @@ pub fn run(
                 }
                 let (staged, report) = convert::convert(&log, &key, o)?;
                 writer.stage(&staged)?;
-                Ok((key, LogOutcome::Converted(report)))
+                Ok((key, LogOutcome::Converted(Box::new(report))))
             })();
             let result = match outcome {
                 Ok((key, outcome)) => (Some(key), outcome),

@@ -367,19 +367,7 @@ mod tests {
         let path = dir.path().join("x.mcap");
         write_example(&path, &[Drive::Clean]).expect("example");
         let good = std::fs::read(&path).expect("read");
-        let mut x = 0x2545_f491_4f6c_dd1du64;
-        for round in 0..200 {
-            let mut b = good.clone();
-            for _ in 0..1 + round % 16 {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                let i = (x as usize) % b.len();
-                b[i] = (x >> 24) as u8;
-            }
-            if round % 4 == 0 {
-                b.truncate((x as usize >> 5) % b.len());
-            }
+        for b in crate::testutil::mutants(&good, 200, MAGIC.len(), 0x2545_f491_4f6c_dd1d) {
             std::fs::write(&path, &b).expect("write");
             let mut s = Scan::default();
             let _ = scan(&path, &mut s, &|_| true, &mut |_, _, _| Ok(()));

@@ -487,12 +487,10 @@ mod fuzz {
     /// Random payloads through every decoder, both wire formats: errors, never panics.
     #[test]
     fn random_payloads_never_panic() {
-        let mut x = 0xdead_beef_cafe_f00du64;
+        let mut rng = crate::testutil::XorShift(0xdead_beef_cafe_f00d);
         let mut buf = Vec::new();
         for round in 0..20_000 {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
+            let x = rng.next();
             buf.clear();
             buf.extend((0..(x % 96) as usize).map(|i| (x >> (i % 56)) as u8));
             if round % 2 == 0 && buf.len() >= 2 {

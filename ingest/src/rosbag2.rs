@@ -35,7 +35,7 @@ pub fn open(dir: &Path) -> Result<LogFile> {
             message: e.to_string(),
         })?;
         let info = meta.rosbag2_bagfile_information;
-        if !info.compression_mode.is_empty() && info.compression_mode.to_ascii_lowercase() != "none"
+        if !info.compression_mode.is_empty() && !info.compression_mode.eq_ignore_ascii_case("none")
         {
             return Err(Error::Metadata {
                 path: meta_path,

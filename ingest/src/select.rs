@@ -65,57 +65,45 @@ fn named(
     }
 }
 
-fn pick(
-    path: &Path,
-    topics: &[Topic],
-    what: &'static str,
-    tiers: &[(&[&str], fn(MsgKind) -> bool, &str)],
-) -> Result<Choice> {
-    for (names, ok, label) in tiers {
-        let fitting: Vec<&Topic> = topics
+/// One step of a preference list: topics of a fitting kind, by name (`names`), or the only
+/// fitting topic when `names` is empty.
+struct Tier {
+    names: &'static [&'static str],
+    fits: fn(MsgKind) -> bool,
+    label: &'static str,
+}
+
+fn pick(path: &Path, topics: &[Topic], what: &'static str, tiers: &[Tier]) -> Result<Choice> {
+    for tier in tiers {
+        let fitting: Vec<(&Topic, MsgKind)> = topics
             .iter()
-            .filter(|t| t.kind().is_some_and(*ok))
+            .filter_map(|t| t.kind().filter(|k| (tier.fits)(*k)).map(|k| (t, k)))
             .collect();
-        if names.is_empty() {
+        let chosen = if tier.names.is_empty() {
             match fitting.as_slice() {
-                [] => continue,
-                [one] => {
-                    let kind = one.kind().ok_or_else(|| Error::NoTopic {
-                        path: path.into(),
-                        what,
-                        candidates: listing(topics),
-                    })?;
-                    return Ok(Choice {
-                        topic: (*one).clone(),
-                        kind,
-                        reason: format!("the only {label} topic"),
-                    });
-                }
+                [] => None,
+                [(t, kind)] => Some((*t, *kind, format!("the only {} topic", tier.label))),
                 many => {
+                    let topics: Vec<Topic> = many.iter().map(|(t, _)| (*t).clone()).collect();
                     return Err(Error::AmbiguousTopic {
                         path: path.into(),
                         what,
-                        candidates: many
-                            .iter()
-                            .map(|t| format!("{} [{}]", t.name, t.msg_type))
-                            .collect(),
+                        candidates: listing(&topics),
                     });
                 }
             }
-        }
-        for name in *names {
-            if let Some(t) = fitting.iter().find(|t| t.name == *name) {
-                let kind = t.kind().ok_or_else(|| Error::NoTopic {
-                    path: path.into(),
-                    what,
-                    candidates: listing(topics),
-                })?;
-                return Ok(Choice {
-                    topic: (*t).clone(),
-                    kind,
-                    reason: format!("preferred {label} topic name"),
-                });
-            }
+        } else {
+            tier.names.iter().find_map(|name| {
+                let (t, kind) = fitting.iter().find(|(t, _)| t.name == *name)?;
+                Some((*t, *kind, format!("preferred {} topic name", tier.label)))
+            })
+        };
+        if let Some((topic, kind, reason)) = chosen {
+            return Ok(Choice {
+                topic: topic.clone(),
+                kind,
+                reason,
+            });
         }
     }
     Err(Error::NoTopic {
@@ -135,8 +123,16 @@ pub fn image(path: &Path, topics: &[Topic], named_topic: Option<&str>) -> Result
         topics,
         "image",
         &[
-            (&IMAGE_PREFERRED, MsgKind::is_image, "camera"),
-            (&[], MsgKind::is_image, "image"),
+            Tier {
+                names: &IMAGE_PREFERRED,
+                fits: MsgKind::is_image,
+                label: "camera",
+            },
+            Tier {
+                names: &[],
+                fits: MsgKind::is_image,
+                label: "image",
+            },
         ],
     )
 }
@@ -153,10 +149,26 @@ pub fn action(path: &Path, topics: &[Topic], named_topic: Option<&str>) -> Resul
         topics,
         "action",
         &[
-            (&JOY_PREFERRED, joy, "joystick"),
-            (&[], joy, "Joy"),
-            (&[TWIST_PREFERRED], twist, "velocity"),
-            (&[], twist, "Twist"),
+            Tier {
+                names: &JOY_PREFERRED,
+                fits: joy,
+                label: "joystick",
+            },
+            Tier {
+                names: &[],
+                fits: joy,
+                label: "Joy",
+            },
+            Tier {
+                names: &[TWIST_PREFERRED],
+                fits: twist,
+                label: "velocity",
+            },
+            Tier {
+                names: &[],
+                fits: twist,
+                label: "Twist",
+            },
         ],
     )
 }

@@ -438,8 +438,11 @@ pub fn tasks_from_batch(batch: &RecordBatch) -> Result<Vec<String>> {
         .collect())
 }
 
-/// The string columns of `sources.parquet`, with their getters.
-const SOURCE_STRINGS: [(&str, fn(&Source) -> String); 8] = [
+/// A column of `sources.parquet`: its name and how to read it off a [`Source`].
+type SourceColumn<T> = (&'static str, fn(&Source) -> T);
+
+/// The string columns of `sources.parquet`.
+const SOURCE_STRINGS: [SourceColumn<String>; 8] = [
     ("file", |s| s.file.clone()),
     ("key", |s| s.key.clone()),
     ("image_topic", |s| s.image_topic.clone()),
@@ -450,8 +453,8 @@ const SOURCE_STRINGS: [(&str, fn(&Source) -> String); 8] = [
     ("options_json", |s| s.options_json.clone()),
 ];
 
-/// The time columns of `sources.parquet`, with their getters.
-const SOURCE_TIMES: [(&str, fn(&Source) -> i64); 2] = [
+/// The time columns of `sources.parquet`.
+const SOURCE_TIMES: [SourceColumn<i64>; 2] = [
     ("start_log_time_ns", |s| s.start_log_time_ns),
     ("end_log_time_ns", |s| s.end_log_time_ns),
 ];

@@ -280,13 +280,11 @@ impl DatasetWriter {
                     fps,
                 };
                 let batch = tables::reindex_batch(&schema, &batch, at)?;
-                if out
-                    .as_ref()
-                    .is_some_and(|(o, _)| o.bytes_written() as u64 > self.spec.data_file_bytes)
+                // Roll over to a new data file once the current one is full.
+                if let Some((o, _)) =
+                    out.take_if(|(o, _)| o.bytes_written() as u64 > self.spec.data_file_bytes)
                 {
-                    if let Some((o, _)) = out.take() {
-                        o.finish()?;
-                    }
+                    o.finish()?;
                 }
                 let (writer, (chunk, file)) = match out.take() {
                     Some(open) => out.insert(open),
