@@ -24,6 +24,8 @@ pub enum Command {
     Ingest(IngestArgs),
     /// Show and validate a dataset: episodes, frames, fps, sources, action statistics.
     Info(InfoArgs),
+    /// Train a policy with Tsallis q-BC (q = 1 is ordinary behavioral cloning).
+    Train(TrainArgs),
 }
 
 /// `qbc demo`.
@@ -132,6 +134,46 @@ pub struct IngestArgs {
 pub struct InfoArgs {
     /// The dataset folder.
     pub dataset: PathBuf,
+    /// Print a machine-readable summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `qbc train`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// The dataset folder.
+    pub dataset: PathBuf,
+    /// The run folder (checkpoint, config.json, metrics.csv).
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// Tsallis q: 1 is ordinary behavioral cloning, below 1 ignores unlikely (noisy) samples.
+    #[arg(long, default_value_t = 0.8)]
+    pub q: f64,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-5)]
+    pub lr: f64,
+    /// Frames per step.
+    #[arg(long, default_value_t = 512)]
+    pub batch_size: usize,
+    /// Passes over the training frames.
+    #[arg(long, default_value_t = 100)]
+    pub epochs: usize,
+    /// Seed of the split, initial weights and shuffles.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Fraction of episodes held out for the test NLL.
+    #[arg(long, default_value_t = 0.1)]
+    pub test_fraction: f64,
+    /// Episodes held out, instead of a random fraction (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    pub test_episodes: Option<Vec<u64>>,
+    /// Continue the run in --out from its last complete epoch.
+    #[arg(long)]
+    pub resume: bool,
+    /// Refuse datasets whose decoded frames need more memory than this (GiB).
+    #[arg(long, default_value_t = 16.0)]
+    pub max_memory_gb: f64,
     /// Print a machine-readable summary.
     #[arg(long)]
     pub json: bool,

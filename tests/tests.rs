@@ -6,3 +6,4 @@ mod bad_input;
 mod dataset;
 mod fixtures;
 mod python;
+mod train;

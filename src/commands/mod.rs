@@ -4,6 +4,7 @@ mod demo;
 mod info;
 mod ingest;
 mod inspect;
+mod train;
 
 use crate::cli::{Cli, Command};
 
@@ -22,6 +23,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Inspect(a) => inspect::run(&a),
         Command::Ingest(a) => ingest::run(&a),
         Command::Info(a) => info::run(&a),
+        Command::Train(a) => train::run(&a),
     }
 }
 

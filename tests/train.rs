@@ -1,0 +1,125 @@
+//! `qbc train` on a small dataset where the action is a known function of the image.
+
+use qbc_schemas::{DatasetSpec, DatasetWriter, EpisodeBuilder, Source, SplitReason, StagedLog};
+
+use crate::util::{Dir, json, qbc_ok};
+
+/// A 96x96 frame with a bright vertical bar at column `x`.
+fn bar_frame(x: usize) -> Vec<u8> {
+    let mut px = vec![40u8; 96 * 96 * 3];
+    for y in 0..96 {
+        for dx in 0..6 {
+            let c = (x + dx).min(95);
+            px[(y * 96 + c) * 3..(y * 96 + c) * 3 + 3].copy_from_slice(&[230, 230, 230]);
+        }
+    }
+    px
+}
+
+/// `episodes` episodes of `frames` frames; turn = where the bar is, forward constant.
+pub fn bar_dataset(root: &std::path::Path, episodes: usize, frames: usize) {
+    let w = DatasetWriter::open(root, DatasetSpec::new((96, 96), "follow the bar")).expect("open");
+    let mut keys = Vec::new();
+    for e in 0..episodes {
+        let mut b = EpisodeBuilder::new((96, 96));
+        for k in 0..frames {
+            let x = (e * 37 + k * 11) % 90;
+            let turn = (x as f32 - 45.0) / 45.0;
+            b.push(&bar_frame(x), [0.5, turn], (e * 1000 + k) as i64)
+                .expect("push");
+        }
+        let key = format!("bars{e}");
+        let source = Source {
+            file: format!("{key}.mcap"),
+            key: key.clone(),
+            image_topic: "/camera".into(),
+            image_type: "sensor_msgs/msg/Image".into(),
+            action_topic: "/joy".into(),
+            action_type: "sensor_msgs/msg/Joy".into(),
+            start_log_time_ns: 0,
+            end_log_time_ns: frames as i64,
+            split_reason: SplitReason::Stop,
+            options_json: "{}".into(),
+        };
+        w.stage(&StagedLog {
+            key: key.clone(),
+            file: source.file.clone(),
+            rate_hz: 10.0,
+            episodes: vec![b.finish(source)],
+        })
+        .expect("stage");
+        keys.push(key);
+    }
+    w.finish(&keys, None).expect("finish");
+}
+
+#[test]
+fn learning_works_for_q_one_and_q_point_eight() {
+    let tmp = Dir::new();
+    let ds = tmp.path("bars");
+    bar_dataset(&ds, 8, 16);
+    for q in ["1.0", "0.8"] {
+        let run = tmp.path(&format!("run-q{q}"));
+        let args: [&dyn AsRef<std::ffi::OsStr>; 14] = [
+            &"train",
+            &ds,
+            &"-o",
+            &run,
+            &"--q",
+            &q,
+            &"--epochs",
+            &"12",
+            &"--lr",
+            &"3e-3",
+            &"--batch-size",
+            &"16",
+            &"--json",
+            &"--test-episodes=0,1",
+        ];
+        let report = json(&qbc_ok(&args));
+        let start = report["initial_test_nll"].as_f64().expect("initial");
+        let end = report["metrics"][11]["test_nll"].as_f64().expect("final");
+        assert!(end < start - 1.0, "q={q}: test NLL {start:.3} -> {end:.3}");
+        for f in ["model.safetensors", "config.json", "metrics.csv"] {
+            assert!(run.join(f).is_file(), "{f}");
+        }
+    }
+}
+
+#[test]
+fn resume_continues_to_the_same_weights() {
+    let tmp = Dir::new();
+    let ds = tmp.path("bars");
+    bar_dataset(&ds, 4, 8);
+    let common = |run: &std::path::PathBuf, epochs: &&str, resume: bool| {
+        let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![
+            &"train",
+            &ds,
+            &"-o",
+            run,
+            &"--epochs",
+            epochs,
+            &"--lr",
+            &"1e-3",
+            &"--batch-size",
+            &"8",
+            &"--json",
+        ];
+        if resume {
+            args.push(&"--resume");
+        }
+        json(&qbc_ok(&args))
+    };
+    let full = common(&tmp.path("full"), &"3", false);
+    common(&tmp.path("split"), &"2", false);
+    let resumed = common(&tmp.path("split"), &"3", true);
+    for key in ["train_loss", "train_nll", "test_nll", "mean_rho"] {
+        assert_eq!(
+            full["metrics"][2][key], resumed["metrics"][2][key],
+            "{key} of epoch 3 after resume"
+        );
+    }
+    let a = std::fs::read(tmp.path("full/model.safetensors")).expect("a");
+    let b = std::fs::read(tmp.path("split/model.safetensors")).expect("b");
+    assert!(a == b, "resumed weights differ from the uninterrupted run");
+}

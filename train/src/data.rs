@@ -1,0 +1,116 @@
+//! The dataset in memory for training: every frame decoded once, in parallel, into one compact
+//! `u8` buffer (channels first), plus actions and episode indices.
+
+use candle_core::{Device, Tensor};
+use rayon::prelude::*;
+
+use qbc_schemas::{Dataset, decode_png};
+
+use crate::error::{Error, Result};
+
+/// Decoded frames of a dataset.
+#[derive(Debug)]
+pub struct Frames {
+    /// `[n, 3, h, w]` pixels, row-major.
+    pub images: Vec<u8>,
+    /// `[n, 2]` actions.
+    pub actions: Vec<f32>,
+    /// Episode of each frame.
+    pub episodes: Vec<u64>,
+    /// `(height, width)`.
+    pub size: (usize, usize),
+}
+
+impl Frames {
+    /// Bytes the decoded frames of `ds` take.
+    pub fn bytes_needed(ds: &Dataset) -> u64 {
+        let (h, w) = ds.info.image_size().unwrap_or((0, 0));
+        ds.info.total_frames * 3 * h as u64 * w as u64
+    }
+
+    /// Decodes every frame of `ds`; refuses when they would take more than `max_bytes`.
+    pub fn load(ds: &Dataset, max_bytes: u64) -> Result<Frames> {
+        let need = Self::bytes_needed(ds);
+        if need > max_bytes {
+            return Err(Error::TooLarge {
+                need,
+                limit: max_bytes,
+            });
+        }
+        let (h, w) = ds.info.image_size().ok_or_else(|| {
+            Error::Dataset(qbc_schemas::Error::layout(&ds.root, "no image feature"))
+        })?;
+        let (h, w) = (h as usize, w as usize);
+        let per_episode: Vec<(Vec<u8>, Vec<f32>, Vec<u64>)> = ds
+            .episodes
+            .par_iter()
+            .map(|e| {
+                let rows = ds.frames(e.episode_index)?;
+                let mut images = vec![0u8; rows.len() * 3 * h * w];
+                let mut actions = Vec::with_capacity(rows.len() * 2);
+                for (k, row) in rows.iter().enumerate() {
+                    let (rgb, dims) = decode_png(&row.png)?;
+                    if dims != (w as u32, h as u32) {
+                        return Err(Error::Dataset(qbc_schemas::Error::layout(
+                            ds.data_path(e),
+                            format!(
+                                "frame {k} of episode {} is {dims:?}, expected {w}x{h}",
+                                e.episode_index
+                            ),
+                        )));
+                    }
+                    // HWC to CHW, the layout convolutions take.
+                    let chw = &mut images[k * 3 * h * w..(k + 1) * 3 * h * w];
+                    for (p, px) in rgb.chunks_exact(3).enumerate() {
+                        for c in 0..3 {
+                            chw[c * h * w + p] = px[c];
+                        }
+                    }
+                    actions.extend(row.action);
+                }
+                Ok((images, actions, vec![e.episode_index; rows.len()]))
+            })
+            .collect::<Result<_>>()?;
+        let mut out = Frames {
+            images: Vec::with_capacity(need as usize),
+            actions: Vec::new(),
+            episodes: Vec::new(),
+            size: (h, w),
+        };
+        for (i, a, e) in per_episode {
+            out.images.extend(i);
+            out.actions.extend(a);
+            out.episodes.extend(e);
+        }
+        Ok(out)
+    }
+
+    /// Frames.
+    pub fn len(&self) -> usize {
+        self.episodes.len()
+    }
+
+    /// No frames.
+    pub fn is_empty(&self) -> bool {
+        self.episodes.is_empty()
+    }
+
+    /// Images as `[b, 3, h, w]` floats in [0, 1] and actions `[b, 2]` for the frames `idx`.
+    pub fn batch(&self, idx: &[usize], device: &Device) -> Result<(Tensor, Tensor)> {
+        let (h, w) = self.size;
+        let px = 3 * h * w;
+        let mut images = Vec::with_capacity(idx.len() * px);
+        let mut actions = Vec::with_capacity(idx.len() * 2);
+        for &i in idx {
+            images.extend(
+                self.images[i * px..(i + 1) * px]
+                    .iter()
+                    .map(|v| *v as f32 / 255.0),
+            );
+            actions.extend_from_slice(&self.actions[i * 2..i * 2 + 2]);
+        }
+        let images = Tensor::from_vec(images, (idx.len(), 3, h, w), device)?;
+        let actions = Tensor::from_vec(actions, (idx.len(), 2), device)?;
+        Ok((images, actions))
+    }
+}

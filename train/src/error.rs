@@ -1,0 +1,52 @@
+//! The error type of the training stage.
+
+use std::path::PathBuf;
+
+/// What can go wrong while training.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The dataset could not be read.
+    #[error(transparent)]
+    Dataset(#[from] qbc_schemas::Error),
+    /// A tensor operation failed.
+    #[error("candle: {0}")]
+    Candle(#[from] candle_core::Error),
+    /// A run-folder file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// `config.json` or `state.json` is unusable.
+    #[error("{path}: {message}")]
+    Run {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The decoded frames would not fit in the memory allowed.
+    #[error("the decoded frames need {need} bytes, more than the {limit} allowed (--max-memory)")]
+    TooLarge {
+        /// Bytes needed.
+        need: u64,
+        /// Bytes allowed.
+        limit: u64,
+    },
+    /// The options do not fit the dataset.
+    #[error("{0}")]
+    Options(String),
+}
+
+/// The result type of this crate.
+pub type Result<T> = std::result::Result<T, Error>;
+
+impl Error {
+    /// An I/O error on `path`.
+    pub fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Error {
+        let path = path.into();
+        move |source| Error::Io { path, source }
+    }
+}

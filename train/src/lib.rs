@@ -1,0 +1,34 @@
+//! # qbc-train: Tsallis q-BC training of the paper's driving policy
+//!
+//! In: a [`qbc_schemas`] dataset. Out: a run folder with `model.safetensors` (PyTorch
+//! `state_dict` names), `config.json`, `metrics.csv`, and what `--resume` needs.
+//! - [`Policy`], built from a [`PolicyConfig`] (the paper's by default) and a `VarBuilder`;
+//! - [`q_loss`], `L_q = −mean(ln_q π(a|s))`, ordinary BC at q = 1, and the weight [`rho`];
+//! - [`train`], the loop: episode split, seeded shuffles, Adam, a checkpoint per epoch.
+//!
+//! ```no_run
+//! use qbc_train::{TrainOptions, train, Silent};
+//! let stop = std::sync::atomic::AtomicBool::new(false);
+//! let o = TrainOptions { q: 0.8, epochs: 5, ..TrainOptions::default() };
+//! let report = train("dataset".as_ref(), "run".as_ref(), &o, false, 8 << 30, &Silent, &stop)?;
+//! println!("test NLL {:?}", report.metrics.last().and_then(|m| m.test_nll));
+//! # Ok::<(), qbc_train::Error>(())
+//! ```
+#![warn(missing_docs)]
+
+mod adam;
+mod data;
+mod error;
+mod policy;
+mod q_log;
+mod trainer;
+
+pub use adam::{Adam, AdamConfig};
+pub use data::Frames;
+pub use error::{Error, Result};
+pub use policy::{ConvSpec, Gaussian, Policy, PolicyConfig};
+pub use q_log::{q_log, q_log_scalar, q_loss, rho};
+pub use trainer::{
+    CONFIG, EpochMetrics, METRICS, MODEL, RunConfig, Silent, TrainOptions, TrainProgress,
+    TrainReport, load_run, split, train,
+};

@@ -1,0 +1,399 @@
+//! The paper's policy (DESIGN.md §6): a CNN over the 96×96 camera frame, fully connected
+//! layers, and a diagonal Gaussian over `[forward, turn]`. Tensor names follow the PyTorch
+//! `state_dict` (`conv1.weight`, `norm1.bias`, …, `fc3.bias`) so checkpoints load in PyTorch.
+//!
+//! ```text
+//! image u8 → /255 → [conv → InstanceNorm → ReLU] × 4 → conv5 (3×3 → 1×1) → LayerNorm → ReLU
+//!         → [fc → LayerNorm → ReLU] × 2 → fc3 → mean = out[0:2], log_std = clamp(out[2:4], -5, 2)
+//! ```
+//! The norms are written with tensor ops: candle has no InstanceNorm, and `candle_nn::LayerNorm`
+//! has no backward on contiguous input (its gradients silently stop).
+
+use candle_core::{D, Module, Result, Tensor};
+use candle_nn::{Conv2d, Conv2dConfig, Init, Linear, VarBuilder};
+use serde::{Deserialize, Serialize};
+
+/// One convolution: output channels, kernel, stride, padding.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ConvSpec {
+    /// Output channels.
+    pub out: usize,
+    /// Square kernel size.
+    pub kernel: usize,
+    /// Stride.
+    pub stride: usize,
+    /// Zero padding.
+    pub padding: usize,
+}
+
+/// The architecture; [`PolicyConfig::paper`] is the paper's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicyConfig {
+    /// Input height and width (square RGB images).
+    pub image_size: usize,
+    /// The convolutions; the last must reduce the image to 1×1 (it acts as a fully connected layer).
+    pub convs: Vec<ConvSpec>,
+    /// Widths of the hidden fully connected layers.
+    pub hidden: Vec<usize>,
+    /// Action dimensions (`[forward, turn]`).
+    pub action_dim: usize,
+    /// Clamp range of the log standard deviation.
+    pub log_std_range: (f64, f64),
+    /// Epsilon of every norm.
+    pub eps: f64,
+}
+
+impl PolicyConfig {
+    /// The paper's network for 96×96 frames.
+    pub fn paper() -> Self {
+        let c = |out, kernel, stride, padding| ConvSpec {
+            out,
+            kernel,
+            stride,
+            padding,
+        };
+        PolicyConfig {
+            image_size: 96,
+            convs: vec![
+                c(16, 8, 4, 2),
+                c(32, 4, 2, 1),
+                c(64, 4, 2, 1),
+                c(128, 4, 2, 1),
+                c(128, 3, 1, 0),
+            ],
+            hidden: vec![128, 128],
+            action_dim: 2,
+            log_std_range: (-5.0, 2.0),
+            eps: 1e-5,
+        }
+    }
+
+    /// Spatial size after each convolution; an error unless the last one is 1.
+    pub fn feature_sizes(&self) -> std::result::Result<Vec<usize>, String> {
+        let mut size = self.image_size;
+        let mut out = Vec::new();
+        for (i, c) in self.convs.iter().enumerate() {
+            let padded = size + 2 * c.padding;
+            if c.kernel == 0 || c.stride == 0 || padded < c.kernel {
+                return Err(format!(
+                    "conv{} (kernel {}, stride {}) does not fit a {size}x{size} input",
+                    i + 1,
+                    c.kernel,
+                    c.stride
+                ));
+            }
+            size = (padded - c.kernel) / c.stride + 1;
+            out.push(size);
+        }
+        match out.last() {
+            Some(1) => Ok(out),
+            last => Err(format!(
+                "the last convolution must give 1x1, it gives {last:?}"
+            )),
+        }
+    }
+}
+
+/// InstanceNorm2d with affine parameters, from tensor ops.
+struct InstanceNorm {
+    weight: Tensor,
+    bias: Tensor,
+    eps: f64,
+}
+
+impl InstanceNorm {
+    fn new(channels: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
+        let weight = vb.get_with_hints(channels, "weight", Init::Const(1.0))?;
+        let bias = vb.get_with_hints(channels, "bias", Init::Const(0.0))?;
+        Ok(InstanceNorm { weight, bias, eps })
+    }
+}
+
+impl Module for InstanceNorm {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (n, c, h, w) = x.dims4()?;
+        let flat = x.reshape((n, c, h * w))?;
+        let mean = flat.mean_keepdim(D::Minus1)?;
+        let centred = flat.broadcast_sub(&mean)?;
+        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
+        let normed = centred.broadcast_div(&(var + self.eps)?.sqrt()?)?;
+        let affine = normed
+            .broadcast_mul(&self.weight.reshape((1, c, 1))?)?
+            .broadcast_add(&self.bias.reshape((1, c, 1))?)?;
+        affine.reshape((n, c, h, w))
+    }
+}
+
+/// LayerNorm over the last dimension, from tensor ops (with a backward, unlike candle_nn's).
+struct LayerNorm {
+    weight: Tensor,
+    bias: Tensor,
+    eps: f64,
+}
+
+impl LayerNorm {
+    fn new(dim: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
+        let weight = vb.get_with_hints(dim, "weight", Init::Const(1.0))?;
+        let bias = vb.get_with_hints(dim, "bias", Init::Const(0.0))?;
+        Ok(LayerNorm { weight, bias, eps })
+    }
+}
+
+impl Module for LayerNorm {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mean = x.mean_keepdim(D::Minus1)?;
+        let centred = x.broadcast_sub(&mean)?;
+        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
+        centred
+            .broadcast_div(&(var + self.eps)?.sqrt()?)?
+            .broadcast_mul(&self.weight)?
+            .broadcast_add(&self.bias)
+    }
+}
+
+/// The output of the policy for a batch.
+#[derive(Debug)]
+pub struct Gaussian {
+    /// `[batch, action_dim]` means.
+    pub mean: Tensor,
+    /// `[batch, action_dim]` clamped log standard deviations.
+    pub log_std: Tensor,
+}
+
+impl Gaussian {
+    /// `log π(a|s)` per sample, `[batch]`: `Σ_i −½((a_i−μ_i)/σ_i)² − log σ_i − ½ log 2π`.
+    pub fn log_prob(&self, action: &Tensor) -> Result<Tensor> {
+        let z = action.sub(&self.mean)?.div(&self.log_std.exp()?)?;
+        let half_log_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
+        ((z.sqr()? * -0.5)? - &self.log_std)?
+            .affine(1.0, -half_log_2pi)?
+            .sum(D::Minus1)
+    }
+}
+
+/// The policy network.
+pub struct Policy {
+    convs: Vec<Conv2d>,
+    conv_norms: Vec<InstanceNorm>,
+    flat_norm: LayerNorm,
+    fcs: Vec<Linear>,
+    fc_norms: Vec<LayerNorm>,
+    config: PolicyConfig,
+}
+
+impl Policy {
+    /// Builds the network; each layer's `VarBuilder` path is its PyTorch name.
+    pub fn new(config: &PolicyConfig, vb: VarBuilder) -> Result<Self> {
+        config.feature_sizes().map_err(candle_core::Error::msg)?;
+        let mut convs = Vec::new();
+        let mut conv_norms = Vec::new();
+        let mut channels = 3;
+        let last = config.convs.len();
+        for (i, c) in config.convs.iter().enumerate() {
+            let cfg = Conv2dConfig {
+                padding: c.padding,
+                stride: c.stride,
+                ..Default::default()
+            };
+            convs.push(candle_nn::conv2d(
+                channels,
+                c.out,
+                c.kernel,
+                cfg,
+                vb.pp(format!("conv{}", i + 1)),
+            )?);
+            if i + 1 < last {
+                conv_norms.push(InstanceNorm::new(
+                    c.out,
+                    config.eps,
+                    vb.pp(format!("norm{}", i + 1)),
+                )?);
+            }
+            channels = c.out;
+        }
+        let flat_norm = LayerNorm::new(channels, config.eps, vb.pp(format!("norm{last}")))?;
+        let mut fcs = Vec::new();
+        let mut fc_norms = Vec::new();
+        let mut width = channels;
+        for (i, h) in config.hidden.iter().enumerate() {
+            fcs.push(candle_nn::linear(width, *h, vb.pp(format!("fc{}", i + 1)))?);
+            fc_norms.push(LayerNorm::new(
+                *h,
+                config.eps,
+                vb.pp(format!("fcnorm{}", i + 1)),
+            )?);
+            width = *h;
+        }
+        let out = config.hidden.len() + 1;
+        fcs.push(candle_nn::linear(
+            width,
+            2 * config.action_dim,
+            vb.pp(format!("fc{out}")),
+        )?);
+        Ok(Policy {
+            convs,
+            conv_norms,
+            flat_norm,
+            fcs,
+            fc_norms,
+            config: config.clone(),
+        })
+    }
+
+    /// The architecture.
+    pub fn config(&self) -> &PolicyConfig {
+        &self.config
+    }
+
+    /// The policy for a batch of images, `[batch, 3, h, w]` floats in [0, 1].
+    pub fn forward(&self, images: &Tensor) -> Result<Gaussian> {
+        let mut x = images.clone();
+        for (conv, norm) in self.convs.iter().zip(&self.conv_norms) {
+            x = norm.forward(&conv.forward(&x)?)?.relu()?;
+        }
+        let last = self
+            .convs
+            .last()
+            .ok_or_else(|| candle_core::Error::msg("no convolution"))?;
+        x = self
+            .flat_norm
+            .forward(&last.forward(&x)?.flatten_from(1)?)?
+            .relu()?;
+        for (fc, norm) in self.fcs.iter().zip(&self.fc_norms) {
+            x = norm.forward(&fc.forward(&x)?)?.relu()?;
+        }
+        let head = self
+            .fcs
+            .last()
+            .ok_or_else(|| candle_core::Error::msg("no output layer"))?;
+        let out = head.forward(&x)?;
+        let a = self.config.action_dim;
+        let (lo, hi) = self.config.log_std_range;
+        Ok(Gaussian {
+            mean: out.narrow(1, 0, a)?,
+            log_std: out.narrow(1, a, a)?.clamp(lo, hi)?,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device};
+    use candle_nn::VarMap;
+
+    #[test]
+    fn paper_network_has_the_pytorch_names_and_shapes() {
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+        let policy = Policy::new(&PolicyConfig::paper(), vb).expect("policy");
+        assert_eq!(
+            PolicyConfig::paper().feature_sizes(),
+            Ok(vec![24, 12, 6, 3, 1])
+        );
+        let x = Tensor::zeros((2, 3, 96, 96), DType::F32, &Device::Cpu).expect("x");
+        let g = policy.forward(&x).expect("forward");
+        assert_eq!(g.mean.dims(), &[2, 2]);
+        assert_eq!(g.log_std.dims(), &[2, 2]);
+        let data = vm.data().lock().expect("lock");
+        let mut names: Vec<&String> = data.keys().collect();
+        names.sort();
+        let expected = [
+            "conv1.bias",
+            "conv1.weight",
+            "conv2.bias",
+            "conv2.weight",
+            "conv3.bias",
+            "conv3.weight",
+            "conv4.bias",
+            "conv4.weight",
+            "conv5.bias",
+            "conv5.weight",
+            "fc1.bias",
+            "fc1.weight",
+            "fc2.bias",
+            "fc2.weight",
+            "fc3.bias",
+            "fc3.weight",
+            "fcnorm1.bias",
+            "fcnorm1.weight",
+            "fcnorm2.bias",
+            "fcnorm2.weight",
+            "norm1.bias",
+            "norm1.weight",
+            "norm2.bias",
+            "norm2.weight",
+            "norm3.bias",
+            "norm3.weight",
+            "norm4.bias",
+            "norm4.weight",
+            "norm5.bias",
+            "norm5.weight",
+        ];
+        assert_eq!(names, expected);
+        assert_eq!(data["conv1.weight"].dims(), &[16, 3, 8, 8]);
+        assert_eq!(data["fc3.weight"].dims(), &[4, 128]);
+    }
+
+    #[test]
+    fn log_prob_is_the_diagonal_gaussian_density() {
+        let dev = Device::Cpu;
+        let g = Gaussian {
+            mean: Tensor::new(&[[0.5f32, -0.2]], &dev).expect("m"),
+            log_std: Tensor::new(&[[-1.0f32, 0.3]], &dev).expect("s"),
+        };
+        let a = Tensor::new(&[[0.7f32, 0.1]], &dev).expect("a");
+        let got: Vec<f32> = g.log_prob(&a).expect("logp").to_vec1().expect("v");
+        let pdf = |x: f64, m: f64, ls: f64| {
+            let s = ls.exp();
+            -0.5 * ((x - m) / s).powi(2) - ls - 0.5 * (2.0 * std::f64::consts::PI).ln()
+        };
+        let want = pdf(0.7, 0.5, -1.0) + pdf(0.1, -0.2, 0.3);
+        assert!((got[0] as f64 - want).abs() < 1e-5, "{} vs {want}", got[0]);
+    }
+
+    #[test]
+    fn norms_normalise_and_pass_gradients() {
+        let dev = Device::Cpu;
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
+        let ln = LayerNorm::new(4, 1e-5, vb.pp("ln")).expect("ln");
+        let x = candle_core::Var::new(&[[1.0f32, 2.0, 3.0, 6.0]], &dev).expect("x");
+        let y = ln.forward(x.as_tensor()).expect("y");
+        let v: Vec<f32> = y.flatten_all().expect("f").to_vec1().expect("v");
+        assert!(v.iter().sum::<f32>().abs() < 1e-5);
+        let grads = (y.sqr().expect("sq")
+            * Tensor::new(&[[1.0f32, 0.0, 0.0, 0.0]], &dev).expect("w"))
+        .expect("mul")
+        .sum_all()
+        .expect("sum")
+        .backward()
+        .expect("backward");
+        let g = grads
+            .get(x.as_tensor())
+            .expect("gradient reaches the input");
+        assert!(
+            g.abs()
+                .expect("abs")
+                .sum_all()
+                .expect("s")
+                .to_scalar::<f32>()
+                .expect("scalar")
+                > 0.0
+        );
+        let inorm = InstanceNorm::new(2, 1e-5, vb.pp("in")).expect("in");
+        let img = Tensor::arange(0f32, 16.0, &dev)
+            .expect("a")
+            .reshape((1, 2, 2, 4))
+            .expect("r");
+        let out: Vec<f32> = inorm
+            .forward(&img)
+            .expect("in")
+            .flatten_all()
+            .expect("f")
+            .to_vec1()
+            .expect("v");
+        let first: f32 = out[..8].iter().sum();
+        assert!(first.abs() < 1e-4, "per-channel mean {first}");
+    }
+}
