@@ -241,7 +241,8 @@ pub fn train(
     progress: &dyn TrainProgress,
     stop: &AtomicBool,
 ) -> Result<TrainReport> {
-    if !(o.q.is_finite() && o.q > 0.0) || o.batch_size == 0 || !(o.lr > 0.0) {
+    let positive = |v: f64| v.is_finite() && v > 0.0;
+    if !positive(o.q) || !positive(o.lr) || o.batch_size == 0 {
         return Err(Error::Options(format!(
             "need q > 0, lr > 0 and batch size > 0 (got q {}, lr {}, batch {})",
             o.q, o.lr, o.batch_size
