@@ -26,6 +26,8 @@ pub enum Command {
     Info(InfoArgs),
     /// Train a policy with Tsallis q-BC (q = 1 is ordinary behavioral cloning).
     Train(TrainArgs),
+    /// Per-frame policy mean, log-std and log-likelihood of the recorded action, as Parquet.
+    Predict(PredictArgs),
 }
 
 /// `qbc demo`.
@@ -177,6 +179,22 @@ pub struct TrainArgs {
     /// Print a machine-readable summary.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `qbc predict`.
+#[derive(Debug, Args)]
+pub struct PredictArgs {
+    /// The dataset folder.
+    pub dataset: PathBuf,
+    /// The run folder of a trained policy.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Output Parquet file.
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// Frames per forward pass.
+    #[arg(long, default_value_t = 512)]
+    pub batch_size: usize,
 }
 
 /// Parses `WIDTHxHEIGHT`.

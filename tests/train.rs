@@ -123,3 +123,59 @@ fn resume_continues_to_the_same_weights() {
     let b = std::fs::read(tmp.path("split/model.safetensors")).expect("b");
     assert!(a == b, "resumed weights differ from the uninterrupted run");
 }
+
+/// The Python to check PyTorch interop with: `QBC_TORCH_PYTHON`, else `python3` if it has torch.
+fn torch_python() -> Option<String> {
+    let python = std::env::var("QBC_TORCH_PYTHON").unwrap_or_else(|_| "python3".into());
+    let ok = std::process::Command::new(&python)
+        .args(["-c", "import torch, safetensors, pyarrow, PIL"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    ok.then_some(python)
+}
+
+#[test]
+fn predict_writes_every_frame_and_pytorch_reproduces_it() {
+    let tmp = Dir::new();
+    let ds = tmp.path("bars");
+    bar_dataset(&ds, 3, 6);
+    let run = tmp.path("run");
+    qbc_ok(&[
+        &"train",
+        &ds,
+        &"-o",
+        &run,
+        &"--epochs",
+        &"1",
+        &"--batch-size",
+        &"8",
+        &"--lr",
+        &"1e-3",
+    ]);
+    let out = tmp.path("pred.parquet");
+    qbc_ok(&[&"predict", &ds, &"--model", &run, &"-o", &out]);
+    let rows = qbc_schemas::read_predictions(&out).expect("predictions");
+    assert_eq!(rows.len(), 18);
+    assert!(
+        rows.iter()
+            .enumerate()
+            .all(|(i, r)| r.index == i as i64 && r.logp.is_finite())
+    );
+    let Some(python) = torch_python() else {
+        eprintln!("no Python with torch (set QBC_TORCH_PYTHON): PyTorch interop check SKIPPED");
+        return;
+    };
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/torch_reference.py");
+    let check = std::process::Command::new(python)
+        .arg(script)
+        .arg(&ds)
+        .arg(&run)
+        .arg(&out)
+        .output()
+        .expect("python");
+    let text = crate::util::text(&check.stdout) + &crate::util::text(&check.stderr);
+    assert!(
+        check.status.success(),
+        "PyTorch disagrees with qbc predict:\n{text}"
+    );
+}

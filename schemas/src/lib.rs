@@ -30,6 +30,7 @@ mod error;
 mod io;
 pub mod layout;
 mod meta;
+mod predictions;
 mod reader;
 pub mod stats;
 mod tables;
@@ -40,6 +41,7 @@ pub use error::{Error, Result};
 pub use meta::{
     EpisodeMeta, Feature, Info, Source, SplitReason, features, stats_from_json, stats_to_json,
 };
+pub use predictions::{Prediction, pred, read_predictions, write_predictions};
 pub use reader::Dataset;
 pub use tables::{FrameRow, frame_schema};
 pub use writer::{DatasetSpec, DatasetWriter, StagedLog, WriteSummary};

@@ -4,6 +4,7 @@ mod demo;
 mod info;
 mod ingest;
 mod inspect;
+mod predict;
 mod train;
 
 use crate::cli::{Cli, Command};
@@ -24,6 +25,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Ingest(a) => ingest::run(&a),
         Command::Info(a) => info::run(&a),
         Command::Train(a) => train::run(&a),
+        Command::Predict(a) => predict::run(&a),
     }
 }
 

@@ -37,12 +37,16 @@ impl Frames {
                 limit: max_bytes,
             });
         }
+        Self::load_episodes(ds, &ds.episodes)
+    }
+
+    /// Decodes the frames of the given episodes, in parallel.
+    pub fn load_episodes(ds: &Dataset, episodes: &[qbc_schemas::EpisodeMeta]) -> Result<Frames> {
         let (h, w) = ds.info.image_size().ok_or_else(|| {
             Error::Dataset(qbc_schemas::Error::layout(&ds.root, "no image feature"))
         })?;
         let (h, w) = (h as usize, w as usize);
-        let per_episode: Vec<(Vec<u8>, Vec<f32>, Vec<u64>)> = ds
-            .episodes
+        let per_episode: Vec<(Vec<u8>, Vec<f32>, Vec<u64>)> = episodes
             .par_iter()
             .map(|e| {
                 let rows = ds.frames(e.episode_index)?;
@@ -72,7 +76,9 @@ impl Frames {
             })
             .collect::<Result<_>>()?;
         let mut out = Frames {
-            images: Vec::with_capacity(need as usize),
+            images: Vec::with_capacity(
+                episodes.iter().map(|e| e.length as usize).sum::<usize>() * 3 * h * w,
+            ),
             actions: Vec::new(),
             episodes: Vec::new(),
             size: (h, w),

@@ -4,7 +4,8 @@
 //! `state_dict` names), `config.json`, `metrics.csv`, and what `--resume` needs.
 //! - [`Policy`], built from a [`PolicyConfig`] (the paper's by default) and a `VarBuilder`;
 //! - [`q_loss`], `L_q = −mean(ln_q π(a|s))`, ordinary BC at q = 1, and the weight [`rho`];
-//! - [`train`], the loop: episode split, seeded shuffles, Adam, a checkpoint per epoch.
+//! - [`train`], the loop: episode split, seeded shuffles, Adam, a checkpoint per epoch;
+//! - [`predict`], the trained policy on every frame of a dataset.
 //!
 //! ```no_run
 //! use qbc_train::{TrainOptions, train, Silent};
@@ -20,6 +21,7 @@ mod adam;
 mod data;
 mod error;
 mod policy;
+mod predict;
 mod q_log;
 mod trainer;
 
@@ -27,6 +29,7 @@ pub use adam::{Adam, AdamConfig};
 pub use data::Frames;
 pub use error::{Error, Result};
 pub use policy::{ConvSpec, Gaussian, Policy, PolicyConfig};
+pub use predict::predict;
 pub use q_log::{q_log, q_log_scalar, q_loss, rho};
 pub use trainer::{
     CONFIG, EpochMetrics, METRICS, MODEL, RunConfig, Silent, TrainOptions, TrainProgress,

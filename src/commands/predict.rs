@@ -1,0 +1,19 @@
+//! `qbc predict DATASET --model RUN -o FILE.parquet`.
+
+use std::io::Write;
+
+use crate::cli::PredictArgs;
+use crate::commands::Outcome;
+
+pub fn run(a: &PredictArgs) -> anyhow::Result<Outcome> {
+    let rows = qbc_train::predict(&a.dataset, &a.model, a.batch_size)?;
+    qbc_schemas::write_predictions(&a.out, &rows)?;
+    let mean_logp = rows.iter().map(|r| r.logp as f64).sum::<f64>() / rows.len().max(1) as f64;
+    writeln!(
+        std::io::stdout(),
+        "{}: {} frames, mean logp {mean_logp:.4}",
+        a.out.display(),
+        rows.len()
+    )?;
+    Ok(Outcome::Success)
+}

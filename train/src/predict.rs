@@ -1,0 +1,42 @@
+//! Per-frame policy outputs over a dataset (`qbc predict`), one episode in memory at a time.
+
+use std::path::Path;
+
+use candle_core::{DType, Device};
+
+use qbc_schemas::{Dataset, Prediction};
+
+use crate::data::Frames;
+use crate::error::Result;
+use crate::trainer::load_run;
+
+/// The policy of `run` on every frame of `dataset`: mean, log-std and `log π` of the recorded
+/// action, in dataset order.
+pub fn predict(dataset: &Path, run: &Path, batch_size: usize) -> Result<Vec<Prediction>> {
+    let ds = Dataset::open(dataset)?;
+    let dev = Device::Cpu;
+    let (_, policy) = load_run(run, &dev)?;
+    let mut out = Vec::with_capacity(ds.info.total_frames as usize);
+    for e in &ds.episodes {
+        let frames = Frames::load_episodes(&ds, std::slice::from_ref(e))?;
+        let idx: Vec<usize> = (0..frames.len()).collect();
+        for chunk in idx.chunks(batch_size.max(1)) {
+            let (x, a) = frames.batch(chunk, &dev)?;
+            let g = policy.forward(&x)?;
+            let logp: Vec<f32> = g.log_prob(&a)?.to_dtype(DType::F32)?.to_vec1()?;
+            let mean: Vec<Vec<f32>> = g.mean.to_vec2()?;
+            let log_std: Vec<Vec<f32>> = g.log_std.to_vec2()?;
+            for (k, &i) in chunk.iter().enumerate() {
+                out.push(Prediction {
+                    episode_index: e.episode_index as i64,
+                    frame_index: i as i64,
+                    index: (e.dataset_from_index + i as u64) as i64,
+                    mean: [mean[k][0], mean[k][1]],
+                    log_std: [log_std[k][0], log_std[k][1]],
+                    logp: logp[k],
+                });
+            }
+        }
+    }
+    Ok(out)
+}
