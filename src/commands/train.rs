@@ -65,6 +65,11 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<Outcome> {
     if a.json {
         print_json(&report)?;
     } else if let Some(last) = report.metrics.last() {
+        let mb = report.frame_bytes as f64 / (1u64 << 20) as f64;
+        writeln!(
+            std::io::stdout(),
+            "decoded frames held in memory: {mb:.1} MiB"
+        )?;
         let test = last.test_nll.map_or("-".into(), |t| format!("{t:.4}"));
         writeln!(
             std::io::stdout(),

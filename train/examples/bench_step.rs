@@ -1,0 +1,76 @@
+//! Training-step and inference timings of the paper's network in candle, for BENCHMARKS.md:
+//! `cargo run --release -p qbc-train --example bench_step -- [WARMUP] [STEPS]`.
+//! Compare with `bench/train_torch.py` (same network, same batches, same threads).
+
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use qbc_train::{Adam, AdamConfig, Policy, PolicyConfig, q_loss};
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let mut args = std::env::args().skip(1);
+    let warmup: usize = args.next().map_or(Ok(3), |s| s.parse())?;
+    let steps: usize = args.next().map_or(Ok(5), |s| s.parse())?;
+    let dev = Device::Cpu;
+    let vm = VarMap::new();
+    let policy = Policy::new(
+        &PolicyConfig::paper(),
+        VarBuilder::from_varmap(&vm, DType::F32, &dev),
+    )?;
+    let vars = vm
+        .data()
+        .lock()
+        .map_err(|_| "poisoned")?
+        .iter()
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    let mut adam = Adam::new(vars, AdamConfig::with_lr(1e-5))?;
+    println!("threads: {}", rayon::current_num_threads());
+    for batch in [512usize, 64] {
+        let x = Tensor::rand(0f32, 1.0, (batch, 3, 96, 96), &dev)?;
+        let a = Tensor::rand(-1f32, 1.0, (batch, 2), &dev)?;
+        let mut times = Vec::new();
+        for i in 0..warmup + steps {
+            let t = Instant::now();
+            let loss = q_loss(&policy.forward(&x)?.log_prob(&a)?, 0.8)?;
+            adam.step(&loss.backward()?)?;
+            if i >= warmup {
+                times.push(t.elapsed().as_secs_f64());
+            }
+        }
+        println!(
+            "candle train step, batch {batch}: {:.1} samples/s (median of {steps})",
+            batch as f64 / median(times)
+        );
+    }
+    let x = Tensor::rand(0f32, 1.0, (512, 3, 96, 96), &dev)?;
+    let mut times = Vec::new();
+    for i in 0..warmup + steps {
+        let t = Instant::now();
+        policy.forward(&x)?.mean.to_vec2::<f32>()?;
+        if i >= warmup {
+            times.push(t.elapsed().as_secs_f64());
+        }
+    }
+    println!(
+        "candle inference, batch 512: {:.1} frames/s",
+        512.0 / median(times)
+    );
+    let x = Tensor::rand(0f32, 1.0, (1, 3, 96, 96), &dev)?;
+    let mut times = Vec::new();
+    for i in 0..20 + 50 {
+        let t = Instant::now();
+        policy.forward(&x)?.mean.to_vec2::<f32>()?;
+        if i >= 20 {
+            times.push(t.elapsed().as_secs_f64());
+        }
+    }
+    println!("candle latency, batch 1: {:.2} ms", 1e3 * median(times));
+    Ok(())
+}
