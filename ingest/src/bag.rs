@@ -9,11 +9,10 @@ use std::collections::HashMap;
 use std::io::Read;
 use std::path::Path;
 
-use crate::error::{Error, Fault, Result};
-use crate::log::{Scan, Topic, Visit, map};
+use crate::error::{Fault, Result};
+use crate::log::{BAG_MAGIC as MAGIC, Scan, Topic, Visit, map_checked};
 use crate::msg::Wire;
 
-const MAGIC: &[u8] = b"#ROSBAG V2.0\n";
 const OP_MSG_DATA: u8 = 0x02;
 const OP_BAG_HEADER: u8 = 0x03;
 const OP_CHUNK: u8 = 0x05;
@@ -155,17 +154,6 @@ fn time_of(rec: &BagRecord<'_>) -> Option<i64> {
     Some(secs * 1_000_000_000 + nsecs)
 }
 
-fn check_magic(path: &Path, data: &[u8]) -> Result<()> {
-    if !data.starts_with(MAGIC) {
-        return Err(Error::Container {
-            path: path.into(),
-            offset: 0,
-            message: "missing ROS bag v2.0 magic".into(),
-        });
-    }
-    Ok(())
-}
-
 /// Reads every message of a bag in file order.
 pub fn scan(
     path: &Path,
@@ -173,8 +161,7 @@ pub fn scan(
     wanted: &dyn Fn(&Topic) -> bool,
     visit: &mut Visit<'_>,
 ) -> Result<()> {
-    let data = map(path)?;
-    check_magic(path, &data)?;
+    let data = map_checked(path, MAGIC, "ROS bag v2.0")?;
     let mut conns = Connections::default();
     let mut message =
         |rec: &BagRecord<'_>, conns: &Connections, scan: &mut Scan, base: u64| -> Result<()> {
@@ -251,8 +238,7 @@ pub fn scan(
 /// The topics of a bag: from the connection records of its index section when the header
 /// points at one, else by a scan.
 pub fn topics(path: &Path) -> Result<Vec<Topic>> {
-    let data = map(path)?;
-    check_magic(path, &data)?;
+    let data = map_checked(path, MAGIC, "ROS bag v2.0")?;
     let index_pos = records(&data, MAGIC.len())
         .next()
         .and_then(|r| r.ok())

@@ -116,8 +116,10 @@ pub struct LogFile {
     pub parts: Vec<(PathBuf, Format)>,
 }
 
-const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
-const BAG_MAGIC: &[u8] = b"#ROSBAG V2.0\n";
+/// The first bytes of an MCAP file.
+pub(crate) const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+/// The first bytes of a ROS 1 bag v2.0.
+pub(crate) const BAG_MAGIC: &[u8] = b"#ROSBAG V2.0\n";
 const SQLITE_MAGIC: &[u8] = b"SQLite format 3\0";
 
 /// Detects a file's format from its first bytes.
@@ -222,6 +224,20 @@ pub fn topics(log: &LogFile) -> Result<Vec<Topic>> {
         }
     }
     Ok(out.into_values().collect())
+}
+
+/// Memory-maps a log file read-only and checks that it starts with `magic` (a file can change
+/// between detection and reading).
+pub(crate) fn map_checked(path: &Path, magic: &[u8], what: &str) -> Result<memmap2::Mmap> {
+    let data = map(path)?;
+    if !data.starts_with(magic) {
+        return Err(Error::Container {
+            path: path.into(),
+            offset: 0,
+            message: format!("missing {what} magic"),
+        });
+    }
+    Ok(data)
 }
 
 /// Memory-maps a log file read-only.

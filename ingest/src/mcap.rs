@@ -13,11 +13,10 @@ use std::path::Path;
 
 use mcap::records::{ChunkHeader, Record, op};
 
-use crate::error::{Error, Fault, Result};
-use crate::log::{Scan, Topic, Visit, map};
+use crate::error::{Fault, Result};
+use crate::log::{MCAP_MAGIC as MAGIC, Scan, Topic, Visit, map_checked};
 use crate::msg::Wire;
 
-const MAGIC: &[u8] = b"\x89MCAP0\r\n";
 /// Largest decompressed chunk accepted (the claimed size is otherwise untrusted).
 const MAX_CHUNK: u64 = 1 << 32;
 
@@ -250,17 +249,6 @@ impl Walker<'_, '_, '_> {
     }
 }
 
-fn check_magic(path: &Path, data: &[u8]) -> Result<()> {
-    if !data.starts_with(MAGIC) {
-        return Err(Error::Container {
-            path: path.into(),
-            offset: 0,
-            message: "missing MCAP magic".into(),
-        });
-    }
-    Ok(())
-}
-
 /// The summary, if the file has a readable one with chunk indexes.
 fn summary(data: &[u8]) -> Option<mcap::Summary> {
     mcap::Summary::read(data)
@@ -276,8 +264,7 @@ pub fn scan(
     wanted: &dyn Fn(&Topic) -> bool,
     visit: &mut Visit<'_>,
 ) -> Result<()> {
-    let data = map(path)?;
-    check_magic(path, &data)?;
+    let data = map_checked(path, MAGIC, "MCAP")?;
     let mut w = Walker {
         scan,
         wanted,
@@ -344,8 +331,7 @@ pub fn scan(
 
 /// The topics of an MCAP file: from the summary, or by a linear scan.
 pub fn topics(path: &Path) -> Result<Vec<Topic>> {
-    let data = map(path)?;
-    check_magic(path, &data)?;
+    let data = map_checked(path, MAGIC, "MCAP")?;
     if let Some(s) = summary(&data) {
         return Ok(Channels::from_summary(&s).all());
     }

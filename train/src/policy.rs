@@ -94,60 +94,64 @@ impl PolicyConfig {
     }
 }
 
-/// InstanceNorm2d with affine parameters, from tensor ops.
-struct InstanceNorm {
+/// The scale (`weight`, 1 at init) and shift (`bias`, 0) of a norm layer, and its epsilon.
+struct NormParams {
     weight: Tensor,
     bias: Tensor,
     eps: f64,
 }
 
+impl NormParams {
+    fn new(dim: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
+        let weight = vb.get_with_hints(dim, "weight", Init::Const(1.0))?;
+        let bias = vb.get_with_hints(dim, "bias", Init::Const(0.0))?;
+        Ok(NormParams { weight, bias, eps })
+    }
+
+    /// `(x − mean) / √(var + eps)` over the last axis (biased variance, as PyTorch).
+    fn standardise(&self, x: &Tensor) -> Result<Tensor> {
+        let centred = x.broadcast_sub(&x.mean_keepdim(D::Minus1)?)?;
+        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
+        centred.broadcast_div(&(var + self.eps)?.sqrt()?)
+    }
+}
+
+/// InstanceNorm2d with affine parameters: each channel of each image standardised over its
+/// pixels, then scaled and shifted per channel.
+struct InstanceNorm(NormParams);
+
 impl InstanceNorm {
     fn new(channels: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
-        let weight = vb.get_with_hints(channels, "weight", Init::Const(1.0))?;
-        let bias = vb.get_with_hints(channels, "bias", Init::Const(0.0))?;
-        Ok(InstanceNorm { weight, bias, eps })
+        NormParams::new(channels, eps, vb).map(InstanceNorm)
     }
 }
 
 impl Module for InstanceNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (n, c, h, w) = x.dims4()?;
-        let flat = x.reshape((n, c, h * w))?;
-        let mean = flat.mean_keepdim(D::Minus1)?;
-        let centred = flat.broadcast_sub(&mean)?;
-        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
-        let normed = centred.broadcast_div(&(var + self.eps)?.sqrt()?)?;
-        let affine = normed
-            .broadcast_mul(&self.weight.reshape((1, c, 1))?)?
-            .broadcast_add(&self.bias.reshape((1, c, 1))?)?;
-        affine.reshape((n, c, h, w))
+        let normed = self.0.standardise(&x.reshape((n, c, h * w))?)?;
+        normed
+            .broadcast_mul(&self.0.weight.reshape((1, c, 1))?)?
+            .broadcast_add(&self.0.bias.reshape((1, c, 1))?)?
+            .reshape((n, c, h, w))
     }
 }
 
-/// LayerNorm over the last dimension, from tensor ops (with a backward, unlike candle_nn's).
-struct LayerNorm {
-    weight: Tensor,
-    bias: Tensor,
-    eps: f64,
-}
+/// LayerNorm over the last dimension (with a backward, unlike candle_nn's).
+struct LayerNorm(NormParams);
 
 impl LayerNorm {
     fn new(dim: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
-        let weight = vb.get_with_hints(dim, "weight", Init::Const(1.0))?;
-        let bias = vb.get_with_hints(dim, "bias", Init::Const(0.0))?;
-        Ok(LayerNorm { weight, bias, eps })
+        NormParams::new(dim, eps, vb).map(LayerNorm)
     }
 }
 
 impl Module for LayerNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let mean = x.mean_keepdim(D::Minus1)?;
-        let centred = x.broadcast_sub(&mean)?;
-        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
-        centred
-            .broadcast_div(&(var + self.eps)?.sqrt()?)?
-            .broadcast_mul(&self.weight)?
-            .broadcast_add(&self.bias)
+        self.0
+            .standardise(x)?
+            .broadcast_mul(&self.0.weight)?
+            .broadcast_add(&self.0.bias)
     }
 }
 
