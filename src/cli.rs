@@ -26,6 +26,8 @@ pub enum Command {
     Info(InfoArgs),
     /// Train a policy with Tsallis q-BC (q = 1 is ordinary behavioral cloning).
     Train(TrainArgs),
+    /// Train every q of a grid with several seeds; table and best q by held-out NLL.
+    Sweep(SweepArgs),
     /// Per-frame policy mean, log-std and log-likelihood of the recorded action, as Parquet.
     Predict(PredictArgs),
 }
@@ -141,6 +143,35 @@ pub struct InfoArgs {
     pub json: bool,
 }
 
+/// Options every training run takes (`qbc train`, `qbc sweep`).
+#[derive(Debug, Args, Clone)]
+pub struct TrainingArgs {
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-5)]
+    pub lr: f64,
+    /// Frames per step.
+    #[arg(long, default_value_t = 512)]
+    pub batch_size: usize,
+    /// Passes over the training frames.
+    #[arg(long, default_value_t = 100)]
+    pub epochs: usize,
+    /// Fraction of episodes held out for the test NLL.
+    #[arg(long, default_value_t = 0.1)]
+    pub test_fraction: f64,
+    /// Episodes held out, instead of a random fraction (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    pub test_episodes: Option<Vec<u64>>,
+    /// Continue from the last complete epoch (of every run, for a sweep).
+    #[arg(long)]
+    pub resume: bool,
+    /// Refuse datasets whose decoded frames need more memory than this (GiB).
+    #[arg(long, default_value_t = 16.0)]
+    pub max_memory_gb: f64,
+    /// Print a machine-readable summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
 /// `qbc train`.
 #[derive(Debug, Args)]
 pub struct TrainArgs {
@@ -152,33 +183,31 @@ pub struct TrainArgs {
     /// Tsallis q: 1 is ordinary behavioral cloning, below 1 ignores unlikely (noisy) samples.
     #[arg(long, default_value_t = 0.8)]
     pub q: f64,
-    /// Adam learning rate.
-    #[arg(long, default_value_t = 1e-5)]
-    pub lr: f64,
-    /// Frames per step.
-    #[arg(long, default_value_t = 512)]
-    pub batch_size: usize,
-    /// Passes over the training frames.
-    #[arg(long, default_value_t = 100)]
-    pub epochs: usize,
     /// Seed of the split, initial weights and shuffles.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Fraction of episodes held out for the test NLL.
-    #[arg(long, default_value_t = 0.1)]
-    pub test_fraction: f64,
-    /// Episodes held out, instead of a random fraction (comma-separated).
-    #[arg(long, value_delimiter = ',')]
-    pub test_episodes: Option<Vec<u64>>,
-    /// Continue the run in --out from its last complete epoch.
-    #[arg(long)]
-    pub resume: bool,
-    /// Refuse datasets whose decoded frames need more memory than this (GiB).
-    #[arg(long, default_value_t = 16.0)]
-    pub max_memory_gb: f64,
-    /// Print a machine-readable summary.
-    #[arg(long)]
-    pub json: bool,
+    /// The training options.
+    #[command(flatten)]
+    pub training: TrainingArgs,
+}
+
+/// `qbc sweep`.
+#[derive(Debug, Args)]
+pub struct SweepArgs {
+    /// The dataset folder.
+    pub dataset: PathBuf,
+    /// The sweep folder: one run folder per (q, seed), sweep.csv and sweep.md.
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// The q values (the paper: 1.0 down to 0.1 by 0.1).
+    #[arg(long, value_delimiter = ',', default_values_t = [1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1])]
+    pub q: Vec<f64>,
+    /// Seeds per q: 0..N.
+    #[arg(long, default_value_t = 3)]
+    pub seeds: u64,
+    /// The training options of every run.
+    #[command(flatten)]
+    pub training: TrainingArgs,
 }
 
 /// `qbc predict`.

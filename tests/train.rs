@@ -179,3 +179,41 @@ fn predict_writes_every_frame_and_pytorch_reproduces_it() {
         "PyTorch disagrees with qbc predict:\n{text}"
     );
 }
+
+#[test]
+fn sweep_scores_every_q_and_names_the_best() {
+    let tmp = Dir::new();
+    let ds = tmp.path("bars");
+    bar_dataset(&ds, 4, 6);
+    let out = tmp.path("sweep");
+    let args: [&dyn AsRef<std::ffi::OsStr>; 14] = [
+        &"sweep",
+        &ds,
+        &"-o",
+        &out,
+        &"--q",
+        &"1.0,0.5",
+        &"--seeds",
+        &"2",
+        &"--epochs",
+        &"2",
+        &"--batch-size",
+        &"8",
+        &"--lr",
+        &"1e-3",
+    ];
+    let mut args = args.to_vec();
+    args.push(&"--json");
+    let summary = json(&qbc_ok(&args));
+    assert_eq!(
+        summary["runs"].as_array().map(Vec::len),
+        Some(4),
+        "{summary}"
+    );
+    assert_eq!(summary["scores"].as_array().map(Vec::len), Some(2));
+    let best = summary["best_q"].as_f64().expect("best q");
+    assert!(best == 1.0 || best == 0.5);
+    let md = std::fs::read_to_string(out.join("sweep.md")).expect("sweep.md");
+    assert!(md.contains("**best**") && md.lines().count() == 4, "{md}");
+    assert!(out.join("q0.50-seed1/model.safetensors").is_file());
+}

@@ -25,6 +25,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Ingest(a) => ingest::run(&a),
         Command::Info(a) => info::run(&a),
         Command::Train(a) => train::run(&a),
+        Command::Sweep(a) => train::sweep(&a),
         Command::Predict(a) => predict::run(&a),
     }
 }

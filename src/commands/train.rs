@@ -1,13 +1,13 @@
-//! `qbc train DATASET -o RUN`.
+//! `qbc train DATASET -o RUN` and `qbc sweep DATASET -o DIR`.
 
 use std::io::Write;
 use std::sync::atomic::AtomicBool;
 
 use indicatif::{ProgressBar, ProgressStyle};
 
-use qbc_train::{EpochMetrics, TrainOptions, TrainProgress};
+use qbc_train::{EpochMetrics, SweepOptions, TrainOptions, TrainProgress};
 
-use crate::cli::TrainArgs;
+use crate::cli::{SweepArgs, TrainArgs, TrainingArgs};
 use crate::commands::{Outcome, print_json};
 
 struct Bar(ProgressBar);
@@ -30,18 +30,21 @@ impl TrainProgress for Bar {
     }
 }
 
-pub fn run(a: &TrainArgs) -> anyhow::Result<Outcome> {
-    let o = TrainOptions {
-        q: a.q,
-        lr: a.lr,
-        batch_size: a.batch_size,
-        epochs: a.epochs,
-        seed: a.seed,
-        test_fraction: a.test_fraction,
-        test_episodes: a.test_episodes.clone(),
+fn options(t: &TrainingArgs, q: f64, seed: u64) -> TrainOptions {
+    TrainOptions {
+        q,
+        lr: t.lr,
+        batch_size: t.batch_size,
+        epochs: t.epochs,
+        seed,
+        test_fraction: t.test_fraction,
+        test_episodes: t.test_episodes.clone(),
         ..TrainOptions::default()
-    };
-    let bar = if a.json {
+    }
+}
+
+fn bar(quiet: bool) -> anyhow::Result<ProgressBar> {
+    let bar = if quiet {
         ProgressBar::hidden()
     } else {
         ProgressBar::new(0)
@@ -49,35 +52,77 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<Outcome> {
     bar.set_style(ProgressStyle::with_template(
         "{msg} [{bar:30}] {pos}/{len} steps {elapsed_precise} (eta {eta})",
     )?);
+    Ok(bar)
+}
+
+fn max_memory(t: &TrainingArgs) -> u64 {
+    (t.max_memory_gb * (1u64 << 30) as f64) as u64
+}
+
+pub fn run(a: &TrainArgs) -> anyhow::Result<Outcome> {
+    let t = &a.training;
+    let bar = bar(t.json)?;
     // A killed run keeps its last complete epoch: every checkpoint file is replaced atomically.
     let never = AtomicBool::new(false);
-    let max_memory = (a.max_memory_gb * (1u64 << 30) as f64) as u64;
+    let o = options(t, a.q, a.seed);
     let report = qbc_train::train(
         &a.dataset,
         &a.out,
         &o,
-        a.resume,
-        max_memory,
+        t.resume,
+        max_memory(t),
         &Bar(bar.clone()),
         &never,
     )?;
     bar.finish_and_clear();
-    if a.json {
+    if t.json {
         print_json(&report)?;
     } else if let Some(last) = report.metrics.last() {
+        let mut w = std::io::stdout().lock();
         let mb = report.frame_bytes as f64 / (1u64 << 20) as f64;
-        writeln!(
-            std::io::stdout(),
-            "decoded frames held in memory: {mb:.1} MiB"
-        )?;
+        writeln!(w, "decoded frames held in memory: {mb:.1} MiB")?;
         let test = last.test_nll.map_or("-".into(), |t| format!("{t:.4}"));
         writeln!(
-            std::io::stdout(),
+            w,
             "{}: {} epochs, final test NLL {test}, mean rho {:.3}",
-            report.run,
-            last.epoch,
-            last.mean_rho
+            report.run, last.epoch, last.mean_rho
         )?;
+    }
+    Ok(Outcome::Success)
+}
+
+pub fn sweep(a: &SweepArgs) -> anyhow::Result<Outcome> {
+    let t = &a.training;
+    let bar = bar(t.json)?;
+    let never = AtomicBool::new(false);
+    let o = SweepOptions {
+        qs: a.q.clone(),
+        seeds: (0..a.seeds).collect(),
+        base: options(t, 1.0, 0),
+    };
+    let summary = qbc_train::sweep(
+        &a.dataset,
+        &a.out,
+        &o,
+        t.resume,
+        max_memory(t),
+        &Bar(bar.clone()),
+        &never,
+    )?;
+    bar.finish_and_clear();
+    if t.json {
+        print_json(&summary)?;
+    } else {
+        let mut w = std::io::stdout().lock();
+        writeln!(w, "{}", summary.markdown())?;
+        match summary.best_q {
+            Some(q) => writeln!(
+                w,
+                "best q: {q} (lowest mean test NLL); table in {}",
+                a.out.join("sweep.md").display()
+            )?,
+            None => writeln!(w, "no run had held-out episodes: no best q")?,
+        }
     }
     Ok(Outcome::Success)
 }

@@ -5,6 +5,7 @@
 //! - [`Policy`], built from a [`PolicyConfig`] (the paper's by default) and a `VarBuilder`;
 //! - [`q_loss`], `L_q = −mean(ln_q π(a|s))`, ordinary BC at q = 1, and the weight [`rho`];
 //! - [`train`], the loop: episode split, seeded shuffles, Adam, a checkpoint per epoch;
+//! - [`sweep`], a grid of q × seeds scored by held-out NLL;
 //! - [`predict`], the trained policy on every frame of a dataset.
 //!
 //! ```no_run
@@ -23,6 +24,7 @@ mod error;
 mod policy;
 mod predict;
 mod q_log;
+mod sweep;
 mod trainer;
 
 pub use adam::{Adam, AdamConfig};
@@ -31,6 +33,7 @@ pub use error::{Error, Result};
 pub use policy::{ConvSpec, Gaussian, Policy, PolicyConfig};
 pub use predict::predict;
 pub use q_log::{q_log, q_log_scalar, q_loss, rho};
+pub use sweep::{QScore, SweepOptions, SweepRun, SweepSummary, sweep};
 pub use trainer::{
     CONFIG, EpochMetrics, METRICS, MODEL, RunConfig, Silent, TrainOptions, TrainProgress,
     TrainReport, load_run, split, train,

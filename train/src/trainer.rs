@@ -198,7 +198,8 @@ fn init_weights(vm: &VarMap, seed: u64) -> Result<()> {
     Ok(())
 }
 
-fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+/// Writes `path` under a temporary name with `write`, then renames it into place.
+pub(crate) fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
     let tmp = path.with_extension("tmp");
     write(&tmp)?;
     std::fs::rename(&tmp, path).map_err(Error::io(path))
