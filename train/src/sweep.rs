@@ -157,8 +157,12 @@ pub fn sweep(
             r.run
         ));
     }
-    std::fs::write(out.join("sweep.csv"), csv).map_err(Error::io(out.join("sweep.csv")))?;
-    std::fs::write(out.join("sweep.md"), summary.markdown())
-        .map_err(Error::io(out.join("sweep.md")))?;
+    write_atomic(&out.join("sweep.csv"), |p| {
+        std::fs::write(p, csv).map_err(Error::io(p))
+    })?;
+    let md = summary.markdown();
+    write_atomic(&out.join("sweep.md"), |p| {
+        std::fs::write(p, md).map_err(Error::io(p))
+    })?;
     Ok(summary)
 }
