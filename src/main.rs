@@ -1,5 +1,6 @@
 //! `qbc`: the command-line front of the qbc stages. It only parses arguments, calls a stage
-//! and prints; exit codes: 0 success, 1 error, 3 some inputs failed while the rest succeeded.
+//! and prints; exit codes: 0 success, 1 error, 3 some inputs failed while the rest succeeded,
+//! 130 stopped by Ctrl-C (training keeps its last complete epoch).
 
 mod cli;
 mod commands;
@@ -13,6 +14,7 @@ fn main() -> ExitCode {
     match commands::dispatch(cli) {
         Ok(commands::Outcome::Success) => ExitCode::SUCCESS,
         Ok(commands::Outcome::Partial) => ExitCode::from(3),
+        Ok(commands::Outcome::Interrupted) => ExitCode::from(130),
         Err(e) => {
             // A closed pipe (`qbc inspect x | head`) is not an error.
             if e.chain().any(|c| {

@@ -217,3 +217,77 @@ fn sweep_scores_every_q_and_names_the_best() {
     assert!(md.contains("**best**") && md.lines().count() == 4, "{md}");
     assert!(out.join("q0.50-seed1/model.safetensors").is_file());
 }
+
+#[test]
+fn ctrl_c_keeps_the_last_complete_epoch_and_resume_goes_on() {
+    let tmp = Dir::new();
+    let ds = tmp.path("bars");
+    bar_dataset(&ds, 4, 8);
+    let run = tmp.path("run");
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_qbc"))
+        .args([
+            "train",
+            "--epochs",
+            "1000",
+            "--batch-size",
+            "8",
+            "--lr",
+            "1e-3",
+            "--json",
+            "-o",
+        ])
+        .arg(&run)
+        .arg(&ds)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn qbc train");
+    // Wait (bounded) for the first complete epoch, then interrupt as a terminal would.
+    let metrics = run.join("metrics.csv");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while !metrics.exists() && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    assert!(metrics.exists(), "no epoch finished in time");
+    let kill = std::process::Command::new("kill")
+        .arg("-INT")
+        .arg(child.id().to_string())
+        .status()
+        .expect("kill");
+    assert!(kill.success());
+    let out = child.wait_with_output().expect("wait");
+    assert_eq!(
+        out.status.code(),
+        Some(130),
+        "{}",
+        crate::util::text(&out.stderr)
+    );
+    assert!(crate::util::text(&out.stderr).contains("--resume"));
+    let done = std::fs::read_to_string(&metrics)
+        .expect("metrics")
+        .lines()
+        .count()
+        - 1;
+    assert!((1..1000).contains(&done), "{done} epochs recorded");
+    // Resume to one more epoch than was complete.
+    let more = (done + 1).to_string();
+    let report = json(&qbc_ok(&[
+        &"train",
+        &ds,
+        &"-o",
+        &run,
+        &"--epochs",
+        &more,
+        &"--batch-size",
+        &"8",
+        &"--lr",
+        &"1e-3",
+        &"--resume",
+        &"--json",
+    ]));
+    assert_eq!(
+        report["metrics"].as_array().map(Vec::len),
+        Some(done + 1),
+        "{report}"
+    );
+}

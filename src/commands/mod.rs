@@ -15,6 +15,8 @@ pub enum Outcome {
     Success,
     /// Some inputs failed, the rest were processed.
     Partial,
+    /// Stopped by Ctrl-C after saving what was complete.
+    Interrupted,
 }
 
 /// Runs the command.

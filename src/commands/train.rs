@@ -1,7 +1,7 @@
 //! `qbc train DATASET -o RUN` and `qbc sweep DATASET -o DIR`.
 
 use std::io::Write;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -55,6 +55,26 @@ fn bar(quiet: bool) -> anyhow::Result<ProgressBar> {
     Ok(bar)
 }
 
+/// Set by Ctrl-C: training stops after the current step and keeps its last complete epoch.
+static STOP: AtomicBool = AtomicBool::new(false);
+
+/// Installs the Ctrl-C handler; a second Ctrl-C exits at once (the checkpoint files are
+/// replaced atomically, so even that loses no complete epoch).
+fn stop_on_ctrl_c() -> anyhow::Result<&'static AtomicBool> {
+    ctrlc::set_handler(|| {
+        if STOP.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    })?;
+    Ok(&STOP)
+}
+
+/// The exit of an interrupted run: 130, as shells report SIGINT.
+fn interrupted(what: &str) -> anyhow::Result<Outcome> {
+    eprintln!("qbc: interrupted; {what} keeps its last complete epoch, continue with --resume");
+    Ok(Outcome::Interrupted)
+}
+
 fn max_memory(t: &TrainingArgs) -> u64 {
     (t.max_memory_gb * (1u64 << 30) as f64) as u64
 }
@@ -62,8 +82,7 @@ fn max_memory(t: &TrainingArgs) -> u64 {
 pub fn run(a: &TrainArgs) -> anyhow::Result<Outcome> {
     let t = &a.training;
     let bar = bar(t.json)?;
-    // A killed run keeps its last complete epoch: every checkpoint file is replaced atomically.
-    let never = AtomicBool::new(false);
+    let stop = stop_on_ctrl_c()?;
     let o = options(t, a.q, a.seed);
     let report = qbc_train::train(
         &a.dataset,
@@ -72,9 +91,12 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<Outcome> {
         t.resume,
         max_memory(t),
         &Bar(bar.clone()),
-        &never,
+        stop,
     )?;
     bar.finish_and_clear();
+    if report.interrupted {
+        return interrupted(&report.run);
+    }
     if t.json {
         print_json(&report)?;
     } else if let Some(last) = report.metrics.last() {
@@ -94,21 +116,25 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<Outcome> {
 pub fn sweep(a: &SweepArgs) -> anyhow::Result<Outcome> {
     let t = &a.training;
     let bar = bar(t.json)?;
-    let never = AtomicBool::new(false);
+    let stop = stop_on_ctrl_c()?;
     let o = SweepOptions {
         qs: a.q.clone(),
         seeds: (0..a.seeds).collect(),
         base: options(t, 1.0, 0),
     };
-    let summary = qbc_train::sweep(
+    let result = qbc_train::sweep(
         &a.dataset,
         &a.out,
         &o,
         t.resume,
         max_memory(t),
         &Bar(bar.clone()),
-        &never,
-    )?;
+        stop,
+    );
+    let summary = match result {
+        Err(_) if stop.load(Ordering::SeqCst) => return interrupted("every run of the sweep"),
+        other => other?,
+    };
     bar.finish_and_clear();
     if t.json {
         print_json(&summary)?;

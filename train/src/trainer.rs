@@ -376,7 +376,6 @@ pub fn train(
         // Checkpoint: weights and optimiser first, then the state that says the epoch is done.
         write_atomic(&run.join(MODEL), |p| vm.save(p).map_err(Error::from))?;
         write_atomic(&run.join(OPTIMIZER), |p| adam.save(p).map_err(Error::from))?;
-        write_metrics(run, &metrics)?;
         let state = serde_json::to_vec(&State {
             metrics: metrics.clone(),
         })
@@ -384,6 +383,8 @@ pub fn train(
         write_atomic(&run.join(STATE), |p| {
             std::fs::write(p, &state).map_err(Error::io(p))
         })?;
+        // metrics.csv is derived from the state: written last, rewritten whole on resume.
+        write_metrics(run, &metrics)?;
         progress.epoch_done(&m);
     }
     Ok(TrainReport {
