@@ -83,6 +83,16 @@ fn learning_works_for_q_one_and_q_point_eight() {
         for f in ["model.safetensors", "config.json", "metrics.csv"] {
             assert!(run.join(f).is_file(), "{f}");
         }
+        let csv = std::fs::read_to_string(run.join("metrics.csv")).expect("metrics.csv");
+        assert_eq!(csv.lines().count(), 13, "header + 12 epochs:\n{csv}");
+        assert_png(&run.join("learning_curve.png"), (1100, 420));
+        // The tests run in a git checkout, so the run names the commit it was trained with.
+        let config = json(&std::fs::read_to_string(run.join("config.json")).expect("config"));
+        let commit = config["git_commit"].as_str().unwrap_or_default();
+        assert!(
+            commit.len() == 40 && commit.chars().all(|c| c.is_ascii_hexdigit()),
+            "git_commit {commit:?}"
+        );
     }
 }
 
@@ -216,6 +226,18 @@ fn sweep_scores_every_q_and_names_the_best() {
     let md = std::fs::read_to_string(out.join("sweep.md")).expect("sweep.md");
     assert!(md.contains("**best**") && md.lines().count() == 4, "{md}");
     assert!(out.join("q0.50-seed1/model.safetensors").is_file());
+    assert_png(&out.join("sweep.png"), (720, 480));
+    assert_png(&out.join("q1.00-seed0/learning_curve.png"), (1100, 420));
+}
+
+/// The file is a PNG of that size with drawn content (not a blank canvas).
+fn assert_png(path: &std::path::Path, size: (u32, u32)) {
+    let img = image::open(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .to_rgb8();
+    assert_eq!(img.dimensions(), size, "{}", path.display());
+    let ink = img.pixels().filter(|p| p.0 != [255, 255, 255]).count();
+    assert!(ink > 2000, "{}: only {ink} drawn pixels", path.display());
 }
 
 #[test]

@@ -35,6 +35,9 @@ pub enum Error {
         /// Bytes allowed.
         limit: u64,
     },
+    /// A chart could not be drawn.
+    #[error("plot: {0}")]
+    Plot(String),
     /// The options do not fit the dataset.
     #[error("{0}")]
     Options(String),

@@ -1,7 +1,7 @@
 //! # qbc-train: Tsallis q-BC training of the paper's driving policy
 //!
 //! In: a [`qbc_schemas`] dataset. Out: a run folder with `model.safetensors` (PyTorch
-//! `state_dict` names), `config.json`, `metrics.csv`, and what `--resume` needs.
+//! `state_dict` names), `config.json`, `metrics.csv` with `learning_curve.png`, and what `--resume` needs.
 //! - [`Policy`], built from a [`PolicyConfig`] (the paper's by default) and a `VarBuilder`;
 //! - [`q_loss`], `L_q = −mean(ln_q π(a|s))`, ordinary BC at q = 1, and the weight [`rho`];
 //! - [`train`], the loop: episode split, seeded shuffles, Adam, a checkpoint per epoch;
@@ -21,6 +21,7 @@
 mod adam;
 mod data;
 mod error;
+pub mod plot;
 mod policy;
 mod predict;
 mod q_log;
@@ -35,6 +36,6 @@ pub use predict::predict;
 pub use q_log::{q_log, q_log_scalar, q_loss, rho};
 pub use sweep::{QScore, SweepOptions, SweepRun, SweepSummary, sweep};
 pub use trainer::{
-    CONFIG, EpochMetrics, METRICS, MODEL, RunConfig, Silent, TrainOptions, TrainProgress,
-    TrainReport, load_run, split, train,
+    CONFIG, EpochMetrics, LEARNING_CURVE, METRICS, MODEL, RunConfig, Silent, TrainOptions,
+    TrainProgress, TrainReport, learning_curve, load_run, split, train,
 };

@@ -7,6 +7,7 @@ use std::sync::atomic::AtomicBool;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
+use crate::plot;
 use crate::trainer::{TrainOptions, TrainProgress, train, write_atomic};
 
 /// What to sweep.
@@ -76,7 +77,34 @@ impl SweepSummary {
     }
 }
 
-/// Runs the sweep into `out/q<q>-seed<s>/`, writing `out/sweep.csv` and `out/sweep.md`.
+impl SweepSummary {
+    /// Test NLL mean ± std against q, the best q marked, as a PNG (the paper's Fig. 6).
+    pub fn plot(&self) -> Result<Vec<u8>> {
+        let mean = |s: &QScore| (s.q, s.mean);
+        let chart = plot::LineChart {
+            title: "q sweep: held-out NLL (mean ± std over seeds)".into(),
+            x_label: "q".into(),
+            y_label: "test NLL".into(),
+            series: vec![plot::Series {
+                name: String::new(),
+                points: self.scores.iter().map(mean).collect(),
+                color: plot::PALETTE[0],
+            }],
+            error_bars: self.scores.iter().map(|s| (s.q, s.mean, s.std)).collect(),
+            marks: self
+                .scores
+                .iter()
+                .filter(|s| Some(s.q) == self.best_q)
+                .map(|s| (s.q, s.mean, format!(" best q = {}", s.q)))
+                .collect(),
+            ..Default::default()
+        };
+        plot::png(720, 480, &[plot::Chart::Line(chart)])
+    }
+}
+
+/// Runs the sweep into `out/q<q>-seed<s>/`, writing `out/sweep.csv`, `out/sweep.md` and
+/// `out/sweep.png`.
 /// With `resume`, finished runs are kept and unfinished ones continued.
 pub fn sweep(
     dataset: &Path,
@@ -163,6 +191,10 @@ pub fn sweep(
     let md = summary.markdown();
     write_atomic(&out.join("sweep.md"), |p| {
         std::fs::write(p, md).map_err(Error::io(p))
+    })?;
+    let png = summary.plot()?;
+    write_atomic(&out.join("sweep.png"), |p| {
+        std::fs::write(p, png).map_err(Error::io(p))
     })?;
     Ok(summary)
 }

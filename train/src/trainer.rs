@@ -16,6 +16,7 @@ use qbc_schemas::Dataset;
 use crate::adam::{Adam, AdamConfig};
 use crate::data::Frames;
 use crate::error::{Error, Result};
+use crate::plot;
 use crate::policy::{Policy, PolicyConfig};
 use crate::q_log::{q_loss, rho};
 
@@ -25,6 +26,8 @@ pub const MODEL: &str = "model.safetensors";
 pub const CONFIG: &str = "config.json";
 /// `metrics.csv`: one row per epoch.
 pub const METRICS: &str = "metrics.csv";
+/// `learning_curve.png`: the metrics plotted, redrawn after every epoch.
+pub const LEARNING_CURVE: &str = "learning_curve.png";
 const OPTIMIZER: &str = "optimizer.safetensors";
 const STATE: &str = "state.json";
 
@@ -83,6 +86,9 @@ pub struct RunConfig {
     pub test_episodes: Vec<u64>,
     /// qbc version that wrote the run.
     pub qbc_version: String,
+    /// Git commit qbc was built from (empty when built outside a checkout).
+    #[serde(default)]
+    pub git_commit: String,
 }
 
 /// One epoch's numbers.
@@ -216,7 +222,46 @@ fn write_metrics(run: &Path, metrics: &[EpochMetrics]) -> Result<()> {
     }
     write_atomic(&run.join(METRICS), |p| {
         std::fs::write(p, csv).map_err(Error::io(p))
+    })?;
+    let curve = learning_curve(metrics)?;
+    write_atomic(&run.join(LEARNING_CURVE), |p| {
+        std::fs::write(p, curve).map_err(Error::io(p))
     })
+}
+
+/// The learning curves as a PNG: losses per epoch on the left, mean ρ on the right.
+pub fn learning_curve(metrics: &[EpochMetrics]) -> Result<Vec<u8>> {
+    let series = |name: &str, color, y: &dyn Fn(&EpochMetrics) -> Option<f64>| plot::Series {
+        name: name.into(),
+        points: metrics
+            .iter()
+            .filter_map(|m| Some((m.epoch as f64, y(m)?)))
+            .collect(),
+        color,
+    };
+    let losses = plot::LineChart {
+        title: "Learning curves".into(),
+        x_label: "epoch".into(),
+        y_label: "nats per frame".into(),
+        series: vec![
+            series("train loss L_q", plot::PALETTE[0], &|m| Some(m.train_loss)),
+            series("train NLL", plot::PALETTE[1], &|m| Some(m.train_nll)),
+            series("test NLL", plot::PALETTE[2], &|m| m.test_nll),
+        ],
+        ..Default::default()
+    };
+    let rho = plot::LineChart {
+        title: "Mean weight ρ of the training frames".into(),
+        x_label: "epoch".into(),
+        y_label: "mean ρ".into(),
+        series: vec![series("mean ρ", plot::PALETTE[4], &|m| Some(m.mean_rho))],
+        ..Default::default()
+    };
+    plot::png(
+        1100,
+        420,
+        &[plot::Chart::Line(losses), plot::Chart::Line(rho)],
+    )
 }
 
 /// `−mean logp` over `idx`, in batches.
@@ -276,6 +321,7 @@ pub fn train(
         train_episodes: train_eps.clone(),
         test_episodes: test_eps.clone(),
         qbc_version: env!("CARGO_PKG_VERSION").into(),
+        git_commit: env!("QBC_GIT_COMMIT").into(),
     };
     let mut metrics = Vec::new();
     if resume && run.join(STATE).exists() {
