@@ -30,6 +30,11 @@ pub enum Command {
     Sweep(SweepArgs),
     /// Per-frame policy mean, log-std and log-likelihood of the recorded action, as Parquet.
     Predict(PredictArgs),
+    /// Score every frame's q-weight ρ with a trained policy, flag noisy segments and episodes,
+    /// and write the audit report.
+    Score(ScoreArgs),
+    /// Write a curated dataset without what `qbc score` flagged.
+    Export(ExportArgs),
 }
 
 /// `qbc demo`.
@@ -224,6 +229,82 @@ pub struct PredictArgs {
     /// Frames per forward pass.
     #[arg(long, default_value_t = 512)]
     pub batch_size: usize,
+}
+
+/// `qbc score`.
+#[derive(Debug, Args)]
+pub struct ScoreArgs {
+    /// The dataset folder.
+    pub dataset: PathBuf,
+    /// The run folder of a trained policy.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Output folder: samples/segments/episodes.parquet, summary.json, report.md/html.
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// Tsallis q of ρ = exp((1−q)·logp) [default: the run's q].
+    #[arg(long)]
+    pub q: Option<f64>,
+    /// Frames per forward pass.
+    #[arg(long, default_value_t = 256)]
+    pub batch_size: usize,
+    /// A frame is low when the robust z-score of its logp is below −Z.
+    #[arg(long, default_value_t = 3.5, value_name = "Z")]
+    pub flag_z: f64,
+    /// Low frames at most this many frames apart form one segment.
+    #[arg(long, default_value_t = 5, value_name = "FRAMES")]
+    pub merge_gap: usize,
+    /// Shorter segments are not flagged.
+    #[arg(long, default_value_t = 5, value_name = "FRAMES")]
+    pub min_segment: usize,
+    /// An episode is flagged when the robust z-score of its mean weight is below −Z…
+    #[arg(long, default_value_t = 3.5, value_name = "Z")]
+    pub episode_z: f64,
+    /// …or when more than this fraction of its frames is flagged.
+    #[arg(long, default_value_t = 0.3, value_name = "FRACTION")]
+    pub episode_fraction: f64,
+    /// Thumbnails of the worst moments in the report.
+    #[arg(long, default_value_t = 8)]
+    pub thumbnails: usize,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// What `qbc export` leaves out.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum DropArg {
+    /// The frames of flagged segments (an episode cut in the middle becomes two).
+    Segments,
+    /// Whole flagged episodes.
+    Episodes,
+    /// Nothing (use with --weights).
+    Nothing,
+}
+
+/// `qbc export`.
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// The scored dataset folder.
+    pub dataset: PathBuf,
+    /// The output folder of `qbc score`.
+    #[arg(long)]
+    pub scores: PathBuf,
+    /// The new dataset folder (must not exist).
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// What to leave out.
+    #[arg(long, value_enum, default_value = "segments")]
+    pub drop: DropArg,
+    /// Pieces of an episode left shorter than this by a cut are left out too.
+    #[arg(long, default_value_t = 10, value_name = "FRAMES")]
+    pub min_frames: usize,
+    /// Add a `weight` column (ρ / mean ρ) to every frame.
+    #[arg(long)]
+    pub weights: bool,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Parses `WIDTHxHEIGHT`.

@@ -34,8 +34,9 @@ assert len(ds) == info["total_frames"] and len(ds[5]["action"]) == 2
 print("ok", len(ds), "frames", img.size, img.mode)
 "#;
 
-#[test]
-fn pyarrow_and_hf_datasets_read_the_dataset() {
+/// Checks the dataset at `root` with pyarrow and HF `datasets`; false when they are missing
+/// (and QBC_REQUIRE_PYTHON is not set), so the caller can say it skipped.
+pub fn check_with_python(root: &std::path::Path, scratch: &std::path::Path) -> bool {
     let has = Command::new("python3")
         .args(["-c", "import pyarrow, datasets"])
         .output();
@@ -44,26 +45,33 @@ fn pyarrow_and_hf_datasets_read_the_dataset() {
             std::env::var_os("QBC_REQUIRE_PYTHON").is_none(),
             "QBC_REQUIRE_PYTHON is set but python3 lacks pyarrow/datasets"
         );
-        eprintln!("python3 with pyarrow and datasets not found: round-trip test SKIPPED");
-        return;
+        eprintln!("python3 with pyarrow and datasets not found: round-trip check SKIPPED");
+        return false;
     }
-    let tmp = Dir::new();
-    let log = tmp.path("x.mcap");
-    example(&log, &[Drive::Clean, Drive::Zigzag]);
-    qbc_ok(&[&"ingest", &log, &"-o", &tmp.path("ds")]);
     let out = Command::new("python3")
         .args(["-c", CHECK])
-        .arg(tmp.path("ds"))
+        .arg(root)
         .env("HF_DATASETS_OFFLINE", "1")
         .env("HF_HUB_OFFLINE", "1")
-        .env("HF_DATASETS_CACHE", tmp.path("hf-cache"))
+        .env("HF_DATASETS_CACHE", scratch.join("hf-cache"))
         .output()
         .expect("python3");
     assert!(
         out.status.success(),
-        "python check failed:\n{}\n{}",
+        "python check of {} failed:\n{}\n{}",
+        root.display(),
         text(&out.stdout),
         text(&out.stderr)
     );
     assert!(text(&out.stdout).starts_with("ok"), "{}", text(&out.stdout));
+    true
+}
+
+#[test]
+fn pyarrow_and_hf_datasets_read_the_dataset() {
+    let tmp = Dir::new();
+    let log = tmp.path("x.mcap");
+    example(&log, &[Drive::Clean, Drive::Zigzag]);
+    qbc_ok(&[&"ingest", &log, &"-o", &tmp.path("ds")]);
+    check_with_python(&tmp.path("ds"), &tmp.path("scratch"));
 }

@@ -3,6 +3,7 @@
 mod util;
 
 mod bad_input;
+mod curate;
 mod dataset;
 mod fixtures;
 mod python;

@@ -141,6 +141,12 @@ pub fn plan(
         }
         kept.push(*im);
     }
+    // The interval the kept frames should have: subsampling to a slower grid widens it, and
+    // without this every slot boundary that lands between two camera frames would look like a
+    // camera gap.
+    let expected = p
+        .fps
+        .map_or(median, |fps| median.max(1_000_000_000 / fps.max(1) as i64));
     let max_age = (p.max_age_s * 1e9).round() as i64;
     let intervals = if p.split {
         motion_intervals(actions, p.still, p.split_on_stop_s)
@@ -167,7 +173,7 @@ pub fn plan(
             continue;
         };
         let gap = current
-            .is_some_and(|(_, prev)| p.split && (im.time_ns - prev) as f64 > 2.5 * median as f64);
+            .is_some_and(|(_, prev)| p.split && (im.time_ns - prev) as f64 > 2.5 * expected as f64);
         let new_episode = current.is_none_or(|(ck, _)| ck != k) || gap;
         if new_episode {
             if let Some(last) = episodes.last_mut().filter(|_| gap) {
@@ -292,5 +298,23 @@ mod tests {
         let (eps, drops) = plan(&camera(2000, 100), &a, &Protocol { fps: Some(5), ..P });
         assert_eq!(eps[0].frames.len(), 10);
         assert_eq!(drops.subsampled, 10);
+        // A camera whose frames straddle the slot grid (jittered 10 Hz subsampled to 4 fps,
+        // kept intervals of 0.2 and 0.3 s) is one episode, not one per slot boundary.
+        let jittered: Vec<ImageStamp> = camera(10_000, 100)
+            .into_iter()
+            .enumerate()
+            .map(|(k, mut im)| {
+                im.time_ns += (k as i64 * 7_919 % 3) * MS;
+                im
+            })
+            .collect();
+        let (eps, _) = plan(&jittered, &a, &Protocol { fps: Some(4), ..P });
+        assert_eq!(
+            eps.len(),
+            1,
+            "{:?}",
+            eps.iter().map(|e| e.frames.len()).collect::<Vec<_>>()
+        );
+        assert_eq!(eps[0].frames.len(), 40);
     }
 }

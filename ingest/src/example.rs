@@ -25,11 +25,25 @@ pub enum Drive {
     NoStop,
 }
 
+/// The drives of `qbc demo`: four clean drives with a zigzag and a no-stop drive among them.
+pub const DEMO_DRIVES: [Drive; 6] = [
+    Drive::Clean,
+    Drive::Clean,
+    Drive::Zigzag,
+    Drive::Clean,
+    Drive::NoStop,
+    Drive::Clean,
+];
+
 /// What the example log holds, for checks.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct ExampleLog {
     /// Each drive: kind and log time of its first and last action message.
     pub drives: Vec<(Drive, i64, i64)>,
+    /// Each drive's wrong operation as a log-time span, the truth curation is checked
+    /// against: a zigzag drive is wrong throughout, a no-stop drive from where a clean
+    /// driver would have stopped; `None` for a clean drive.
+    pub wrong: Vec<Option<(i64, i64)>>,
     /// Camera messages written.
     pub frames: u64,
     /// Joystick messages written.
@@ -43,6 +57,8 @@ pub const ACTION_TOPIC: &str = "/whill/states/joy";
 const START_NS: i64 = 1_720_000_000_000_000_000;
 const ACTION_HZ: i64 = 50;
 const CAMERA_HZ: i64 = 10;
+/// Distance to the sign (m) at which a clean driver stops.
+const STOP_DISTANCE: f64 = 0.8;
 
 /// How the example camera looks and how the drives vary.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -128,6 +144,7 @@ pub fn write_example_with(
     let mut k: i64 = 0;
     let mut log = ExampleLog {
         drives: Vec::new(),
+        wrong: Vec::new(),
         frames: 0,
         actions: 0,
     };
@@ -186,6 +203,7 @@ pub fn write_example_with(
             d: 12.0,
         };
         let first = k;
+        let mut wrong_from = (*drive == Drive::Zigzag).then_some(k);
         let mut still_ticks = 0;
         let mut t = 0.0;
         loop {
@@ -194,11 +212,11 @@ pub fn write_example_with(
             let (forward, turn) = match drive {
                 Drive::NoStop => (0.7, pursuit),
                 Drive::Zigzag => (
-                    if state.d > 0.8 { 0.6 } else { 0.0 },
+                    if state.d > STOP_DISTANCE { 0.6 } else { 0.0 },
                     0.6 * (t * std::f64::consts::PI).sin(),
                 ),
                 Drive::Clean => (
-                    if state.d > 0.8 {
+                    if state.d > STOP_DISTANCE {
                         (0.6f64).min(0.3 + 0.3 * state.d)
                     } else {
                         0.0
@@ -214,6 +232,9 @@ pub fn write_example_with(
             } else {
                 turn
             };
+            if *drive == Drive::NoStop && state.d <= STOP_DISTANCE && wrong_from.is_none() {
+                wrong_from = Some(k);
+            }
             emit(&mut out, k, [forward as f32, turn as f32], &state, &mut log)?;
             let v = 0.8 * forward;
             state.h += 1.0 * turn * dt;
@@ -234,6 +255,7 @@ pub fn write_example_with(
         }
         let stamp = |k: i64| START_NS + k * tick + jitter(k);
         log.drives.push((*drive, stamp(first), stamp(k - 1)));
+        log.wrong.push(wrong_from.map(|w| (stamp(w), stamp(k - 1))));
         idle(
             &mut out,
             &mut k,

@@ -16,6 +16,8 @@ pub struct EncodedFrame {
     pub action: [f32; 2],
     /// Log time of the image message.
     pub log_time_ns: i64,
+    /// The frame's weight, for datasets with a `weight` column.
+    pub weight: Option<f32>,
 }
 
 /// A finished episode: its frames, provenance and image statistics.
@@ -60,6 +62,17 @@ impl EpisodeBuilder {
 
     /// Appends a frame; `rgb` is interleaved RGB8 of the builder's size.
     pub fn push(&mut self, rgb: &[u8], action: [f32; 2], log_time_ns: i64) -> Result<()> {
+        self.push_weighted(rgb, action, log_time_ns, None)
+    }
+
+    /// [`EpisodeBuilder::push`] with a weight for the `weight` column.
+    pub fn push_weighted(
+        &mut self,
+        rgb: &[u8],
+        action: [f32; 2],
+        log_time_ns: i64,
+        weight: Option<f32>,
+    ) -> Result<()> {
         let (h, w) = self.size;
         let expected = h as usize * w as usize * 3;
         if rgb.len() != expected {
@@ -73,6 +86,7 @@ impl EpisodeBuilder {
             png: encode_png(rgb, w, h)?,
             action,
             log_time_ns,
+            weight,
         });
         Ok(())
     }

@@ -25,6 +25,8 @@ pub const STATS: &str = "meta/stats.json";
 pub const TASKS: &str = "meta/tasks.parquet";
 /// `meta/qbc/sources.parquet`: qbc's provenance table, one row per episode.
 pub const SOURCES: &str = "meta/qbc/sources.parquet";
+/// What `qbc export` removed from the dataset it was made from, and why (JSON).
+pub const CURATION: &str = "meta/qbc/curation.json";
 /// Staging folder (inside the dataset's parent) used while a dataset is being written.
 pub const STAGING_SUFFIX: &str = ".qbc-partial";
 
@@ -77,6 +79,9 @@ pub mod col {
     pub const TASK_INDEX: &str = "task_index";
     /// `int64`, the source log time of the frame's image message.
     pub const LOG_TIME_NS: &str = "log_time_ns";
+    /// `float32`, only in datasets exported with `--weights`: the frame's q-BC weight
+    /// `ρ / mean ρ`, for weighted training elsewhere.
+    pub const WEIGHT: &str = "weight";
     /// Names of the two action components, in order.
     pub const ACTION_NAMES: [&str; 2] = ["forward", "turn"];
 }

@@ -25,6 +25,8 @@
 //! ```
 #![warn(missing_docs)]
 
+mod columns;
+pub mod curation;
 mod episode;
 mod error;
 mod io;
@@ -38,6 +40,7 @@ mod writer;
 
 pub use episode::{EncodedFrame, Episode, EpisodeBuilder, decode_png, encode_png};
 pub use error::{Error, Result};
+pub use io::{read_json, write_atomic, write_json};
 pub use meta::{
     EpisodeMeta, Feature, Info, Source, SplitReason, features, stats_from_json, stats_to_json,
 };

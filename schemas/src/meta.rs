@@ -52,10 +52,11 @@ pub struct Info {
 
 impl Info {
     /// The `info.json` of a dataset with `fps`, `image_size = (height, width)`, data files of
-    /// `data_file_mb` and the given totals.
+    /// `data_file_mb` and the given totals; `weighted` datasets have a `weight` column.
     pub fn new(
         fps: u32,
         image_size: (u32, u32),
+        weighted: bool,
         data_file_mb: u64,
         episodes: u64,
         frames: u64,
@@ -74,8 +75,13 @@ impl Info {
             splits: BTreeMap::from([("train".to_string(), format!("0:{episodes}"))]),
             data_path: layout::DATA_PATH_TEMPLATE.into(),
             video_path: None,
-            features: features(image_size),
+            features: features(image_size, weighted),
         }
+    }
+
+    /// The data files have a `weight` column.
+    pub fn weighted(&self) -> bool {
+        self.features.contains_key(col::WEIGHT)
     }
 
     /// `(height, width)` of the stored images.
@@ -89,14 +95,14 @@ impl Info {
 }
 
 /// The features of a qbc dataset, every data-file column (LeRobot refuses undeclared columns).
-pub fn features(image_size: (u32, u32)) -> BTreeMap<String, Feature> {
+pub fn features(image_size: (u32, u32), weighted: bool) -> BTreeMap<String, Feature> {
     let scalar = |dtype: &str| Feature {
         dtype: dtype.into(),
         shape: vec![1],
         names: None,
     };
     let names = |n: &[&str]| Some(n.iter().map(|s| s.to_string()).collect());
-    BTreeMap::from([
+    let mut features = BTreeMap::from([
         (
             col::IMAGE.to_string(),
             Feature {
@@ -119,7 +125,11 @@ pub fn features(image_size: (u32, u32)) -> BTreeMap<String, Feature> {
         (col::INDEX.to_string(), scalar("int64")),
         (col::TASK_INDEX.to_string(), scalar("int64")),
         (col::LOG_TIME_NS.to_string(), scalar("int64")),
-    ])
+    ]);
+    if weighted {
+        features.insert(col::WEIGHT.to_string(), scalar("float32"));
+    }
+    features
 }
 
 /// Serialises statistics the way `stats.json` holds them: lists shaped like the feature
@@ -202,6 +212,8 @@ pub enum SplitReason {
     CameraGap,
     /// The log ended.
     EndOfLog,
+    /// `qbc export` cut the episode before a flagged segment it removed.
+    Curated,
 }
 
 impl SplitReason {
@@ -211,6 +223,7 @@ impl SplitReason {
             SplitReason::Stop => "stop",
             SplitReason::CameraGap => "camera_gap",
             SplitReason::EndOfLog => "end_of_log",
+            SplitReason::Curated => "curated",
         }
     }
     /// Parses a stored name.
@@ -219,6 +232,7 @@ impl SplitReason {
             SplitReason::Stop,
             SplitReason::CameraGap,
             SplitReason::EndOfLog,
+            SplitReason::Curated,
         ]
         .into_iter()
         .find(|r| r.as_str() == s)

@@ -42,8 +42,8 @@ fn hf_feature(feature: &Feature) -> Value {
 
 /// The Arrow schema of a data file, with the `huggingface` metadata HF `datasets` reads
 /// (`ARROW:schema` is added by the Parquet writer, so `action` reads back as a fixed-size list).
-pub fn frame_schema(image_size: (u32, u32)) -> SchemaRef {
-    let features = meta::features(image_size);
+pub fn frame_schema(image_size: (u32, u32), weighted: bool) -> SchemaRef {
+    let features = meta::features(image_size, weighted);
     let order = [
         col::IMAGE,
         col::ACTION,
@@ -53,6 +53,7 @@ pub fn frame_schema(image_size: (u32, u32)) -> SchemaRef {
         col::INDEX,
         col::TASK_INDEX,
         col::LOG_TIME_NS,
+        col::WEIGHT,
     ];
     let hf: serde_json::Map<String, Value> = order
         .iter()
@@ -68,6 +69,10 @@ pub fn frame_schema(image_size: (u32, u32)) -> SchemaRef {
         Field::new(col::TASK_INDEX, DataType::Int64, true),
         Field::new(col::LOG_TIME_NS, DataType::Int64, true),
     ];
+    let mut fields = fields;
+    if weighted {
+        fields.push(Field::new(col::WEIGHT, DataType::Float32, true));
+    }
     let metadata = HashMap::from([(
         "huggingface".to_string(),
         json!({"info": {"features": hf}}).to_string(),
@@ -91,11 +96,14 @@ pub fn episode_batch(schema: &SchemaRef, episode: &Episode, at: Placement) -> Re
     let images = BinaryArray::from_iter_values(episode.frames.iter().map(|f| f.png.as_slice()));
     let actions = Float32Array::from_iter_values(episode.frames.iter().flat_map(|f| f.action));
     let times = Int64Array::from_iter_values(episode.frames.iter().map(|f| f.log_time_ns));
+    let weights =
+        Float32Array::from_iter_values(episode.frames.iter().map(|f| f.weight.unwrap_or(1.0)));
     assemble(
         schema,
         Arc::new(images),
         Arc::new(actions),
         Arc::new(times),
+        Arc::new(weights),
         at,
     )
 }
@@ -113,11 +121,16 @@ pub fn reindex_batch(
         .as_fixed_size_list_opt()
         .ok_or_else(|| bad_column(col::ACTION))?;
     let times = column(batch, col::LOG_TIME_NS)?.clone();
+    let weights = match batch.column_by_name(col::WEIGHT) {
+        Some(w) => w.clone(),
+        None => Arc::new(Float32Array::from_value(1.0, batch.num_rows())),
+    };
     assemble(
         schema,
         image.column(0).clone(),
         action.values().clone(),
         times,
+        weights,
         at,
     )
 }
@@ -127,6 +140,7 @@ fn assemble(
     png: ArrayRef,
     action_values: ArrayRef,
     log_times: ArrayRef,
+    weights: ArrayRef,
     at: Placement,
 ) -> Result<RecordBatch> {
     let n = png.len();
@@ -136,7 +150,7 @@ fn assemble(
     let frame = |k: usize| k as i64;
     let timestamp =
         Float32Array::from_iter_values((0..n).map(|k| (k as f64 / at.fps.max(1) as f64) as f32));
-    let columns: Vec<ArrayRef> = vec![
+    let mut columns: Vec<ArrayRef> = vec![
         Arc::new(image),
         Arc::new(action),
         Arc::new(timestamp),
@@ -148,6 +162,10 @@ fn assemble(
         Arc::new(Int64Array::from_value(0, n)),
         log_times,
     ];
+    // Only a weighted schema has the column; the others leave the weights out.
+    if schema.column_with_name(col::WEIGHT).is_some() {
+        columns.push(weights);
+    }
     Ok(RecordBatch::try_new(schema.clone(), columns)?)
 }
 
@@ -178,6 +196,8 @@ pub struct FrameRow {
     pub index: i64,
     /// Source log time.
     pub log_time_ns: i64,
+    /// The `weight` column of an exported dataset.
+    pub weight: Option<f32>,
 }
 
 /// Reads the rows of a data-file batch; without `with_png` the image bytes are left empty.
@@ -207,6 +227,13 @@ pub fn frame_rows(batch: &RecordBatch, with_png: bool) -> Result<Vec<FrameRow>> 
             .as_primitive_opt::<Int64Type>()
             .ok_or_else(|| bad_column(name))
     };
+    let weight = match batch.column_by_name(col::WEIGHT) {
+        Some(c) => Some(
+            c.as_primitive_opt::<arrow::datatypes::Float32Type>()
+                .ok_or_else(|| bad_column(col::WEIGHT))?,
+        ),
+        None => None,
+    };
     let (fi, ei, ix, lt) = (
         i64col(col::FRAME_INDEX)?,
         i64col(col::EPISODE_INDEX)?,
@@ -226,6 +253,7 @@ pub fn frame_rows(batch: &RecordBatch, with_png: bool) -> Result<Vec<FrameRow>> 
             episode_index: ei.value(r),
             index: ix.value(r),
             log_time_ns: lt.value(r),
+            weight: weight.map(|w| w.value(r)),
         })
         .collect())
 }

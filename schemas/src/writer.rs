@@ -27,6 +27,8 @@ pub struct DatasetSpec {
     /// A data file rolls over once it holds this many bytes (LeRobot's default: 100 MB; whole
     /// MB, as `info.json` records it).
     pub data_file_bytes: u64,
+    /// The data files get a `weight` column (curated exports with `--weights`).
+    pub weighted: bool,
 }
 
 impl DatasetSpec {
@@ -36,6 +38,7 @@ impl DatasetSpec {
             image_size,
             task: task.into(),
             data_file_bytes: layout::DATA_FILE_SIZE_MB << 20,
+            weighted: false,
         }
     }
 }
@@ -106,6 +109,14 @@ impl DatasetWriter {
             None
         };
         if let Some(ds) = &existing {
+            if ds.info.weighted() != spec.weighted {
+                return Err(Error::Incompatible(format!(
+                    "{} {} a weight column; this run would write frames {}",
+                    root.display(),
+                    if ds.info.weighted() { "has" } else { "has no" },
+                    if spec.weighted { "with one" } else { "without" },
+                )));
+            }
             if ds.info.image_size() != Some(spec.image_size) {
                 return Err(Error::Incompatible(format!(
                     "{} stores {:?} images, this run makes {:?}",
@@ -160,7 +171,7 @@ impl DatasetWriter {
 
     /// Stages one converted log (atomically; safe to call from several threads).
     pub fn stage(&self, log: &StagedLog) -> Result<()> {
-        let schema = tables::frame_schema(self.spec.image_size);
+        let schema = tables::frame_schema(self.spec.image_size, self.spec.weighted);
         let meta = PartMeta {
             file: log.file.clone(),
             rate_hz: log.rate_hz,
@@ -255,7 +266,7 @@ impl DatasetWriter {
             }
             None => (Vec::new(), Vec::new(), (0, 0)),
         };
-        let schema = tables::frame_schema(self.spec.image_size);
+        let schema = tables::frame_schema(self.spec.image_size, self.spec.weighted);
         let mut out: Option<(ParquetOut, (u64, u64))> = None;
         let mut next_index = episodes.last().map_or(0, |e| e.dataset_to_index);
         let (mut new_episodes, mut new_frames) = (0, 0);
@@ -382,6 +393,7 @@ impl DatasetWriter {
         let info = Info::new(
             fps,
             self.spec.image_size,
+            self.spec.weighted,
             (self.spec.data_file_bytes >> 20).max(1),
             episodes.len() as u64,
             total_frames,
@@ -430,6 +442,9 @@ fn frame_stats(batch: &arrow::array::RecordBatch) -> Result<BTreeMap<String, Fea
     add(col::INDEX, 1, &|r| vec![r.index as f64]);
     add(col::TASK_INDEX, 1, &|_| vec![0.0]);
     add(col::LOG_TIME_NS, 1, &|r| vec![r.log_time_ns as f64]);
+    if rows.iter().any(|r| r.weight.is_some()) {
+        add(col::WEIGHT, 1, &|r| vec![r.weight.unwrap_or(1.0) as f64]);
+    }
     Ok(out)
 }
 

@@ -6,7 +6,7 @@ use std::io::Write;
 use anyhow::Context;
 use serde::Serialize;
 
-use qbc_ingest::example::{Drive, ExampleLog, write_example};
+use qbc_ingest::example::{DEMO_DRIVES, Drive, ExampleLog, write_example};
 
 use crate::cli::DemoArgs;
 use crate::commands::{Outcome, info, ingest, print_json};
@@ -24,14 +24,7 @@ pub fn run(a: &DemoArgs) -> anyhow::Result<Outcome> {
     let drives: &[Drive] = if a.quick {
         &[Drive::Clean, Drive::Zigzag, Drive::Clean]
     } else {
-        &[
-            Drive::Clean,
-            Drive::Clean,
-            Drive::Zigzag,
-            Drive::Clean,
-            Drive::NoStop,
-            Drive::Clean,
-        ]
+        &DEMO_DRIVES
     };
     let log = a.out.join("example.mcap");
     let example = write_example(&log, drives)?;

@@ -1,5 +1,6 @@
 //! One file per command: turn arguments into stage options, call the stage, print.
 
+mod curate;
 mod demo;
 mod info;
 mod ingest;
@@ -29,6 +30,8 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Train(a) => train::run(&a),
         Command::Sweep(a) => train::sweep(&a),
         Command::Predict(a) => predict::run(&a),
+        Command::Score(a) => curate::score(&a),
+        Command::Export(a) => curate::export(&a),
     }
 }
 

@@ -17,6 +17,8 @@ pub struct Frames {
     pub actions: Vec<f32>,
     /// Episode of each frame.
     pub episodes: Vec<u64>,
+    /// Log time of each frame in its source log.
+    pub log_time_ns: Vec<i64>,
     /// `(height, width)`.
     pub size: (usize, usize),
 }
@@ -46,7 +48,7 @@ impl Frames {
             Error::Dataset(qbc_schemas::Error::layout(&ds.root, "no image feature"))
         })?;
         let (h, w) = (h as usize, w as usize);
-        let per_episode: Vec<(Vec<u8>, Vec<f32>, Vec<u64>)> = episodes
+        let per_episode: Vec<Frames> = episodes
             .par_iter()
             .map(|e| {
                 let rows = ds.frames(e.episode_index)?;
@@ -72,7 +74,13 @@ impl Frames {
                     }
                     actions.extend(row.action);
                 }
-                Ok((images, actions, vec![e.episode_index; rows.len()]))
+                Ok(Frames {
+                    images,
+                    actions,
+                    episodes: vec![e.episode_index; rows.len()],
+                    log_time_ns: rows.iter().map(|r| r.log_time_ns).collect(),
+                    size: (h, w),
+                })
             })
             .collect::<Result<_>>()?;
         let mut out = Frames {
@@ -81,12 +89,14 @@ impl Frames {
             ),
             actions: Vec::new(),
             episodes: Vec::new(),
+            log_time_ns: Vec::new(),
             size: (h, w),
         };
-        for (i, a, e) in per_episode {
-            out.images.extend(i);
-            out.actions.extend(a);
-            out.episodes.extend(e);
+        for f in per_episode {
+            out.images.extend(f.images);
+            out.actions.extend(f.actions);
+            out.episodes.extend(f.episodes);
+            out.log_time_ns.extend(f.log_time_ns);
         }
         Ok(out)
     }

@@ -33,9 +33,9 @@ pub use data::Frames;
 pub use error::{Error, Result};
 pub use policy::{ConvSpec, Gaussian, Policy, PolicyConfig};
 pub use predict::predict;
-pub use q_log::{q_log, q_log_scalar, q_loss, rho};
+pub use q_log::{q_log, q_log_scalar, q_loss, rho, rho_scalar};
 pub use sweep::{QScore, SweepOptions, SweepRun, SweepSummary, sweep};
 pub use trainer::{
     CONFIG, EpochMetrics, LEARNING_CURVE, METRICS, MODEL, RunConfig, Silent, TrainOptions,
-    TrainProgress, TrainReport, learning_curve, load_run, split, train,
+    TrainProgress, TrainReport, learning_curve, load_run, read_run_config, split, train,
 };

@@ -31,6 +31,7 @@ pub fn predict(dataset: &Path, run: &Path, batch_size: usize) -> Result<Vec<Pred
                     episode_index: e.episode_index as i64,
                     frame_index: i as i64,
                     index: (e.dataset_from_index + i as u64) as i64,
+                    log_time_ns: frames.log_time_ns[i],
                     mean: [mean[k][0], mean[k][1]],
                     log_std: [log_std[k][0], log_std[k][1]],
                     logp: logp[k],

@@ -21,6 +21,11 @@ pub fn q_log_scalar(logp: f64, q: f64) -> f64 {
     }
 }
 
+/// `ρ = π^(1-q) = exp((1-q)·logp)` for scalars.
+pub fn rho_scalar(logp: f64, q: f64) -> f64 {
+    ((1.0 - q) * logp).exp()
+}
+
 /// `ρ = π^(1-q) = exp((1-q)·logp)` per sample.
 pub fn rho(logp: &Tensor, q: f64) -> Result<Tensor> {
     (logp * (1.0 - q))?.exp()

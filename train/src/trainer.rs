@@ -442,14 +442,19 @@ pub fn train(
     })
 }
 
-/// The checkpoint of a run folder, for later stages: the run's config and its policy.
-pub fn load_run(run: &Path, device: &Device) -> Result<(RunConfig, Policy)> {
+/// The `config.json` of a run folder.
+pub fn read_run_config(run: &Path) -> Result<RunConfig> {
     let path: PathBuf = run.join(CONFIG);
     let text = std::fs::read(&path).map_err(Error::io(&path))?;
-    let config: RunConfig = serde_json::from_slice(&text).map_err(|e| Error::Run {
+    serde_json::from_slice(&text).map_err(|e| Error::Run {
         path,
         message: e.to_string(),
-    })?;
+    })
+}
+
+/// The checkpoint of a run folder, for later stages: the run's config and its policy.
+pub fn load_run(run: &Path, device: &Device) -> Result<(RunConfig, Policy)> {
+    let config = read_run_config(run)?;
     let mut vm = VarMap::new();
     let policy = Policy::new(
         &config.options.policy,

@@ -1,0 +1,56 @@
+//! # qbc-curate: which demonstrations the q-BC policy refused to imitate, and why
+//!
+//! In: a [`qbc_schemas`] dataset and a run folder of [`qbc_train`]. Out: a scores folder.
+//! - [`score`]: every frame's `logp`, `ρ = exp((1−q)·logp)` and `weight = ρ / mean ρ`; low
+//!   frames by a robust z-score, merged into segments; episodes ranked and outliers flagged;
+//! - [`write_scores`]: `samples.parquet`, `segments.parquet`, `episodes.parquet`,
+//!   `summary.json`, `report.md` (plots beside it) and a self-contained `report.html`;
+//! - [`export`]: a curated LeRobot v3.0 dataset without the flagged parts, or with a
+//!   per-frame `weight` column.
+//!
+//! ```no_run
+//! use qbc_curate::{ScoreOptions, score, write_scores};
+//! let scores = score("dataset".as_ref(), "run".as_ref(), &ScoreOptions::default())?;
+//! write_scores("scores".as_ref(), &scores)?;
+//! println!("flagged episodes: {:?}", scores.summary.flagged_episodes);
+//! # Ok::<(), qbc_curate::Error>(())
+//! ```
+#![warn(missing_docs)]
+
+mod error;
+mod export;
+pub mod report;
+mod score;
+
+use std::path::Path;
+
+use qbc_schemas::curation::{self, files};
+use qbc_schemas::{Dataset, write_atomic, write_json};
+
+pub use error::{Error, Result};
+pub use export::{Drop, ExportOptions, ExportSummary, export};
+pub use score::{
+    ScoreOptions, Scores, Summary, merge_runs, robust_location_scale, score, score_predictions,
+};
+
+/// `report.md`.
+pub const REPORT_MD: &str = "report.md";
+/// `report.html`.
+pub const REPORT_HTML: &str = "report.html";
+
+/// Writes the scores, the summary and the report into `dir`, each file atomically; the
+/// tables first, the report (which reads frames of the dataset) last.
+pub fn write_scores(dir: &Path, scores: &Scores) -> Result<()> {
+    curation::write_samples(&dir.join(files::SAMPLES), &scores.samples)?;
+    curation::write_segments(&dir.join(files::SEGMENTS), &scores.segments)?;
+    curation::write_episode_scores(&dir.join(files::EPISODES), &scores.episodes)?;
+    write_json(&dir.join(files::SUMMARY), &scores.summary)?;
+    let ds = Dataset::open(Path::new(&scores.summary.dataset))?;
+    let report = report::build(scores, &ds)?;
+    for p in report.pictures() {
+        write_atomic(&dir.join(&p.file), &p.png)?;
+    }
+    write_atomic(&dir.join(REPORT_MD), report.markdown().as_bytes())?;
+    write_atomic(&dir.join(REPORT_HTML), report.html().as_bytes())?;
+    Ok(())
+}

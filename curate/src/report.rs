@@ -1,0 +1,553 @@
+//! The audit report: what was down-weighted and why. One [`Report`] renders twice: as
+//! `report.md` with its plots and thumbnails as PNG files beside it, and as a self-contained
+//! `report.html` with the same images inlined as data URIs.
+
+use base64::Engine;
+
+use qbc_schemas::Dataset;
+use qbc_schemas::curation::SampleScore;
+use qbc_train::plot::{self, BarChart, Chart, LineChart, Series};
+
+use crate::error::Result;
+use crate::score::Scores;
+
+/// A PNG image of the report, with the file name it gets beside `report.md`.
+#[derive(Debug, Clone)]
+pub struct Picture {
+    /// Path relative to the report.
+    pub file: String,
+    /// Caption.
+    pub caption: String,
+    /// PNG bytes.
+    pub png: Vec<u8>,
+}
+
+/// One block of the report.
+#[derive(Debug, Clone)]
+pub enum Block {
+    /// A section heading.
+    Heading(String),
+    /// A paragraph of plain text.
+    Paragraph(String),
+    /// A table.
+    Table {
+        /// Column names.
+        header: Vec<String>,
+        /// Cells.
+        rows: Vec<Vec<String>>,
+    },
+    /// Pictures side by side (plots, frame thumbnails).
+    Pictures(Vec<Picture>),
+}
+
+/// The report's content, renderable as Markdown or HTML.
+#[derive(Debug, Clone)]
+pub struct Report {
+    /// Title.
+    pub title: String,
+    /// Content in order.
+    pub blocks: Vec<Block>,
+}
+
+/// A weight, in scientific notation when it is tiny (the frames q-BC ignored).
+fn weight(w: f32) -> String {
+    if w != 0.0 && w.abs() < 1e-3 {
+        format!("{w:.2e}")
+    } else {
+        format!("{w:.3}")
+    }
+}
+
+fn seconds(ns: i64) -> String {
+    format!("{:.3}", ns as f64 / 1e9)
+}
+
+impl Report {
+    /// Every picture, to be written beside `report.md`.
+    pub fn pictures(&self) -> impl Iterator<Item = &Picture> {
+        self.blocks.iter().flat_map(|b| match b {
+            Block::Pictures(p) => p.as_slice(),
+            _ => &[],
+        })
+    }
+
+    /// The report as Markdown; pictures are linked by their file names.
+    pub fn markdown(&self) -> String {
+        let cell = |s: &str| s.replace('|', "\\|");
+        let mut md = format!("# {}\n\n", self.title);
+        for b in &self.blocks {
+            match b {
+                Block::Heading(h) => md.push_str(&format!("## {h}\n\n")),
+                Block::Paragraph(p) => md.push_str(&format!("{p}\n\n")),
+                Block::Table { header, rows } => {
+                    let line = |cells: &[String]| {
+                        let cells: Vec<String> = cells.iter().map(|c| cell(c)).collect();
+                        format!("| {} |\n", cells.join(" | "))
+                    };
+                    md.push_str(&line(header));
+                    md.push_str(&format!("|{}\n", "---|".repeat(header.len())));
+                    rows.iter().for_each(|r| md.push_str(&line(r)));
+                    md.push('\n');
+                }
+                Block::Pictures(pictures) => {
+                    for p in pictures {
+                        md.push_str(&format!("![{}]({})\n", cell(&p.caption), p.file));
+                    }
+                    md.push('\n');
+                }
+            }
+        }
+        md
+    }
+
+    /// The report as one self-contained HTML page.
+    pub fn html(&self) -> String {
+        let b64 = base64::engine::general_purpose::STANDARD;
+        let mut html = format!(
+            "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\
+             <title>{}</title><style>{STYLE}</style></head><body>\n<h1>{}</h1>\n",
+            escape(&self.title),
+            escape(&self.title)
+        );
+        for b in &self.blocks {
+            match b {
+                Block::Heading(h) => html.push_str(&format!("<h2>{}</h2>\n", escape(h))),
+                Block::Paragraph(p) => html.push_str(&format!("<p>{}</p>\n", escape(p))),
+                Block::Table { header, rows } => {
+                    html.push_str("<table><thead><tr>");
+                    for h in header {
+                        html.push_str(&format!("<th>{}</th>", escape(h)));
+                    }
+                    html.push_str("</tr></thead><tbody>\n");
+                    for r in rows {
+                        html.push_str("<tr>");
+                        for c in r {
+                            html.push_str(&format!("<td>{}</td>", escape(c)));
+                        }
+                        html.push_str("</tr>\n");
+                    }
+                    html.push_str("</tbody></table>\n");
+                }
+                Block::Pictures(pictures) => {
+                    html.push_str("<div class=\"pictures\">\n");
+                    for p in pictures {
+                        // Frames are 96×96: shown enlarged, with their pixels kept sharp.
+                        let class = if p.file.starts_with(THUMBNAILS) {
+                            " class=\"thumb\""
+                        } else {
+                            ""
+                        };
+                        html.push_str(&format!(
+                            "<figure><img{class} src=\"data:image/png;base64,{}\" alt=\"{}\">\
+                             <figcaption>{}</figcaption></figure>\n",
+                            b64.encode(&p.png),
+                            escape(&p.caption),
+                            escape(&p.caption)
+                        ));
+                    }
+                    html.push_str("</div>\n");
+                }
+            }
+        }
+        html.push_str("</body></html>\n");
+        html
+    }
+}
+
+const STYLE: &str = "body{font-family:sans-serif;margin:2em;max-width:1200px;color:#222}\
+table{border-collapse:collapse;margin:1em 0;font-size:14px}\
+th,td{border:1px solid #bbb;padding:3px 8px;text-align:right}th{background:#eee}\
+.pictures{display:flex;flex-wrap:wrap;gap:12px}figure{margin:0}\
+figure img{max-width:100%}figcaption{font-size:12px;color:#555;max-width:300px}\
+img.thumb{width:192px;image-rendering:pixelated}";
+
+const THUMBNAILS: &str = "thumbnails/";
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// The frames at the worst moments: lowest `logp` first, at most one per `spacing` frames of
+/// an episode, so the thumbnails show different moments.
+fn worst_moments(samples: &[SampleScore], n: usize, spacing: i64) -> Vec<SampleScore> {
+    let mut order: Vec<&SampleScore> = samples.iter().collect();
+    order.sort_by(|a, b| a.logp.total_cmp(&b.logp));
+    let mut picked: Vec<SampleScore> = Vec::new();
+    // First the worst frame of each episode, then more of the same episodes.
+    for one_per_episode in [true, false] {
+        for s in &order {
+            if picked.len() >= n {
+                return picked;
+            }
+            let near = picked.iter().any(|p| {
+                p.episode_index == s.episode_index
+                    && (one_per_episode || (p.frame_index - s.frame_index).abs() < spacing)
+            });
+            if !near {
+                picked.push(**s);
+            }
+        }
+    }
+    picked
+}
+
+/// Builds the report of `scores` on `ds` (reads the frames of the worst moments).
+pub fn build(scores: &Scores, ds: &Dataset) -> Result<Report> {
+    let s = &scores.summary;
+    let o = &s.options;
+    let fps = s.fps.max(1) as f64;
+    let mut blocks = Vec::new();
+    let flagged_eps = if s.flagged_episodes.is_empty() {
+        "none".to_string()
+    } else {
+        format!("{:?}", s.flagged_episodes)
+    };
+    blocks.push(Block::Paragraph(format!(
+        "Dataset {} ({} frames, {} episodes at {} fps) scored with the policy of {} at q = {}. \
+         {} frames in {} segments are flagged; flagged episodes (worst first): {flagged_eps}.",
+        s.dataset, s.frames, s.episodes, s.fps, s.run, s.q, s.flagged_frames, s.segments
+    )));
+    blocks.push(Block::Heading(
+        "How frames and episodes were flagged".into(),
+    ));
+    blocks.push(Block::Paragraph(format!(
+        "Each frame's weight is ρ = π(a|s)^(1−q) = exp((1−q)·logp) with q = {q}, and weight = \
+         ρ / mean ρ (mean ρ = {mean_rho:.4}): a weight of 1 is an average frame, and q-BC gave \
+         each frame that share of an average frame's gradient. A frame is low when the robust \
+         z-score of its logp, (logp − median) / (1.4826·MAD), is below −{fz} (--flag-z); with \
+         median {med:.3} and robust SD {sd:.3} that is logp < {thr:.3}. Low frames at most {gap} \
+         frames apart are merged (--merge-gap), and runs of at least {min} frames (--min-segment) \
+         become flagged segments. Episodes are ranked by mean weight (rank 1 = lowest). An \
+         episode is flagged when the robust z-score of its mean weight among the episodes is \
+         below −{ez} (--episode-z; mean weight < {ethr:.3}) or when more than {frac:.0} % of its \
+         frames are in flagged segments (--episode-fraction).",
+        q = s.q,
+        mean_rho = s.mean_rho,
+        fz = o.flag_z,
+        med = s.logp_median,
+        sd = s.logp_scale,
+        thr = s.frame_threshold_logp,
+        gap = o.merge_gap,
+        min = o.min_segment,
+        ez = o.episode_z,
+        ethr = s.episode_threshold_weight,
+        frac = 100.0 * o.episode_fraction,
+    )));
+
+    // Episodes, worst first.
+    let mut ranked = scores.episodes.clone();
+    ranked.sort_by_key(|e| e.rank);
+    blocks.push(Block::Heading("Episodes by mean weight".into()));
+    let bars = BarChart {
+        title: "Episodes sorted by mean weight (red: flagged)".into(),
+        x_label: "rank (1 = lowest mean weight)".into(),
+        y_label: "mean weight".into(),
+        bars: ranked
+            .iter()
+            .map(|e| {
+                let x = e.rank as f64;
+                (x - 0.9, x - 0.1, e.mean_weight as f64, e.flagged)
+            })
+            .collect(),
+    };
+    blocks.push(Block::Pictures(vec![Picture {
+        file: "plots/episodes.png".into(),
+        caption: "Mean weight per episode, lowest first; flagged episodes in red".into(),
+        png: plot::png(900, 360, &[Chart::Bar(bars)])?,
+    }]));
+    blocks.push(Block::Table {
+        header: [
+            "rank",
+            "episode",
+            "source",
+            "log time (s)",
+            "frames",
+            "mean logp",
+            "mean ρ",
+            "mean weight",
+            "flagged frames",
+            "flagged",
+            "why",
+        ]
+        .map(String::from)
+        .to_vec(),
+        rows: ranked
+            .iter()
+            .map(|e| {
+                vec![
+                    e.rank.to_string(),
+                    e.episode_index.to_string(),
+                    e.source_file.clone(),
+                    format!(
+                        "{} – {}",
+                        seconds(e.start_log_time_ns),
+                        seconds(e.end_log_time_ns)
+                    ),
+                    format!(
+                        "{} (rows {}–{})",
+                        e.frames,
+                        e.dataset_from_index,
+                        e.dataset_to_index - 1
+                    ),
+                    format!("{:.3}", e.mean_logp),
+                    format!("{:.4}", e.mean_rho),
+                    weight(e.mean_weight),
+                    format!("{:.1} %", 100.0 * e.flagged_fraction),
+                    if e.flagged { "yes" } else { "" }.into(),
+                    e.reason.clone(),
+                ]
+            })
+            .collect(),
+    });
+
+    // Segments, worst first.
+    blocks.push(Block::Heading("Flagged segments".into()));
+    let mut segments = scores.segments.clone();
+    segments.sort_by(|a, b| a.mean_logp.total_cmp(&b.mean_logp));
+    const MAX_ROWS: usize = 100;
+    if segments.len() > MAX_ROWS {
+        blocks.push(Block::Paragraph(format!(
+            "The {MAX_ROWS} with the lowest mean logp of {} segments; all are in segments.parquet.",
+            segments.len()
+        )));
+    }
+    blocks.push(Block::Table {
+        header: [
+            "segment",
+            "episode",
+            "source",
+            "frames",
+            "seconds in episode",
+            "log time (s)",
+            "mean logp",
+            "min logp",
+            "mean weight",
+        ]
+        .map(String::from)
+        .to_vec(),
+        rows: segments
+            .iter()
+            .take(MAX_ROWS)
+            .map(|g| {
+                vec![
+                    g.segment_index.to_string(),
+                    g.episode_index.to_string(),
+                    g.source_file.clone(),
+                    format!("{}–{}", g.start_frame, g.end_frame - 1),
+                    format!(
+                        "{:.1} – {:.1}",
+                        g.start_frame as f64 / fps,
+                        g.end_frame as f64 / fps
+                    ),
+                    format!(
+                        "{} – {}",
+                        seconds(g.start_log_time_ns),
+                        seconds(g.end_log_time_ns)
+                    ),
+                    format!("{:.3}", g.mean_logp),
+                    format!("{:.3}", g.min_logp),
+                    weight(g.mean_weight),
+                ]
+            })
+            .collect(),
+    });
+
+    // Thumbnails of the worst moments, read one episode at a time.
+    let worst = worst_moments(&scores.samples, o.thumbnails, (2.0 * fps) as i64);
+    if !worst.is_empty() {
+        blocks.push(Block::Heading("Worst moments".into()));
+        let mut pictures = Vec::new();
+        let mut episodes: Vec<i64> = worst.iter().map(|w| w.episode_index).collect();
+        episodes.sort_unstable();
+        episodes.dedup();
+        let mut frames = std::collections::HashMap::new();
+        for e in episodes {
+            let rows = ds.frames(e as u64)?;
+            for w in worst.iter().filter(|w| w.episode_index == e) {
+                if let Some(row) = rows.get(w.frame_index as usize) {
+                    frames.insert((e, w.frame_index), row.clone());
+                }
+            }
+        }
+        for (k, w) in worst.iter().enumerate() {
+            let Some(row) = frames.remove(&(w.episode_index, w.frame_index)) else {
+                continue;
+            };
+            pictures.push(Picture {
+                file: format!(
+                    "{THUMBNAILS}worst-{k}-episode{}-frame{}.png",
+                    w.episode_index, w.frame_index
+                ),
+                caption: format!(
+                    "episode {} frame {} ({:.1} s; log time {} s): recorded [{:.2}, {:.2}], \
+                     logp {:.2}, weight {}",
+                    w.episode_index,
+                    w.frame_index,
+                    w.frame_index as f64 / fps,
+                    seconds(w.log_time_ns),
+                    row.action[0],
+                    row.action[1],
+                    w.logp,
+                    weight(w.weight)
+                ),
+                png: row.png,
+            });
+        }
+        blocks.push(Block::Pictures(pictures));
+    }
+
+    // The logp histogram; the low tail is gathered into the first bin.
+    blocks.push(Block::Heading("Distribution of logp".into()));
+    let mut logp: Vec<f64> = scores.samples.iter().map(|s| s.logp as f64).collect();
+    logp.sort_by(f64::total_cmp);
+    let pick = |f: f64| logp.get(((logp.len() as f64 - 1.0) * f) as usize).copied();
+    if let (Some(lo), Some(hi)) = (pick(0.005), pick(1.0)) {
+        // The ignored frames can lie hundreds of nats below the rest: the axis shows the
+        // threshold's neighbourhood and gathers the far tail into the first bin.
+        let thr = s.frame_threshold_logp;
+        let lo = lo.min(thr).max(thr - 3.0 * (hi - thr).max(1.0));
+        const BINS: usize = 40;
+        let width = ((hi - lo) / BINS as f64).max(1e-9);
+        let mut counts = [0u64; BINS];
+        for &v in &logp {
+            counts[(((v - lo) / width).max(0.0) as usize).min(BINS - 1)] += 1;
+        }
+        let bars = BarChart {
+            title: format!(
+                "logp of every frame (red: below the low threshold {:.2})",
+                s.frame_threshold_logp
+            ),
+            x_label: format!("logp (first bin holds everything below {lo:.1})"),
+            y_label: "frames".into(),
+            bars: counts
+                .iter()
+                .enumerate()
+                .map(|(i, &c)| {
+                    let a = lo + i as f64 * width;
+                    (
+                        a,
+                        a + width,
+                        c as f64,
+                        a + width / 2.0 < s.frame_threshold_logp,
+                    )
+                })
+                .collect(),
+        };
+        blocks.push(Block::Pictures(vec![Picture {
+            file: "plots/logp_histogram.png".into(),
+            caption: "Histogram of logp".into(),
+            png: plot::png(900, 360, &[Chart::Bar(bars)])?,
+        }]));
+    }
+
+    // ρ over time per episode, worst first, flagged segments shaded.
+    blocks.push(Block::Heading("ρ over time".into()));
+    let mut pictures = Vec::new();
+    for e in &ranked {
+        let frames: Vec<&SampleScore> = scores
+            .samples
+            .iter()
+            .filter(|x| x.episode_index == e.episode_index)
+            .collect();
+        let chart = LineChart {
+            title: format!(
+                "episode {} (rank {}){}",
+                e.episode_index,
+                e.rank,
+                if e.flagged { ", flagged" } else { "" }
+            ),
+            x_label: "seconds in episode".into(),
+            y_label: "ρ".into(),
+            series: vec![Series {
+                name: String::new(),
+                points: frames
+                    .iter()
+                    .map(|x| (x.frame_index as f64 / fps, x.rho as f64))
+                    .collect(),
+                color: plot::PALETTE[0],
+            }],
+            spans: scores
+                .segments
+                .iter()
+                .filter(|g| g.episode_index == e.episode_index)
+                .map(|g| (g.start_frame as f64 / fps, g.end_frame as f64 / fps))
+                .collect(),
+            ..Default::default()
+        };
+        pictures.push(Picture {
+            file: format!("plots/rho-episode-{}.png", e.episode_index),
+            caption: format!(
+                "ρ of episode {} over time; flagged segments shaded",
+                e.episode_index
+            ),
+            png: plot::png(560, 240, &[Chart::Line(chart)])?,
+        });
+    }
+    blocks.push(Block::Pictures(pictures));
+    Ok(Report {
+        title: "qbc curation report".into(),
+        blocks,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(e: i64, f: i64, logp: f32) -> SampleScore {
+        SampleScore {
+            episode_index: e,
+            frame_index: f,
+            index: f,
+            log_time_ns: 0,
+            logp,
+            rho: 1.0,
+            weight: 1.0,
+            robust_z: 0.0,
+            flagged: false,
+        }
+    }
+
+    #[test]
+    fn worst_moments_are_spread_out() {
+        let s = vec![
+            sample(0, 0, -9.0),
+            sample(0, 1, -8.0),
+            sample(0, 30, -7.0),
+            sample(1, 1, -6.0),
+            sample(1, 2, 1.0),
+        ];
+        let w: Vec<(i64, i64)> = worst_moments(&s, 3, 20)
+            .iter()
+            .map(|s| (s.episode_index, s.frame_index))
+            .collect();
+        assert_eq!(w, vec![(0, 0), (1, 1), (0, 30)]);
+    }
+
+    #[test]
+    fn renders_escape_their_text() {
+        let r = Report {
+            title: "t".into(),
+            blocks: vec![
+                Block::Paragraph("a < b & c".into()),
+                Block::Table {
+                    header: vec!["x|y".into()],
+                    rows: vec![vec!["<1>".into()]],
+                },
+                Block::Pictures(vec![Picture {
+                    file: "plots/p.png".into(),
+                    caption: "cap".into(),
+                    png: vec![1, 2, 3],
+                }]),
+            ],
+        };
+        let html = r.html();
+        assert!(html.contains("a &lt; b &amp; c") && html.contains("&lt;1&gt;"));
+        assert!(html.contains("data:image/png;base64,AQID"));
+        let md = r.markdown();
+        assert!(md.contains("| x\\|y |") && md.contains("![cap](plots/p.png)"));
+    }
+}

@@ -1,0 +1,359 @@
+//! Scores every frame of a dataset with a trained policy (DESIGN §7): `logp`, the q-weight
+//! `ρ = exp((1−q)·logp)` and `weight = ρ / mean ρ`; flags frames whose `logp` is far below
+//! the rest, merges them into segments, and ranks and flags the episodes.
+//!
+//! Why robust statistics: the frames to find are the ones the policy refused to imitate, so
+//! their `logp` is extreme. A mean and standard deviation would be dragged by exactly those
+//! frames; the median and the MAD are not (Iglewicz & Hoaglin's modified z-score, 3.5).
+
+use std::ops::Range;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use qbc_schemas::curation::{EpisodeScore, SampleScore, Segment};
+use qbc_schemas::{Dataset, Prediction};
+
+use crate::error::{Error, Result};
+
+/// How frames, segments and episodes are flagged; every threshold is a CLI flag.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScoreOptions {
+    /// Tsallis q of ρ; `None` takes the run's q.
+    pub q: Option<f64>,
+    /// Frames per inference batch.
+    pub batch_size: usize,
+    /// A frame is low when its robust z-score of `logp` is below `−flag_z`.
+    pub flag_z: f64,
+    /// Low frames separated by at most this many frames join one segment.
+    pub merge_gap: usize,
+    /// Segments shorter than this many frames are not flagged.
+    pub min_segment: usize,
+    /// An episode is flagged when the robust z-score of its mean weight is below `−episode_z`…
+    pub episode_z: f64,
+    /// …or when more than this fraction of its frames is flagged.
+    pub episode_fraction: f64,
+    /// Thumbnails of the worst moments in the report.
+    pub thumbnails: usize,
+}
+
+impl Default for ScoreOptions {
+    fn default() -> Self {
+        ScoreOptions {
+            q: None,
+            batch_size: 256,
+            flag_z: 3.5,
+            merge_gap: 5,
+            min_segment: 5,
+            episode_z: 3.5,
+            episode_fraction: 0.3,
+            thumbnails: 8,
+        }
+    }
+}
+
+/// The numbers behind the flags, for the report and `--json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// The dataset folder.
+    pub dataset: String,
+    /// The run folder.
+    pub run: String,
+    /// The q of ρ.
+    pub q: f64,
+    /// Frames per second of the dataset.
+    pub fps: u32,
+    /// Frames scored.
+    pub frames: usize,
+    /// Episodes scored.
+    pub episodes: usize,
+    /// Mean `logp` over the dataset.
+    pub mean_logp: f64,
+    /// Mean ρ over the dataset (the weight's denominator).
+    pub mean_rho: f64,
+    /// Median `logp`.
+    pub logp_median: f64,
+    /// `1.4826 × MAD` of `logp`, the robust standard deviation.
+    pub logp_scale: f64,
+    /// Frames with `logp` below this are low (`median − flag_z × scale`).
+    pub frame_threshold_logp: f64,
+    /// Episodes with a mean weight below this are outliers.
+    pub episode_threshold_weight: f64,
+    /// Frames in flagged segments.
+    pub flagged_frames: usize,
+    /// Flagged segments.
+    pub segments: usize,
+    /// Flagged episodes, worst first.
+    pub flagged_episodes: Vec<i64>,
+    /// Every episode, lowest mean weight first.
+    pub ranking: Vec<i64>,
+    /// The options used.
+    pub options: ScoreOptions,
+}
+
+/// Everything `qbc score` computes.
+#[derive(Debug, Clone)]
+pub struct Scores {
+    /// Per frame, in dataset order.
+    pub samples: Vec<SampleScore>,
+    /// Flagged segments, in dataset order.
+    pub segments: Vec<Segment>,
+    /// Per episode, in episode order.
+    pub episodes: Vec<EpisodeScore>,
+    /// The statistics and thresholds.
+    pub summary: Summary,
+}
+
+/// Median and robust scale (`1.4826 × MAD`, the standard deviation for normal data). When
+/// more than half the values are equal the MAD is 0; the mean absolute deviation (× 1.2533)
+/// takes its place, and 0 means every value is the same.
+pub fn robust_location_scale(values: &[f64]) -> (f64, f64) {
+    let median = |v: &mut Vec<f64>| -> f64 {
+        if v.is_empty() {
+            return 0.0;
+        }
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            (v[n / 2 - 1] + v[n / 2]) / 2.0
+        }
+    };
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    let m = median(&mut v);
+    let mut dev: Vec<f64> = v.iter().map(|x| (x - m).abs()).collect();
+    let mad = median(&mut dev);
+    let scale = if mad > 0.0 {
+        1.4826 * mad
+    } else {
+        1.2533 * dev.iter().sum::<f64>() / dev.len().max(1) as f64
+    };
+    (m, scale)
+}
+
+/// `(x − median) / scale`, 0 when the scale is 0.
+fn z(x: f64, (median, scale): (f64, f64)) -> f64 {
+    if scale > 0.0 {
+        (x - median) / scale
+    } else {
+        0.0
+    }
+}
+
+/// Runs of `low` frames merged across gaps of at most `gap` frames, kept when at least
+/// `min_len` frames long.
+pub fn merge_runs(low: &[bool], gap: usize, min_len: usize) -> Vec<Range<usize>> {
+    let mut runs: Vec<Range<usize>> = Vec::new();
+    for (i, _) in low.iter().enumerate().filter(|(_, l)| **l) {
+        match runs.last_mut() {
+            Some(r) if i - r.end <= gap => r.end = i + 1,
+            _ => runs.push(i..i + 1),
+        }
+    }
+    runs.retain(|r| r.len() >= min_len.max(1));
+    runs
+}
+
+/// Scores `dataset` with the policy of `run`.
+pub fn score(dataset: &Path, run: &Path, o: &ScoreOptions) -> Result<Scores> {
+    let ds = Dataset::open(dataset)?;
+    let config = qbc_train::read_run_config(run)?;
+    let q = o.q.unwrap_or(config.options.q);
+    if !(q.is_finite() && q > 0.0 && q <= 1.0) {
+        return Err(Error::Options(format!("q must be in (0, 1], not {q}")));
+    }
+    let predictions = qbc_train::predict(dataset, run, o.batch_size)?;
+    Ok(score_predictions(&ds, run, &predictions, q, o))
+}
+
+/// The statistics of [`score`] from the policy's predictions (in dataset order).
+pub fn score_predictions(
+    ds: &Dataset,
+    run: &Path,
+    predictions: &[Prediction],
+    q: f64,
+    o: &ScoreOptions,
+) -> Scores {
+    let logp: Vec<f64> = predictions.iter().map(|p| p.logp as f64).collect();
+    let rho: Vec<f64> = logp.iter().map(|&l| qbc_train::rho_scalar(l, q)).collect();
+    let n = predictions.len().max(1) as f64;
+    let mean_rho = rho.iter().sum::<f64>() / n;
+    let frame_stats = robust_location_scale(&logp);
+    let mut samples: Vec<SampleScore> = predictions
+        .iter()
+        .zip(&rho)
+        .map(|(p, &r)| SampleScore {
+            episode_index: p.episode_index,
+            frame_index: p.frame_index,
+            index: p.index,
+            log_time_ns: p.log_time_ns,
+            logp: p.logp,
+            rho: r as f32,
+            weight: if mean_rho > 0.0 {
+                (r / mean_rho) as f32
+            } else {
+                1.0
+            },
+            robust_z: z(p.logp as f64, frame_stats) as f32,
+            flagged: false,
+        })
+        .collect();
+
+    let source_file = |e: i64| {
+        ds.sources
+            .get(e as usize)
+            .map(|s| s.file.clone())
+            .unwrap_or_default()
+    };
+    let mut segments = Vec::new();
+    let mut episodes = Vec::new();
+    let mut start = 0;
+    for e in &ds.episodes {
+        let len = e.length as usize;
+        let Some(frames) = samples.get_mut(start..(start + len).min(predictions.len())) else {
+            break;
+        };
+        start += len;
+        let low: Vec<bool> = frames
+            .iter()
+            .map(|s| (s.robust_z as f64) < -o.flag_z)
+            .collect();
+        let runs = merge_runs(&low, o.merge_gap, o.min_segment);
+        for r in &runs {
+            let part = &mut frames[r.clone()];
+            part.iter_mut().for_each(|s| s.flagged = true);
+            let mean = |f: fn(&SampleScore) -> f32| {
+                part.iter().map(|s| f(s) as f64).sum::<f64>() / part.len() as f64
+            };
+            segments.push(Segment {
+                segment_index: segments.len() as i64,
+                episode_index: e.episode_index as i64,
+                start_frame: r.start as i64,
+                end_frame: r.end as i64,
+                start_log_time_ns: part[0].log_time_ns,
+                end_log_time_ns: part[part.len() - 1].log_time_ns,
+                mean_logp: mean(|s| s.logp) as f32,
+                min_logp: part.iter().map(|s| s.logp).fold(f32::INFINITY, f32::min),
+                mean_weight: mean(|s| s.weight) as f32,
+                source_file: source_file(e.episode_index as i64),
+            });
+        }
+        let k = frames.len().max(1) as f64;
+        let mean = |f: fn(&SampleScore) -> f32| frames.iter().map(|s| f(s) as f64).sum::<f64>() / k;
+        let flagged = frames.iter().filter(|s| s.flagged).count();
+        episodes.push(EpisodeScore {
+            episode_index: e.episode_index as i64,
+            source_file: source_file(e.episode_index as i64),
+            start_log_time_ns: frames.first().map_or(0, |s| s.log_time_ns),
+            end_log_time_ns: frames.last().map_or(0, |s| s.log_time_ns),
+            dataset_from_index: e.dataset_from_index as i64,
+            dataset_to_index: e.dataset_to_index as i64,
+            frames: frames.len() as i64,
+            mean_logp: mean(|s| s.logp) as f32,
+            mean_rho: mean(|s| s.rho) as f32,
+            mean_weight: mean(|s| s.weight) as f32,
+            flagged_fraction: (flagged as f64 / k) as f32,
+            segments: runs.len() as i64,
+            rank: 0,
+            robust_z: 0.0,
+            flagged: false,
+            reason: String::new(),
+        });
+    }
+
+    // Rank by mean weight; equal weights (q = 1 makes every ρ 1) fall back to mean logp.
+    let mut order: Vec<usize> = (0..episodes.len()).collect();
+    order.sort_by(|&a, &b| {
+        let (a, b) = (&episodes[a], &episodes[b]);
+        a.mean_weight
+            .total_cmp(&b.mean_weight)
+            .then(a.mean_logp.total_cmp(&b.mean_logp))
+    });
+    let weights: Vec<f64> = episodes.iter().map(|e| e.mean_weight as f64).collect();
+    let episode_stats = robust_location_scale(&weights);
+    for (rank, &i) in order.iter().enumerate() {
+        let e = &mut episodes[i];
+        e.rank = rank as i64 + 1;
+        e.robust_z = z(e.mean_weight as f64, episode_stats) as f32;
+        let mut reasons = Vec::new();
+        if (e.robust_z as f64) < -o.episode_z {
+            reasons.push(format!(
+                "mean weight {:.3} is {:.1} robust SDs below the median episode's {:.3}",
+                e.mean_weight, -e.robust_z, episode_stats.0
+            ));
+        }
+        if (e.flagged_fraction as f64) > o.episode_fraction {
+            reasons.push(format!(
+                "{:.0} % of its frames are in flagged segments (limit {:.0} %)",
+                100.0 * e.flagged_fraction,
+                100.0 * o.episode_fraction
+            ));
+        }
+        e.flagged = !reasons.is_empty();
+        e.reason = reasons.join("; ");
+    }
+    let ranking: Vec<i64> = order.iter().map(|&i| episodes[i].episode_index).collect();
+    let summary = Summary {
+        dataset: ds.root.display().to_string(),
+        run: run.display().to_string(),
+        q,
+        fps: ds.info.fps,
+        frames: samples.len(),
+        episodes: episodes.len(),
+        mean_logp: logp.iter().sum::<f64>() / n,
+        mean_rho,
+        logp_median: frame_stats.0,
+        logp_scale: frame_stats.1,
+        frame_threshold_logp: frame_stats.0 - o.flag_z * frame_stats.1,
+        episode_threshold_weight: episode_stats.0 - o.episode_z * episode_stats.1,
+        flagged_frames: samples.iter().filter(|s| s.flagged).count(),
+        segments: segments.len(),
+        flagged_episodes: ranking
+            .iter()
+            .copied()
+            .filter(|&i| episodes.iter().any(|e| e.episode_index == i && e.flagged))
+            .collect(),
+        ranking,
+        options: o.clone(),
+    };
+    Scores {
+        samples,
+        segments,
+        episodes,
+        summary,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn robust_scale_ignores_the_outliers_it_should_find() {
+        let mut v: Vec<f64> = (0..100).map(|i| (i % 10) as f64 * 0.1).collect();
+        let clean = robust_location_scale(&v);
+        v.extend([-1000.0; 10]);
+        let dirty = robust_location_scale(&v);
+        assert!((clean.0 - dirty.0).abs() < 0.11 && dirty.1 < 2.0 * clean.1);
+        assert!(z(-1000.0, dirty) < -100.0);
+        // More than half equal: the MAD is 0 and the mean absolute deviation stands in.
+        let (m, s) = robust_location_scale(&[1.0, 1.0, 1.0, 5.0]);
+        assert_eq!(m, 1.0);
+        assert!(s > 0.0);
+        assert_eq!(robust_location_scale(&[2.0, 2.0]), (2.0, 0.0));
+        assert_eq!(z(5.0, (2.0, 0.0)), 0.0);
+    }
+
+    #[test]
+    fn runs_merge_across_small_gaps_and_short_ones_drop() {
+        let low: Vec<bool> = "..xx.x..........xxxxx...x."
+            .chars()
+            .map(|c| c == 'x')
+            .collect();
+        assert_eq!(merge_runs(&low, 1, 3), vec![2..6, 16..21]);
+        assert_eq!(merge_runs(&low, 3, 3), vec![2..6, 16..25]);
+        assert_eq!(merge_runs(&low, 0, 2), vec![2..4, 16..21]);
+        assert!(merge_runs(&[false; 4], 2, 1).is_empty());
+    }
+}

@@ -1,0 +1,299 @@
+//! The tables of a curation (`qbc score`, DESIGN §7): per-frame weights, flagged segments and
+//! per-episode scores, each keyed so that a user can find the seconds in the original log.
+
+use std::path::Path;
+
+use crate::columns::{BatchBuilder, Columns};
+use crate::error::Result;
+use crate::io;
+
+/// File names inside a scores folder.
+pub mod files {
+    /// Per-frame scores.
+    pub const SAMPLES: &str = "samples.parquet";
+    /// Flagged segments.
+    pub const SEGMENTS: &str = "segments.parquet";
+    /// Per-episode scores.
+    pub const EPISODES: &str = "episodes.parquet";
+    /// The scoring options and summary, for `qbc export`'s provenance.
+    pub const SUMMARY: &str = "summary.json";
+}
+
+/// One frame's score.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SampleScore {
+    /// The episode.
+    pub episode_index: i64,
+    /// Position in the episode.
+    pub frame_index: i64,
+    /// Global row of the dataset.
+    pub index: i64,
+    /// Log time of the image in its source log.
+    pub log_time_ns: i64,
+    /// `log π(a|s)` of the recorded action.
+    pub logp: f32,
+    /// `ρ = exp((1 − q)·logp)`.
+    pub rho: f32,
+    /// `ρ / mean(ρ)` over the dataset.
+    pub weight: f32,
+    /// Robust z-score of `logp`: `(logp − median) / (1.4826·MAD)`.
+    pub robust_z: f32,
+    /// Part of a flagged segment.
+    pub flagged: bool,
+}
+
+/// A run of flagged frames within one episode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Segment {
+    /// Running number over the dataset.
+    pub segment_index: i64,
+    /// The episode.
+    pub episode_index: i64,
+    /// First frame (position in the episode).
+    pub start_frame: i64,
+    /// One past the last frame.
+    pub end_frame: i64,
+    /// Log time of the first frame in the source log.
+    pub start_log_time_ns: i64,
+    /// Log time of the last frame.
+    pub end_log_time_ns: i64,
+    /// Mean `logp` over the segment.
+    pub mean_logp: f32,
+    /// Lowest `logp` in the segment.
+    pub min_logp: f32,
+    /// Mean weight over the segment.
+    pub mean_weight: f32,
+    /// The source log.
+    pub source_file: String,
+}
+
+/// One episode's score.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeScore {
+    /// The episode.
+    pub episode_index: i64,
+    /// The source log.
+    pub source_file: String,
+    /// Log time of its first frame.
+    pub start_log_time_ns: i64,
+    /// Log time of its last frame.
+    pub end_log_time_ns: i64,
+    /// First global row.
+    pub dataset_from_index: i64,
+    /// One past the last global row.
+    pub dataset_to_index: i64,
+    /// Frames.
+    pub frames: i64,
+    /// Mean `logp`.
+    pub mean_logp: f32,
+    /// Mean `ρ`.
+    pub mean_rho: f32,
+    /// Mean weight (1 is the dataset's average frame).
+    pub mean_weight: f32,
+    /// Fraction of its frames in flagged segments.
+    pub flagged_fraction: f32,
+    /// Flagged segments in it.
+    pub segments: i64,
+    /// 1 = the lowest mean weight of the dataset.
+    pub rank: i64,
+    /// Robust z-score of its mean `logp` among the episodes.
+    pub robust_z: f32,
+    /// An outlier episode.
+    pub flagged: bool,
+    /// Why it was flagged (empty when not).
+    pub reason: String,
+}
+
+/// Column names; the same as the struct fields.
+mod col {
+    pub const EPISODE_INDEX: &str = "episode_index";
+    pub const FRAME_INDEX: &str = "frame_index";
+    pub const INDEX: &str = "index";
+    pub const LOG_TIME_NS: &str = "log_time_ns";
+    pub const LOGP: &str = "logp";
+    pub const RHO: &str = "rho";
+    pub const WEIGHT: &str = "weight";
+    pub const ROBUST_Z: &str = "robust_z";
+    pub const FLAGGED: &str = "flagged";
+    pub const SEGMENT_INDEX: &str = "segment_index";
+    pub const START_FRAME: &str = "start_frame";
+    pub const END_FRAME: &str = "end_frame";
+    pub const START_LOG_TIME_NS: &str = "start_log_time_ns";
+    pub const END_LOG_TIME_NS: &str = "end_log_time_ns";
+    pub const MEAN_LOGP: &str = "mean_logp";
+    pub const MIN_LOGP: &str = "min_logp";
+    pub const MEAN_RHO: &str = "mean_rho";
+    pub const MEAN_WEIGHT: &str = "mean_weight";
+    pub const SOURCE_FILE: &str = "source_file";
+    pub const FROM_INDEX: &str = "dataset_from_index";
+    pub const TO_INDEX: &str = "dataset_to_index";
+    pub const FRAMES: &str = "frames";
+    pub const FLAGGED_FRACTION: &str = "flagged_fraction";
+    pub const SEGMENTS: &str = "segments";
+    pub const RANK: &str = "rank";
+    pub const REASON: &str = "reason";
+}
+
+/// Writes `samples.parquet` atomically.
+pub fn write_samples(path: &Path, rows: &[SampleScore]) -> Result<()> {
+    let batch = BatchBuilder::new(rows)
+        .i64(col::EPISODE_INDEX, |r| r.episode_index)
+        .i64(col::FRAME_INDEX, |r| r.frame_index)
+        .i64(col::INDEX, |r| r.index)
+        .i64(col::LOG_TIME_NS, |r| r.log_time_ns)
+        .f32(col::LOGP, |r| r.logp)
+        .f32(col::RHO, |r| r.rho)
+        .f32(col::WEIGHT, |r| r.weight)
+        .f32(col::ROBUST_Z, |r| r.robust_z)
+        .bool(col::FLAGGED, |r| r.flagged)
+        .finish()?;
+    io::write_parquet(path, &[batch])
+}
+
+/// Reads `samples.parquet`.
+pub fn read_samples(path: &Path) -> Result<Vec<SampleScore>> {
+    let mut out = Vec::new();
+    for b in io::read_parquet(path, None)? {
+        let c = Columns::new(&b, path);
+        let (e, f, i, t) = (
+            c.i64(col::EPISODE_INDEX)?,
+            c.i64(col::FRAME_INDEX)?,
+            c.i64(col::INDEX)?,
+            c.i64(col::LOG_TIME_NS)?,
+        );
+        let (lp, rho, w, z) = (
+            c.f32(col::LOGP)?,
+            c.f32(col::RHO)?,
+            c.f32(col::WEIGHT)?,
+            c.f32(col::ROBUST_Z)?,
+        );
+        let flagged = c.bool(col::FLAGGED)?;
+        out.extend((0..b.num_rows()).map(|r| SampleScore {
+            episode_index: e.value(r),
+            frame_index: f.value(r),
+            index: i.value(r),
+            log_time_ns: t.value(r),
+            logp: lp.value(r),
+            rho: rho.value(r),
+            weight: w.value(r),
+            robust_z: z.value(r),
+            flagged: flagged.value(r),
+        }));
+    }
+    Ok(out)
+}
+
+/// Writes `segments.parquet` atomically.
+pub fn write_segments(path: &Path, rows: &[Segment]) -> Result<()> {
+    let batch = BatchBuilder::new(rows)
+        .i64(col::SEGMENT_INDEX, |r| r.segment_index)
+        .i64(col::EPISODE_INDEX, |r| r.episode_index)
+        .i64(col::START_FRAME, |r| r.start_frame)
+        .i64(col::END_FRAME, |r| r.end_frame)
+        .i64(col::START_LOG_TIME_NS, |r| r.start_log_time_ns)
+        .i64(col::END_LOG_TIME_NS, |r| r.end_log_time_ns)
+        .f32(col::MEAN_LOGP, |r| r.mean_logp)
+        .f32(col::MIN_LOGP, |r| r.min_logp)
+        .f32(col::MEAN_WEIGHT, |r| r.mean_weight)
+        .utf8(col::SOURCE_FILE, |r| &r.source_file)
+        .finish()?;
+    io::write_parquet(path, &[batch])
+}
+
+/// Reads `segments.parquet`.
+pub fn read_segments(path: &Path) -> Result<Vec<Segment>> {
+    let mut out = Vec::new();
+    for b in io::read_parquet(path, None)? {
+        let c = Columns::new(&b, path);
+        let (s, e, f0, f1, t0, t1) = (
+            c.i64(col::SEGMENT_INDEX)?,
+            c.i64(col::EPISODE_INDEX)?,
+            c.i64(col::START_FRAME)?,
+            c.i64(col::END_FRAME)?,
+            c.i64(col::START_LOG_TIME_NS)?,
+            c.i64(col::END_LOG_TIME_NS)?,
+        );
+        let (m, lo, w) = (
+            c.f32(col::MEAN_LOGP)?,
+            c.f32(col::MIN_LOGP)?,
+            c.f32(col::MEAN_WEIGHT)?,
+        );
+        let file = c.utf8(col::SOURCE_FILE)?;
+        out.extend((0..b.num_rows()).map(|r| Segment {
+            segment_index: s.value(r),
+            episode_index: e.value(r),
+            start_frame: f0.value(r),
+            end_frame: f1.value(r),
+            start_log_time_ns: t0.value(r),
+            end_log_time_ns: t1.value(r),
+            mean_logp: m.value(r),
+            min_logp: lo.value(r),
+            mean_weight: w.value(r),
+            source_file: file.value(r).to_string(),
+        }));
+    }
+    Ok(out)
+}
+
+/// Writes `episodes.parquet` atomically.
+pub fn write_episode_scores(path: &Path, rows: &[EpisodeScore]) -> Result<()> {
+    let batch = BatchBuilder::new(rows)
+        .i64(col::EPISODE_INDEX, |r| r.episode_index)
+        .utf8(col::SOURCE_FILE, |r| &r.source_file)
+        .i64(col::START_LOG_TIME_NS, |r| r.start_log_time_ns)
+        .i64(col::END_LOG_TIME_NS, |r| r.end_log_time_ns)
+        .i64(col::FROM_INDEX, |r| r.dataset_from_index)
+        .i64(col::TO_INDEX, |r| r.dataset_to_index)
+        .i64(col::FRAMES, |r| r.frames)
+        .f32(col::MEAN_LOGP, |r| r.mean_logp)
+        .f32(col::MEAN_RHO, |r| r.mean_rho)
+        .f32(col::MEAN_WEIGHT, |r| r.mean_weight)
+        .f32(col::FLAGGED_FRACTION, |r| r.flagged_fraction)
+        .i64(col::SEGMENTS, |r| r.segments)
+        .i64(col::RANK, |r| r.rank)
+        .f32(col::ROBUST_Z, |r| r.robust_z)
+        .bool(col::FLAGGED, |r| r.flagged)
+        .utf8(col::REASON, |r| &r.reason)
+        .finish()?;
+    io::write_parquet(path, &[batch])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn samples_and_segments_round_trip() -> Result<()> {
+        let dir = tempfile::tempdir().map_err(crate::Error::io("tmp"))?;
+        let samples = vec![SampleScore {
+            episode_index: 1,
+            frame_index: 2,
+            index: 30,
+            log_time_ns: 4,
+            logp: -5.5,
+            rho: 0.33,
+            weight: 0.5,
+            robust_z: -4.0,
+            flagged: true,
+        }];
+        let path = dir.path().join(files::SAMPLES);
+        write_samples(&path, &samples)?;
+        assert_eq!(read_samples(&path)?, samples);
+        let segments = vec![Segment {
+            segment_index: 0,
+            episode_index: 1,
+            start_frame: 2,
+            end_frame: 9,
+            start_log_time_ns: 4,
+            end_log_time_ns: 90,
+            mean_logp: -6.0,
+            min_logp: -9.0,
+            mean_weight: 0.4,
+            source_file: "ride.mcap".into(),
+        }];
+        let path = dir.path().join(files::SEGMENTS);
+        write_segments(&path, &segments)?;
+        assert_eq!(read_segments(&path)?, segments);
+        Ok(())
+    }
+}

@@ -1,0 +1,74 @@
+//! `qbc score` and `qbc export`.
+
+use std::io::Write;
+
+use crate::cli::{DropArg, ExportArgs, ScoreArgs};
+use crate::commands::{Outcome, print_json};
+
+pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
+    let o = qbc_curate::ScoreOptions {
+        q: a.q,
+        batch_size: a.batch_size,
+        flag_z: a.flag_z,
+        merge_gap: a.merge_gap,
+        min_segment: a.min_segment,
+        episode_z: a.episode_z,
+        episode_fraction: a.episode_fraction,
+        thumbnails: a.thumbnails,
+    };
+    let scores = qbc_curate::score(&a.dataset, &a.model, &o)?;
+    qbc_curate::write_scores(&a.out, &scores)?;
+    let s = &scores.summary;
+    if a.json {
+        return print_json(s).map(|_| Outcome::Success);
+    }
+    let mut w = std::io::stdout().lock();
+    writeln!(
+        w,
+        "{}: {} frames, {} episodes scored at q = {} (mean ρ {:.4})",
+        a.out.display(),
+        s.frames,
+        s.episodes,
+        s.q,
+        s.mean_rho
+    )?;
+    writeln!(
+        w,
+        "flagged: {} frames in {} segments (logp < {:.3}); episodes {:?}",
+        s.flagged_frames, s.segments, s.frame_threshold_logp, s.flagged_episodes
+    )?;
+    writeln!(w, "episodes, lowest mean weight first: {:?}", s.ranking)?;
+    writeln!(
+        w,
+        "report: {}",
+        a.out.join(qbc_curate::REPORT_HTML).display()
+    )?;
+    Ok(Outcome::Success)
+}
+
+pub fn export(a: &ExportArgs) -> anyhow::Result<Outcome> {
+    let o = qbc_curate::ExportOptions {
+        drop: match a.drop {
+            DropArg::Segments => qbc_curate::Drop::Segments,
+            DropArg::Episodes => qbc_curate::Drop::Episodes,
+            DropArg::Nothing => qbc_curate::Drop::Nothing,
+        },
+        min_frames: a.min_frames,
+        weights: a.weights,
+    };
+    let s = qbc_curate::export(&a.dataset, &a.scores, &a.out, &o)?;
+    if a.json {
+        return print_json(&s).map(|_| Outcome::Success);
+    }
+    writeln!(
+        std::io::stdout(),
+        "{}: {} of {} episodes, {} of {} frames kept; {} ranges removed (see meta/qbc/curation.json)",
+        a.out.display(),
+        s.episodes.1,
+        s.episodes.0,
+        s.frames.1,
+        s.frames.0,
+        s.removed.len()
+    )?;
+    Ok(Outcome::Success)
+}

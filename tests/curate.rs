@@ -1,0 +1,244 @@
+//! Curation end to end: bad drives injected among clean ones are found by a q = 0.8 policy,
+//! the report renders in a real browser, and the curated export is a valid dataset.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use qbc_ingest::example::{DEMO_DRIVES, Drive, ExampleLog, ExampleOptions, write_example_with};
+use qbc_schemas::Dataset;
+use qbc_schemas::curation::{read_samples, read_segments};
+
+use crate::python::check_with_python;
+use crate::util::{Dir, json, qbc, qbc_ok, text};
+
+/// The demo's drives: two injected bad ones among four clean ones.
+const DRIVES: [Drive; 6] = DEMO_DRIVES;
+
+/// Generates the drives, ingests them at 5 fps and trains a small q = 0.8 policy on all of
+/// them (no held-out episodes: curation scores the data the policy learned from).
+fn scored_drives(tmp: &Dir) -> (ExampleLog, PathBuf, PathBuf) {
+    let log = tmp.path("drives.mcap");
+    let truth = write_example_with(&log, &DRIVES, ExampleOptions::default()).expect("log");
+    let ds = tmp.path("ds");
+    qbc_ok(&[&"ingest", &log, &"-o", &ds, &"--fps", &"5"]);
+    let run = tmp.path("run");
+    let train: [&dyn AsRef<std::ffi::OsStr>; 15] = [
+        &"train",
+        &ds,
+        &"-o",
+        &run,
+        &"--q",
+        &"0.8",
+        &"--epochs",
+        &"8",
+        &"--lr",
+        &"1e-3",
+        &"--batch-size",
+        &"32",
+        &"--test-fraction",
+        &"0",
+        &"--json",
+    ];
+    qbc_ok(&train);
+    (truth, ds, run)
+}
+
+#[test]
+fn injected_bad_drives_rank_lowest_and_their_segments_cover_the_wrong_parts() {
+    let tmp = Dir::new();
+    let (truth, ds, run) = scored_drives(&tmp);
+    let dataset = Dataset::open(&ds).expect("dataset");
+    assert_eq!(
+        dataset.episodes.len(),
+        DRIVES.len(),
+        "one episode per drive"
+    );
+    let scores = tmp.path("scores");
+    let summary = json(&qbc_ok(&[
+        &"score", &ds, &"--model", &run, &"-o", &scores, &"--json",
+    ]));
+    let ids = |key: &str| -> Vec<u64> {
+        let list = summary[key].as_array();
+        list.expect(key).iter().filter_map(|v| v.as_u64()).collect()
+    };
+    let ranking = ids("ranking");
+    let bad: BTreeSet<u64> = DRIVES
+        .iter()
+        .enumerate()
+        .filter(|(_, d)| **d != Drive::Clean)
+        .map(|(i, _)| i as u64)
+        .collect();
+    let lowest: BTreeSet<u64> = ranking[..bad.len()].iter().copied().collect();
+    assert_eq!(lowest, bad, "the injected drives rank lowest: {summary}");
+    let flagged: BTreeSet<u64> = ids("flagged_episodes").into_iter().collect();
+    assert!(
+        !flagged.is_empty() && flagged.is_subset(&bad),
+        "flagged episodes {flagged:?}, injected {bad:?}"
+    );
+
+    // The flagged frames cover the wrong operation and little else.
+    let samples = read_samples(&scores.join("samples.parquet")).expect("samples");
+    let segments = read_segments(&scores.join("segments.parquet")).expect("segments");
+    assert!(!segments.is_empty());
+    for (i, wrong) in truth.wrong.iter().enumerate() {
+        let frames: Vec<_> = samples
+            .iter()
+            .filter(|s| s.episode_index == i as i64)
+            .collect();
+        let flagged_share = |pick: &dyn Fn(i64) -> bool| {
+            let part: Vec<_> = frames.iter().filter(|s| pick(s.log_time_ns)).collect();
+            part.iter().filter(|s| s.flagged).count() as f64 / part.len().max(1) as f64
+        };
+        match wrong {
+            Some((from, to)) => {
+                let inside = flagged_share(&|t| (*from..=*to).contains(&t));
+                assert!(
+                    inside >= 0.6,
+                    "drive {i}: {inside:.2} of the wrong part flagged"
+                );
+            }
+            None => {
+                let share = flagged_share(&|_| true);
+                assert!(share <= 0.2, "clean drive {i}: {share:.2} flagged");
+            }
+        }
+    }
+
+    let html = scores.join("report.html");
+    let md = std::fs::read_to_string(scores.join("report.md")).expect("report.md");
+    assert!(
+        md.contains("robust z-score") && md.contains("--flag-z"),
+        "{md}"
+    );
+    assert!(scores.join("plots/episodes.png").is_file());
+    render_in_chromium(&html, &tmp.path("report.png"));
+
+    // Export without the flagged segments, then without the flagged episodes.
+    let clean = tmp.path("clean");
+    let export = json(&qbc_ok(&[
+        &"export",
+        &ds,
+        &"--scores",
+        &scores,
+        &"-o",
+        &clean,
+        &"--json",
+    ]));
+    let kept = Dataset::open(&clean).expect("exported dataset");
+    kept.validate().expect("export passes the layout checks");
+    let flagged_frames = samples.iter().filter(|s| s.flagged).count() as u64;
+    assert!(kept.info.total_frames <= dataset.info.total_frames - flagged_frames);
+    assert_eq!(export["frames"][1].as_u64(), Some(kept.info.total_frames));
+    let curation: serde_json::Value = json(
+        &std::fs::read_to_string(clean.join("meta/qbc/curation.json")).expect("curation.json"),
+    );
+    assert!(
+        curation["removed"]
+            .as_array()
+            .is_some_and(|r| r.iter().any(|r| r["reason"] == "flagged segment")),
+        "{curation}"
+    );
+    check_with_python(&clean, &tmp.path("scratch"));
+    let without = tmp.path("without-episodes");
+    qbc_ok(&[
+        &"export",
+        &ds,
+        &"--scores",
+        &scores,
+        &"-o",
+        &without,
+        &"--drop",
+        &"episodes",
+    ]);
+    let kept = Dataset::open(&without).expect("exported dataset");
+    kept.validate().expect("valid");
+    assert_eq!(
+        kept.episodes.len(),
+        DRIVES.len() - flagged.len(),
+        "flagged episodes dropped whole"
+    );
+    // Nothing dropped, every frame weighted: the weights are the scores' and LeRobot's
+    // readers see a declared feature.
+    let weighted = tmp.path("weighted");
+    qbc_ok(&[
+        &"export",
+        &ds,
+        &"--scores",
+        &scores,
+        &"-o",
+        &weighted,
+        &"--drop",
+        &"nothing",
+        &"--weights",
+    ]);
+    let kept = Dataset::open(&weighted).expect("weighted dataset");
+    kept.validate().expect("valid");
+    assert!(kept.info.weighted() && kept.info.total_frames == dataset.info.total_frames);
+    let stored: Vec<f32> = (0..kept.info.total_episodes)
+        .flat_map(|e| kept.frames(e).expect("frames"))
+        .map(|r| r.weight.expect("weight column"))
+        .collect();
+    let scored: Vec<f32> = samples.iter().map(|s| s.weight).collect();
+    assert_eq!(stored, scored);
+    check_with_python(&weighted, &tmp.path("scratch"));
+    // A second export to the same place is refused rather than mixed in.
+    let again = qbc(&[&"export", &ds, &"--scores", &scores, &"-o", &without]);
+    assert_eq!(again.status.code(), Some(1));
+    assert!(text(&again.stderr).contains("exists"));
+}
+
+/// Renders `html` with headless Chromium into `png` and checks the picture is a page with
+/// content: dark text and the red of flagged bars. Skipped when no Chromium is installed,
+/// unless QBC_REQUIRE_CHROMIUM is set (CI installs it).
+fn render_in_chromium(html: &Path, png: &Path) {
+    let chromium = ["chromium", "chromium-browser", "google-chrome"]
+        .into_iter()
+        .find(|c| Command::new(c).arg("--version").output().is_ok());
+    let Some(chromium) = chromium else {
+        assert!(
+            std::env::var_os("QBC_REQUIRE_CHROMIUM").is_none(),
+            "QBC_REQUIRE_CHROMIUM is set but no chromium was found"
+        );
+        eprintln!("chromium not found: report rendering SKIPPED");
+        return;
+    };
+    let profile = png.with_extension("profile");
+    let out = Command::new(chromium)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--hide-scrollbars",
+            "--window-size=1280,2400",
+        ])
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .arg(format!("--screenshot={}", png.display()))
+        .arg(format!("file://{}", html.display()))
+        .output()
+        .expect("run chromium");
+    let img = image::open(png)
+        .unwrap_or_else(|e| panic!("no screenshot ({e}): {}", text(&out.stderr)))
+        .to_rgb8();
+    if let Some(keep) = std::env::var_os("QBC_KEEP_REPORT_PNG") {
+        std::fs::copy(png, keep).expect("keep screenshot");
+    }
+    let dark = img.pixels().filter(|p| p.0.iter().all(|&c| c < 90)).count();
+    let red = img
+        .pixels()
+        .filter(|p| p.0[0] > 180 && p.0[1] < 90 && p.0[2] < 90)
+        .count();
+    assert!(
+        dark > 5_000,
+        "the page shows text and axes: {dark} dark pixels"
+    );
+    assert!(
+        red > 500,
+        "the page shows flagged (red) bars: {red} red pixels"
+    );
+}
