@@ -1,4 +1,5 @@
-//! Training-step and inference timings of the paper's network in candle, for BENCHMARKS.md:
+//! Training-step and inference timings of the paper's network in candle, on candle's own
+//! kernels and on the fast path, for BENCHMARKS.md:
 //! `cargo run --release -p qbc-train --example bench_step -- [WARMUP] [STEPS]`.
 //! Compare with `bench/train_torch.py` (same network, same batches, same threads).
 
@@ -17,12 +18,28 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
     let warmup: usize = args.next().map_or(Ok(3), |s| s.parse())?;
     let steps: usize = args.next().map_or(Ok(5), |s| s.parse())?;
+    println!("threads: {}", rayon::current_num_threads());
+    for reference in [true, false] {
+        bench(reference, warmup, steps)?;
+    }
+    Ok(())
+}
+
+/// The step, inference and latency timings of one kernel set: candle's own (`reference`) or
+/// the fast path.
+fn bench(reference: bool, warmup: usize, steps: usize) -> Result<(), Box<dyn std::error::Error>> {
+    let label = if reference { "candle" } else { "qbc fast" };
     let dev = Device::Cpu;
     let vm = VarMap::new();
     let policy = Policy::new(
         &PolicyConfig::paper(),
         VarBuilder::from_varmap(&vm, DType::F32, &dev),
     )?;
+    let policy = if reference {
+        policy.reference()
+    } else {
+        policy
+    };
     let vars = vm
         .data()
         .lock()
@@ -31,7 +48,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map(|(k, v)| (k.clone(), v.clone()))
         .collect();
     let mut adam = Adam::new(vars, AdamConfig::with_lr(1e-5))?;
-    println!("threads: {}", rayon::current_num_threads());
     for batch in [512usize, 64] {
         let x = Tensor::rand(0f32, 1.0, (batch, 3, 96, 96), &dev)?;
         let a = Tensor::rand(-1f32, 1.0, (batch, 2), &dev)?;
@@ -45,7 +61,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         }
         println!(
-            "candle train step, batch {batch}: {:.1} samples/s (median of {steps})",
+            "{label} train step, batch {batch}: {:.1} samples/s (median of {steps})",
             batch as f64 / median(times)
         );
     }
@@ -59,7 +75,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     println!(
-        "candle inference, batch 512: {:.1} frames/s",
+        "{label} inference, batch 512: {:.1} frames/s",
         512.0 / median(times)
     );
     let x = Tensor::rand(0f32, 1.0, (1, 3, 96, 96), &dev)?;
@@ -71,6 +87,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             times.push(t.elapsed().as_secs_f64());
         }
     }
-    println!("candle latency, batch 1: {:.2} ms", 1e3 * median(times));
+    println!("{label} latency, batch 1: {:.2} ms", 1e3 * median(times));
     Ok(())
 }

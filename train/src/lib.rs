@@ -19,6 +19,7 @@
 #![warn(missing_docs)]
 
 mod adam;
+pub mod conv;
 mod data;
 mod error;
 pub mod plot;

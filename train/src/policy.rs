@@ -10,7 +10,7 @@
 //! has no backward on contiguous input (its gradients silently stop).
 
 use candle_core::{D, Module, Result, Tensor};
-use candle_nn::{Conv2d, Conv2dConfig, Init, Linear, VarBuilder};
+use candle_nn::{Init, Linear, VarBuilder};
 use serde::{Deserialize, Serialize};
 
 /// One convolution: output channels, kernel, stride, padding.
@@ -155,6 +155,50 @@ impl Module for LayerNorm {
     }
 }
 
+/// A convolution with bias, PyTorch's `Conv2d` parameters, run by the fast path
+/// ([`crate::conv::Conv2d`]) or, as the reference, by candle's own `conv2d`.
+struct Conv {
+    weight: Tensor,
+    bias: Tensor,
+    op: crate::conv::Conv2d,
+}
+
+impl Conv {
+    fn new(input: usize, spec: &ConvSpec, first: bool, vb: VarBuilder) -> Result<Self> {
+        let k = spec.kernel;
+        let weight = vb.get_with_hints(
+            (spec.out, input, k, k),
+            "weight",
+            candle_nn::init::DEFAULT_KAIMING_NORMAL,
+        )?;
+        let bound = 1.0 / ((input * k * k) as f64).sqrt();
+        let bias = vb.get_with_hints(
+            spec.out,
+            "bias",
+            Init::Uniform {
+                lo: -bound,
+                up: bound,
+            },
+        )?;
+        let op = crate::conv::Conv2d {
+            stride: spec.stride,
+            padding: spec.padding,
+            // The images are not parameters: the first layer needs no input gradient.
+            input_grad: !first,
+        };
+        Ok(Conv { weight, bias, op })
+    }
+
+    fn forward(&self, x: &Tensor, reference: bool) -> Result<Tensor> {
+        let y = if reference {
+            x.conv2d(&self.weight, self.op.padding, self.op.stride, 1, 1)?
+        } else {
+            self.op.apply(x, &self.weight)?
+        };
+        y.broadcast_add(&self.bias.reshape((1, (), 1, 1))?)
+    }
+}
+
 /// The output of the policy for a batch.
 #[derive(Debug)]
 pub struct Gaussian {
@@ -177,12 +221,13 @@ impl Gaussian {
 
 /// The policy network.
 pub struct Policy {
-    convs: Vec<Conv2d>,
+    convs: Vec<Conv>,
     conv_norms: Vec<InstanceNorm>,
     flat_norm: LayerNorm,
     fcs: Vec<Linear>,
     fc_norms: Vec<LayerNorm>,
     config: PolicyConfig,
+    reference: bool,
 }
 
 impl Policy {
@@ -194,16 +239,10 @@ impl Policy {
         let mut channels = 3;
         let last = config.convs.len();
         for (i, c) in config.convs.iter().enumerate() {
-            let cfg = Conv2dConfig {
-                padding: c.padding,
-                stride: c.stride,
-                ..Default::default()
-            };
-            convs.push(candle_nn::conv2d(
+            convs.push(Conv::new(
                 channels,
-                c.out,
-                c.kernel,
-                cfg,
+                c,
+                i == 0,
                 vb.pp(format!("conv{}", i + 1)),
             )?);
             if i + 1 < last {
@@ -241,7 +280,15 @@ impl Policy {
             fcs,
             fc_norms,
             config: config.clone(),
+            reference: false,
         })
+    }
+
+    /// The same network on candle's own convolution kernels: the reference the fast path is
+    /// tested and benchmarked against.
+    pub fn reference(mut self) -> Self {
+        self.reference = true;
+        self
     }
 
     /// The architecture.
@@ -253,7 +300,7 @@ impl Policy {
     pub fn forward(&self, images: &Tensor) -> Result<Gaussian> {
         let mut x = images.clone();
         for (conv, norm) in self.convs.iter().zip(&self.conv_norms) {
-            x = norm.forward(&conv.forward(&x)?)?.relu()?;
+            x = norm.forward(&conv.forward(&x, self.reference)?)?.relu()?;
         }
         let last = self
             .convs
@@ -261,7 +308,7 @@ impl Policy {
             .ok_or_else(|| candle_core::Error::msg("no convolution"))?;
         x = self
             .flat_norm
-            .forward(&last.forward(&x)?.flatten_from(1)?)?
+            .forward(&last.forward(&x, self.reference)?.flatten_from(1)?)?
             .relu()?;
         for (fc, norm) in self.fcs.iter().zip(&self.fc_norms) {
             x = norm.forward(&fc.forward(&x)?)?.relu()?;
@@ -285,6 +332,36 @@ mod tests {
     use super::*;
     use candle_core::{DType, Device};
     use candle_nn::VarMap;
+
+    /// The fast convolutions give the reference network's outputs and gradients.
+    #[test]
+    fn fast_path_matches_candle_kernels() -> Result<()> {
+        let dev = Device::Cpu;
+        let vm = VarMap::new();
+        let cfg = PolicyConfig::paper();
+        let fast = Policy::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+        let reference =
+            Policy::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &dev))?.reference();
+        let x = Tensor::rand(0f32, 1.0, (6, 3, 96, 96), &dev)?;
+        let a = Tensor::rand(-1f32, 1.0, (6, 2), &dev)?;
+        let loss = |p: &Policy| p.forward(&x)?.log_prob(&a)?.mean_all();
+        let (lf, lr) = (loss(&fast)?, loss(&reference)?);
+        let (vf, vr) = (lf.to_scalar::<f32>()?, lr.to_scalar::<f32>()?);
+        assert!((vf - vr).abs() <= 1e-4 * vr.abs().max(1.0), "{vf} vs {vr}");
+        let (gf, gr) = (lf.backward()?, lr.backward()?);
+        let data = vm.data().lock().expect("lock");
+        for (name, var) in data.iter() {
+            let (Some(f), Some(r)) = (gf.get(var), gr.get(var)) else {
+                panic!("{name}: gradient missing")
+            };
+            let diff = (f - r)?.abs()?.max_all()?.to_scalar::<f32>()?;
+            // Relative to the largest entry; the absolute floor is for the conv biases before
+            // an InstanceNorm, whose gradient is 0 up to rounding.
+            let scale = r.abs()?.max_all()?.to_scalar::<f32>()?;
+            assert!(diff <= 1e-4 * scale + 1e-5, "{name}: {diff} of {scale}");
+        }
+        Ok(())
+    }
 
     #[test]
     fn paper_network_has_the_pytorch_names_and_shapes() {

@@ -1,0 +1,540 @@
+//! The fast path of the convolutions: im2col + one large GEMM per block of images, forward
+//! and both gradients, as a candle custom op so autograd still composes.
+//!
+//! Why our own op: candle 0.11's CPU backward of `conv2d` takes the input gradient through
+//! `conv_transpose2d` and the kernel gradient through a convolution of transposed tensors,
+//! both far from GEMM speed on this network, and it computes the input gradient of the first
+//! layer although images are not parameters (BENCHMARKS.md has the profile). Here:
+//! - forward: `out[b] = W · cols(x[b])`, `W` as `[oc, c·k·k]`;
+//! - kernel gradient: `gW = Σ_b g[b] · cols(x[b])ᵀ`;
+//! - input gradient: `gx[b] = col2im(Wᵀ · g[b])`, skipped when the op is told the input needs
+//!   none.
+//!
+//! Images are processed in blocks whose columns are laid side by side, so the late layers
+//! (3×3 and 1×1 outputs) still make GEMMs wide enough to run at speed; blocks go to rayon's
+//! threads, each GEMM single-threaded, unless there are fewer blocks than threads.
+
+use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
+use gemm::Parallelism;
+use rayon::prelude::*;
+
+/// GEMM columns per block of the forward and input-gradient products: wide enough for the
+/// microkernels, small enough to stay in cache.
+const FORWARD_COLUMNS: usize = 256;
+/// The kernel gradient sums over the columns (its GEMM's inner dimension), so it wants long
+/// blocks; measured on the policy's layers (BENCHMARKS.md).
+const KERNEL_GRAD_COLUMNS: usize = 4096;
+
+/// Geometry of one convolution call.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Geometry {
+    n: usize,
+    c: usize,
+    h: usize,
+    w: usize,
+    oc: usize,
+    k: usize,
+    stride: usize,
+    padding: usize,
+    oh: usize,
+    ow: usize,
+}
+
+impl Geometry {
+    fn new(x: &[usize], w: &[usize], stride: usize, padding: usize) -> Result<Self> {
+        let (&[n, c, h, wd], &[oc, wc, k, k2]) = (x, w) else {
+            candle_core::bail!("conv2d expects [n, c, h, w] and [oc, c, k, k], got {x:?} and {w:?}")
+        };
+        if wc != c
+            || k != k2
+            || k == 0
+            || stride == 0
+            || h + 2 * padding < k
+            || wd + 2 * padding < k
+        {
+            candle_core::bail!(
+                "conv2d shapes {x:?} and {w:?} (stride {stride}, padding {padding}) do not fit"
+            )
+        }
+        let oh = (h + 2 * padding - k) / stride + 1;
+        let ow = (wd + 2 * padding - k) / stride + 1;
+        Ok(Geometry {
+            n,
+            c,
+            h,
+            w: wd,
+            oc,
+            k,
+            stride,
+            padding,
+            oh,
+            ow,
+        })
+    }
+
+    /// Rows of a column matrix: `c·k·k`.
+    fn ckk(&self) -> usize {
+        self.c * self.k * self.k
+    }
+
+    /// Output pixels per image.
+    fn ohw(&self) -> usize {
+        self.oh * self.ow
+    }
+
+    /// Images per block: enough for about `columns` GEMM columns (output pixels of all its
+    /// images), but at least one block per thread.
+    fn block(&self, columns: usize) -> usize {
+        let wide = columns.div_ceil(self.ohw());
+        let per_thread = self.n.div_ceil(rayon::current_num_threads());
+        wide.min(per_thread).max(1)
+    }
+
+    /// `cols[r, b·ohw + p]` for the images `x[b]` of one block (`bk` images, `x` holding
+    /// exactly those), row `r = (ci, ki, kj)`, pixel `p = (oy, ox)`.
+    fn im2col(&self, x: &[f32], bk: usize, cols: &mut [f32]) {
+        let (ohw, width) = (self.ohw(), bk * self.ohw());
+        for ci in 0..self.c {
+            for ki in 0..self.k {
+                for kj in 0..self.k {
+                    let row = (ci * self.k + ki) * self.k + kj;
+                    let dst = &mut cols[row * width..(row + 1) * width];
+                    for b in 0..bk {
+                        let src = &x[(b * self.c + ci) * self.h * self.w..][..self.h * self.w];
+                        let dst = &mut dst[b * ohw..(b + 1) * ohw];
+                        for oy in 0..self.oh {
+                            let y = (oy * self.stride + ki) as isize - self.padding as isize;
+                            let line = &mut dst[oy * self.ow..(oy + 1) * self.ow];
+                            if y < 0 || y >= self.h as isize {
+                                line.fill(0.0);
+                                continue;
+                            }
+                            let src = &src[y as usize * self.w..][..self.w];
+                            for (ox, v) in line.iter_mut().enumerate() {
+                                let x = (ox * self.stride + kj) as isize - self.padding as isize;
+                                *v = if x < 0 || x >= self.w as isize {
+                                    0.0
+                                } else {
+                                    src[x as usize]
+                                };
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Adds the column gradients of a block back onto the image gradients (the transpose of
+    /// [`Geometry::im2col`]).
+    fn col2im(&self, cols: &[f32], bk: usize, gx: &mut [f32]) {
+        let (ohw, width) = (self.ohw(), bk * self.ohw());
+        for ci in 0..self.c {
+            for ki in 0..self.k {
+                for kj in 0..self.k {
+                    let row = (ci * self.k + ki) * self.k + kj;
+                    let src = &cols[row * width..(row + 1) * width];
+                    for b in 0..bk {
+                        let dst = &mut gx[(b * self.c + ci) * self.h * self.w..][..self.h * self.w];
+                        let src = &src[b * ohw..(b + 1) * ohw];
+                        for oy in 0..self.oh {
+                            let y = (oy * self.stride + ki) as isize - self.padding as isize;
+                            if y < 0 || y >= self.h as isize {
+                                continue;
+                            }
+                            let dst = &mut dst[y as usize * self.w..][..self.w];
+                            for ox in 0..self.ow {
+                                let x = (ox * self.stride + kj) as isize - self.padding as isize;
+                                if x >= 0 && x < self.w as isize {
+                                    dst[x as usize] += src[oy * self.ow + ox];
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// A row-major matrix view: `rows × cols` with a row stride, or its transpose.
+#[derive(Clone, Copy)]
+struct Mat<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    /// Strides of (row, column) in elements.
+    rs: usize,
+    cs: usize,
+}
+
+impl<'a> Mat<'a> {
+    fn new(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        Mat {
+            data,
+            rows,
+            cols,
+            rs: cols,
+            cs: 1,
+        }
+    }
+
+    fn t(self) -> Self {
+        Mat {
+            data: self.data,
+            rows: self.cols,
+            cols: self.rows,
+            rs: self.cs,
+            cs: self.rs,
+        }
+    }
+
+    fn fits(&self) -> bool {
+        self.rows == 0 || self.cols == 0 || {
+            let last = (self.rows - 1) * self.rs + (self.cols - 1) * self.cs;
+            last < self.data.len()
+        }
+    }
+}
+
+/// `dst (m × n, row-major) = a · b`, or `+=` with `accumulate`. The `gemm` crate is the one
+/// candle itself uses; the bounds are checked here so the unsafe call cannot go out of them.
+fn matmul(dst: &mut [f32], a: Mat, b: Mat, accumulate: bool, par: Parallelism) {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    assert!(
+        b.rows == k && dst.len() >= m * n && a.fits() && b.fits(),
+        "matmul shapes"
+    );
+    if m == 0 || n == 0 {
+        return;
+    }
+    // SAFETY: every index gemm touches, (i·rs + j·cs) for i < rows, j < cols, is inside the
+    // slices (checked above), and dst does not alias the inputs (it is a &mut).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.data.as_ptr(),
+            a.cs as isize,
+            a.rs as isize,
+            b.data.as_ptr(),
+            b.cs as isize,
+            b.rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            par,
+        )
+    }
+}
+
+/// Block-level parallelism: blocks on rayon's threads with single-threaded GEMMs, or, with
+/// fewer blocks than threads, one block at a time with a multi-threaded GEMM.
+fn plan(blocks: usize) -> (bool, Parallelism) {
+    let threads = rayon::current_num_threads();
+    if blocks >= threads {
+        (true, Parallelism::None)
+    } else {
+        (false, Parallelism::Rayon(threads))
+    }
+}
+
+fn contiguous<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
+    let CpuStorage::F32(v) = s else {
+        candle_core::bail!("{what} must be f32")
+    };
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&v[a..b]),
+        None => candle_core::bail!("{what} must be contiguous"),
+    }
+}
+
+/// `conv2d(x, w)` (no bias, square kernel, equal stride and padding on both axes).
+#[derive(Debug, Clone, Copy)]
+pub struct Conv2d {
+    /// Stride.
+    pub stride: usize,
+    /// Zero padding.
+    pub padding: usize,
+    /// Whether the backward returns a gradient for the input (false for the first layer).
+    pub input_grad: bool,
+}
+
+impl Conv2d {
+    /// The convolution of `x` `[n, c, h, w]` with `w` `[oc, c, k, k]`.
+    pub fn apply(self, x: &Tensor, w: &Tensor) -> Result<Tensor> {
+        x.contiguous()?.apply_op2(&w.contiguous()?, self)
+    }
+}
+
+impl CustomOp2 for Conv2d {
+    fn name(&self) -> &'static str {
+        "qbc-conv2d"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let g = Geometry::new(l1.dims(), l2.dims(), self.stride, self.padding)?;
+        let (x, w) = (contiguous(s1, l1, "input")?, contiguous(s2, l2, "kernel")?);
+        let (ohw, ckk, bk) = (g.ohw(), g.ckk(), g.block(FORWARD_COLUMNS));
+        let mut out = vec![0f32; g.n * g.oc * ohw];
+        let wm = Mat::new(w, g.oc, ckk);
+        let run = |(i, out): (usize, &mut [f32]), par| {
+            let imgs = out.len() / (g.oc * ohw);
+            let x = &x[i * bk * g.c * g.h * g.w..][..imgs * g.c * g.h * g.w];
+            let mut cols = vec![0f32; ckk * imgs * ohw];
+            g.im2col(x, imgs, &mut cols);
+            let mut tmp = vec![0f32; g.oc * imgs * ohw];
+            matmul(&mut tmp, wm, Mat::new(&cols, ckk, imgs * ohw), false, par);
+            // [oc, b·ohw] to [b, oc, ohw].
+            for b in 0..imgs {
+                for o in 0..g.oc {
+                    out[(b * g.oc + o) * ohw..][..ohw]
+                        .copy_from_slice(&tmp[o * imgs * ohw + b * ohw..][..ohw]);
+                }
+            }
+        };
+        let size = bk * g.oc * ohw;
+        match plan(g.n.div_ceil(bk)) {
+            (true, par) => out
+                .par_chunks_mut(size)
+                .enumerate()
+                .for_each(|c| run(c, par)),
+            (false, par) => out.chunks_mut(size).enumerate().for_each(|c| run(c, par)),
+        }
+        Ok((CpuStorage::F32(out), Shape::from((g.n, g.oc, g.oh, g.ow))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let grad = grad.contiguous()?;
+        let k = w.dims4()?.3;
+        let gw = x.apply_op2_no_bwd(&grad, &KernelGrad(*self, k))?;
+        let gx = if self.input_grad {
+            Some(grad.apply_op2_no_bwd(w, &InputGrad(*self, x.dims4()?))?)
+        } else {
+            None
+        };
+        Ok((gx, Some(gw)))
+    }
+}
+
+/// `gW = Σ_b g[b] · cols(x[b])ᵀ`; args `(x, grad)`, with the kernel size.
+struct KernelGrad(Conv2d, usize);
+
+impl CustomOp2 for KernelGrad {
+    fn name(&self) -> &'static str {
+        "qbc-conv2d-kernel-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, grad) = (
+            contiguous(s1, l1, "input")?,
+            contiguous(s2, l2, "gradient")?,
+        );
+        let (&[n, c, _, _], &[gn, oc, oh, ow]) = (l1.dims(), l2.dims()) else {
+            candle_core::bail!("kernel gradient shapes {:?} {:?}", l1.dims(), l2.dims())
+        };
+        let k = self.1;
+        let g = Geometry::new(l1.dims(), &[oc, c, k, k], self.0.stride, self.0.padding)?;
+        if gn != n || g.oh != oh || g.ow != ow {
+            candle_core::bail!("kernel gradient shapes {:?} {:?}", l1.dims(), l2.dims())
+        }
+        let (ohw, ckk, bk) = (g.ohw(), g.ckk(), g.block(KERNEL_GRAD_COLUMNS));
+        let blocks = n.div_ceil(bk);
+        let partial = |i: usize, par| {
+            let imgs = bk.min(n - i * bk);
+            let x = &x[i * bk * c * g.h * g.w..][..imgs * c * g.h * g.w];
+            let mut cols = vec![0f32; ckk * imgs * ohw];
+            g.im2col(x, imgs, &mut cols);
+            // [b, oc, ohw] to [oc, b·ohw].
+            let grad = &grad[i * bk * oc * ohw..][..imgs * oc * ohw];
+            let mut gm = vec![0f32; oc * imgs * ohw];
+            for b in 0..imgs {
+                for o in 0..oc {
+                    gm[o * imgs * ohw + b * ohw..][..ohw]
+                        .copy_from_slice(&grad[(b * oc + o) * ohw..][..ohw]);
+                }
+            }
+            let mut gw = vec![0f32; oc * ckk];
+            let cm = Mat::new(&cols, ckk, imgs * ohw);
+            matmul(&mut gw, Mat::new(&gm, oc, imgs * ohw), cm.t(), false, par);
+            gw
+        };
+        let add = |mut a: Vec<f32>, b: Vec<f32>| {
+            a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+            a
+        };
+        let gw = match plan(blocks) {
+            (true, par) => (0..blocks)
+                .into_par_iter()
+                .map(|i| partial(i, par))
+                .reduce(|| vec![0f32; oc * ckk], add),
+            (false, par) => (0..blocks)
+                .map(|i| partial(i, par))
+                .fold(vec![0f32; oc * ckk], add),
+        };
+        Ok((CpuStorage::F32(gw), Shape::from((oc, c, k, k))))
+    }
+}
+
+/// `gx[b] = col2im(Wᵀ · g[b])`; args `(grad, w)`, with the input's dims.
+struct InputGrad(Conv2d, (usize, usize, usize, usize));
+
+impl CustomOp2 for InputGrad {
+    fn name(&self) -> &'static str {
+        "qbc-conv2d-input-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (grad, w) = (
+            contiguous(s1, l1, "gradient")?,
+            contiguous(s2, l2, "kernel")?,
+        );
+        let (n, c, h, wd) = self.1;
+        let g = Geometry::new(&[n, c, h, wd], l2.dims(), self.0.stride, self.0.padding)?;
+        if l1.dims() != [n, g.oc, g.oh, g.ow] {
+            candle_core::bail!("input gradient shape {:?}", l1.dims())
+        }
+        let (ohw, ckk, bk) = (g.ohw(), g.ckk(), g.block(FORWARD_COLUMNS));
+        let mut gx = vec![0f32; n * c * h * wd];
+        let wt = Mat::new(w, g.oc, ckk).t();
+        let run = |(i, gx): (usize, &mut [f32]), par| {
+            let imgs = gx.len() / (c * h * wd);
+            let grad = &grad[i * bk * g.oc * ohw..][..imgs * g.oc * ohw];
+            let mut gm = vec![0f32; g.oc * imgs * ohw];
+            for b in 0..imgs {
+                for o in 0..g.oc {
+                    gm[o * imgs * ohw + b * ohw..][..ohw]
+                        .copy_from_slice(&grad[(b * g.oc + o) * ohw..][..ohw]);
+                }
+            }
+            let mut cols = vec![0f32; ckk * imgs * ohw];
+            matmul(&mut cols, wt, Mat::new(&gm, g.oc, imgs * ohw), false, par);
+            g.col2im(&cols, imgs, gx);
+        };
+        let size = bk * c * h * wd;
+        match plan(n.div_ceil(bk)) {
+            (true, par) => gx
+                .par_chunks_mut(size)
+                .enumerate()
+                .for_each(|c| run(c, par)),
+            (false, par) => gx.chunks_mut(size).enumerate().for_each(|c| run(c, par)),
+        }
+        Ok((CpuStorage::F32(gx), Shape::from((n, c, h, wd))))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    fn max_rel(a: &Tensor, b: &Tensor) -> f32 {
+        let (a, b) = (
+            a.flatten_all()
+                .and_then(|t| t.to_vec1::<f32>())
+                .unwrap_or_default(),
+            b.flatten_all()
+                .and_then(|t| t.to_vec1::<f32>())
+                .unwrap_or_default(),
+        );
+        assert_eq!(a.len(), b.len());
+        let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
+        a.iter()
+            .zip(&b)
+            .fold(0f32, |m, (x, y)| m.max((x - y).abs() / scale))
+    }
+
+    /// Forward and both gradients against candle's own conv2d, on the policy's layer shapes
+    /// and on odd ones.
+    #[test]
+    fn matches_candle_forward_and_gradients() -> Result<()> {
+        let dev = Device::Cpu;
+        let cases = [
+            // (n, c, h, oc, k, stride, padding)
+            (3, 3, 96, 16, 8, 4, 2),
+            (5, 16, 24, 32, 4, 2, 1),
+            (4, 64, 6, 128, 4, 2, 1),
+            (70, 128, 3, 128, 3, 1, 0),
+            (2, 3, 11, 5, 3, 2, 1),
+            (1, 2, 7, 3, 5, 1, 2),
+        ];
+        for (n, c, h, oc, k, stride, padding) in cases {
+            let x = Var::rand(-1f32, 1.0, (n, c, h, h), &dev)?;
+            let w = Var::rand(-0.5f32, 0.5, (oc, c, k, k), &dev)?;
+            let reference = x.as_tensor().conv2d(&w, padding, stride, 1, 1)?;
+            let ours = Conv2d {
+                stride,
+                padding,
+                input_grad: true,
+            }
+            .apply(&x, &w)?;
+            assert!(
+                max_rel(&ours, &reference) < 1e-4,
+                "forward {n} {c} {h} {oc} {k}"
+            );
+            // A loss that weights every output differently.
+            let r = Tensor::rand(-1f32, 1.0, reference.shape(), &dev)?;
+            let g_ref = (reference * &r)?.sum_all()?.backward()?;
+            let g_ours = (ours * &r)?.sum_all()?.backward()?;
+            for (v, what) in [(&x, "input"), (&w, "kernel")] {
+                let (a, b) = (g_ours.get(v), g_ref.get(v));
+                let (Some(a), Some(b)) = (a, b) else {
+                    panic!("{what} gradient missing")
+                };
+                assert!(
+                    max_rel(a, b) < 1e-4,
+                    "{what} gradient {n} {c} {h} {oc} {k}: {}",
+                    max_rel(a, b)
+                );
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn the_first_layer_skips_the_input_gradient() -> Result<()> {
+        let dev = Device::Cpu;
+        let x = Var::rand(0f32, 1.0, (2, 3, 16, 16), &dev)?;
+        let w = Var::rand(-0.5f32, 0.5, (4, 3, 4, 4), &dev)?;
+        let y = Conv2d {
+            stride: 2,
+            padding: 1,
+            input_grad: false,
+        }
+        .apply(&x, &w)?;
+        let g = y.sum_all()?.backward()?;
+        assert!(g.get(&x).is_none() && g.get(&w).is_some());
+        Ok(())
+    }
+}
