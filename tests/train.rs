@@ -70,7 +70,7 @@ fn learning_works_for_q_one_and_q_point_eight() {
             &"--epochs",
             &"12",
             &"--lr",
-            &"3e-3",
+            &"1e-3",
             &"--batch-size",
             &"16",
             &"--json",

@@ -384,19 +384,19 @@ impl CustomOp2 for KernelGrad {
             matmul(&mut gw, Mat::new(&gm, oc, imgs * ohw), cm.t(), false, par);
             gw
         };
-        let add = |mut a: Vec<f32>, b: Vec<f32>| {
-            a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
-            a
-        };
-        let gw = match plan(blocks) {
+        // Partials summed in block order, so the result does not depend on which thread
+        // finished first: the same seed and threads give the same weights.
+        let partials: Vec<Vec<f32>> = match plan(blocks) {
             (true, par) => (0..blocks)
                 .into_par_iter()
                 .map(|i| partial(i, par))
-                .reduce(|| vec![0f32; oc * ckk], add),
-            (false, par) => (0..blocks)
-                .map(|i| partial(i, par))
-                .fold(vec![0f32; oc * ckk], add),
+                .collect(),
+            (false, par) => (0..blocks).map(|i| partial(i, par)).collect(),
         };
+        let mut gw = vec![0f32; oc * ckk];
+        for p in partials {
+            gw.iter_mut().zip(&p).for_each(|(a, b)| *a += b);
+        }
         Ok((CpuStorage::F32(gw), Shape::from((oc, c, k, k))))
     }
 }
@@ -518,6 +518,29 @@ mod tests {
                     max_rel(a, b)
                 );
             }
+        }
+        Ok(())
+    }
+
+    /// The kernel gradient sums its blocks in a fixed order: repeated runs agree to the bit.
+    #[test]
+    fn gradients_are_deterministic() -> Result<()> {
+        let dev = Device::Cpu;
+        let x = Var::rand(0f32, 1.0, (64, 16, 24, 24), &dev)?;
+        let w = Var::rand(-0.5f32, 0.5, (32, 16, 4, 4), &dev)?;
+        let op = Conv2d {
+            stride: 2,
+            padding: 1,
+            input_grad: true,
+        };
+        let grad = || -> Result<Vec<f32>> {
+            let g = op.apply(&x, &w)?.sqr()?.sum_all()?.backward()?;
+            g.get(&w)
+                .map_or(Ok(Vec::new()), |t| t.flatten_all()?.to_vec1())
+        };
+        let first = grad()?;
+        for _ in 0..5 {
+            assert!(grad()? == first);
         }
         Ok(())
     }

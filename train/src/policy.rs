@@ -280,12 +280,13 @@ impl Policy {
             fcs,
             fc_norms,
             config: config.clone(),
-            reference: false,
+            // A switch for checking a result against candle's own kernels without a rebuild.
+            reference: std::env::var_os("QBC_REFERENCE_KERNELS").is_some_and(|v| v == "1"),
         })
     }
 
     /// The same network on candle's own convolution kernels: the reference the fast path is
-    /// tested and benchmarked against.
+    /// tested and benchmarked against (also chosen by `QBC_REFERENCE_KERNELS=1`).
     pub fn reference(mut self) -> Self {
         self.reference = true;
         self
