@@ -1,6 +1,6 @@
 //! Training-step and inference timings of the paper's network in candle, on candle's own
 //! kernels and on the fast path, for BENCHMARKS.md:
-//! `cargo run --release -p qbc-train --example bench_step -- [WARMUP] [STEPS]`.
+//! `cargo run --release -p qbc-train --example bench_step -- [WARMUP] [STEPS] [candle|fast|both]`.
 //! Compare with `bench/train_torch.py` (same network, same batches, same threads).
 
 use std::time::Instant;
@@ -18,9 +18,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
     let warmup: usize = args.next().map_or(Ok(3), |s| s.parse())?;
     let steps: usize = args.next().map_or(Ok(5), |s| s.parse())?;
+    let kernels = args.next().unwrap_or_else(|| "both".into());
     println!("threads: {}", rayon::current_num_threads());
     for reference in [true, false] {
-        bench(reference, warmup, steps)?;
+        if kernels == "both" || (kernels == "candle") == reference {
+            bench(reference, warmup, steps)?;
+        }
     }
     Ok(())
 }

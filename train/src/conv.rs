@@ -90,39 +90,56 @@ impl Geometry {
         wide.min(per_thread).max(1)
     }
 
-    /// `cols[r, b·ohw + p]` for the images `x[b]` of one block (`bk` images, `x` holding
-    /// exactly those), row `r = (ci, ki, kj)`, pixel `p = (oy, ox)`.
-    fn im2col(&self, x: &[f32], bk: usize, cols: &mut [f32]) {
-        let (ohw, width) = (self.ohw(), bk * self.ohw());
+    /// The output columns `ox` whose input column `ox·stride + kj − padding` is inside the
+    /// image, as a range: the rest read the zero padding.
+    fn valid(&self, kj: usize) -> std::ops::Range<usize> {
+        let (s, shift) = (self.stride as isize, kj as isize - self.padding as isize);
+        let lo = ((-shift).max(0) as usize).div_ceil(s as usize);
+        let hi = ((self.w as isize - shift).max(0) as usize).div_ceil(s as usize);
+        let hi = hi.min(self.ow);
+        lo.min(hi)..hi
+    }
+
+    /// The input row of output row `oy` at kernel row `ki`, if inside the image.
+    fn row(&self, oy: usize, ki: usize) -> Option<usize> {
+        (oy * self.stride + ki)
+            .checked_sub(self.padding)
+            .filter(|&y| y < self.h)
+    }
+
+    /// `cols[r, b·ohw + p]` for the `bk` images of `x`, row `r = (ci, ki, kj)`, pixel
+    /// `p = (oy, ox)`. Written in memory order, so the buffer needs no zeroing first.
+    fn im2col(&self, x: &[f32], bk: usize) -> Vec<f32> {
+        let mut cols = Vec::with_capacity(self.ckk() * bk * self.ohw());
+        let zeros = |cols: &mut Vec<f32>, n: usize| cols.extend(std::iter::repeat_n(0.0, n));
         for ci in 0..self.c {
             for ki in 0..self.k {
                 for kj in 0..self.k {
-                    let row = (ci * self.k + ki) * self.k + kj;
-                    let dst = &mut cols[row * width..(row + 1) * width];
+                    let valid = self.valid(kj);
                     for b in 0..bk {
-                        let src = &x[(b * self.c + ci) * self.h * self.w..][..self.h * self.w];
-                        let dst = &mut dst[b * ohw..(b + 1) * ohw];
+                        let plane = &x[(b * self.c + ci) * self.h * self.w..][..self.h * self.w];
                         for oy in 0..self.oh {
-                            let y = (oy * self.stride + ki) as isize - self.padding as isize;
-                            let line = &mut dst[oy * self.ow..(oy + 1) * self.ow];
-                            if y < 0 || y >= self.h as isize {
-                                line.fill(0.0);
+                            let Some(y) = self.row(oy, ki).filter(|_| !valid.is_empty()) else {
+                                zeros(&mut cols, self.ow);
                                 continue;
+                            };
+                            zeros(&mut cols, valid.start);
+                            let line = &plane[y * self.w..(y + 1) * self.w];
+                            let first = valid.start * self.stride + kj - self.padding;
+                            if self.stride == 1 {
+                                cols.extend_from_slice(&line[first..first + valid.len()]);
+                            } else {
+                                cols.extend(
+                                    line[first..].iter().step_by(self.stride).take(valid.len()),
+                                );
                             }
-                            let src = &src[y as usize * self.w..][..self.w];
-                            for (ox, v) in line.iter_mut().enumerate() {
-                                let x = (ox * self.stride + kj) as isize - self.padding as isize;
-                                *v = if x < 0 || x >= self.w as isize {
-                                    0.0
-                                } else {
-                                    src[x as usize]
-                                };
-                            }
+                            zeros(&mut cols, self.ow - valid.end);
                         }
                     }
                 }
             }
         }
+        cols
     }
 
     /// Adds the column gradients of a block back onto the image gradients (the transpose of
@@ -134,20 +151,19 @@ impl Geometry {
                 for kj in 0..self.k {
                     let row = (ci * self.k + ki) * self.k + kj;
                     let src = &cols[row * width..(row + 1) * width];
+                    let valid = self.valid(kj);
                     for b in 0..bk {
                         let dst = &mut gx[(b * self.c + ci) * self.h * self.w..][..self.h * self.w];
                         let src = &src[b * ohw..(b + 1) * ohw];
                         for oy in 0..self.oh {
-                            let y = (oy * self.stride + ki) as isize - self.padding as isize;
-                            if y < 0 || y >= self.h as isize {
+                            let Some(y) = self.row(oy, ki).filter(|_| !valid.is_empty()) else {
                                 continue;
-                            }
-                            let dst = &mut dst[y as usize * self.w..][..self.w];
-                            for ox in 0..self.ow {
-                                let x = (ox * self.stride + kj) as isize - self.padding as isize;
-                                if x >= 0 && x < self.w as isize {
-                                    dst[x as usize] += src[oy * self.ow + ox];
-                                }
+                            };
+                            let line = &mut dst[y * self.w..(y + 1) * self.w];
+                            let first = valid.start * self.stride + kj - self.padding;
+                            let from = &src[oy * self.ow + valid.start..oy * self.ow + valid.end];
+                            for (d, v) in line[first..].iter_mut().step_by(self.stride).zip(from) {
+                                *d += v;
                             }
                         }
                     }
@@ -294,8 +310,7 @@ impl CustomOp2 for Conv2d {
         let run = |(i, out): (usize, &mut [f32]), par| {
             let imgs = out.len() / (g.oc * ohw);
             let x = &x[i * bk * g.c * g.h * g.w..][..imgs * g.c * g.h * g.w];
-            let mut cols = vec![0f32; ckk * imgs * ohw];
-            g.im2col(x, imgs, &mut cols);
+            let cols = g.im2col(x, imgs);
             let mut tmp = vec![0f32; g.oc * imgs * ohw];
             matmul(&mut tmp, wm, Mat::new(&cols, ckk, imgs * ohw), false, par);
             // [oc, b·ohw] to [b, oc, ohw].
@@ -368,8 +383,7 @@ impl CustomOp2 for KernelGrad {
         let partial = |i: usize, par| {
             let imgs = bk.min(n - i * bk);
             let x = &x[i * bk * c * g.h * g.w..][..imgs * c * g.h * g.w];
-            let mut cols = vec![0f32; ckk * imgs * ohw];
-            g.im2col(x, imgs, &mut cols);
+            let cols = g.im2col(x, imgs);
             // [b, oc, ohw] to [oc, b·ohw].
             let grad = &grad[i * bk * oc * ohw..][..imgs * oc * ohw];
             let mut gm = vec![0f32; oc * imgs * ohw];
@@ -488,6 +502,9 @@ mod tests {
             (70, 128, 3, 128, 3, 1, 0),
             (2, 3, 11, 5, 3, 2, 1),
             (1, 2, 7, 3, 5, 1, 2),
+            // Kernel columns that only ever read padding.
+            (2, 1, 1, 2, 3, 1, 1),
+            (3, 2, 5, 2, 4, 3, 2),
         ];
         for (n, c, h, oc, k, stride, padding) in cases {
             let x = Var::rand(-1f32, 1.0, (n, c, h, h), &dev)?;

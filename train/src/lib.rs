@@ -22,6 +22,7 @@ mod adam;
 pub mod conv;
 mod data;
 mod error;
+pub mod norm;
 pub mod plot;
 mod policy;
 mod predict;

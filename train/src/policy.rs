@@ -126,6 +126,18 @@ impl InstanceNorm {
     }
 }
 
+impl InstanceNorm {
+    /// `relu(norm(x))`: the fused op of the fast path, or the tensor ops of the reference.
+    fn forward_relu(&self, x: &Tensor, reference: bool) -> Result<Tensor> {
+        if reference {
+            self.forward(x)?.relu()
+        } else {
+            let op = crate::norm::InstanceNormRelu { eps: self.0.eps };
+            op.apply(x, &self.0.weight, &self.0.bias)
+        }
+    }
+}
+
 impl Module for InstanceNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (n, c, h, w) = x.dims4()?;
@@ -301,7 +313,7 @@ impl Policy {
     pub fn forward(&self, images: &Tensor) -> Result<Gaussian> {
         let mut x = images.clone();
         for (conv, norm) in self.convs.iter().zip(&self.conv_norms) {
-            x = norm.forward(&conv.forward(&x, self.reference)?)?.relu()?;
+            x = norm.forward_relu(&conv.forward(&x, self.reference)?, self.reference)?;
         }
         let last = self
             .convs

@@ -1,0 +1,249 @@
+//! The fast path of `relu(InstanceNorm(x))`: one pass forward, one pass backward, over each
+//! image's channel planes in parallel.
+//!
+//! Why fused: written from tensor ops (the reference in `policy.rs`) the norm is ten
+//! elementwise and reduction ops forward and more backward, each a full pass over the largest
+//! activations of the network, and candle runs its unary ops on one thread. Here, per plane
+//! `x` of one image and channel (`m` pixels), with `x̂ = (x − μ)/σ`, `σ = √(var + eps)`:
+//! - forward `y = max(0, γ·x̂ + β)`;
+//! - backward with `g = ∂L/∂y · [y > 0]`: `∂β = Σ g`, `∂γ = Σ g·x̂`, and
+//!   `∂x = γ/σ · (g − mean(g) − x̂·mean(g·x̂))`.
+//!
+//! `μ` and `σ` are recomputed in the backward rather than stored: one cheap pass over a plane
+//! that is in cache anyway.
+
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
+use rayon::prelude::*;
+
+/// `relu(InstanceNorm2d(x))` with affine `weight` and `bias` (PyTorch's biased variance).
+#[derive(Debug, Clone, Copy)]
+pub struct InstanceNormRelu {
+    /// Added to the variance.
+    pub eps: f64,
+}
+
+fn contiguous<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
+    let CpuStorage::F32(v) = s else {
+        candle_core::bail!("{what} must be f32")
+    };
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&v[a..b]),
+        None => candle_core::bail!("{what} must be contiguous"),
+    }
+}
+
+/// `(n, c, m)` of `x` `[n, c, h, w]`, checked against `[c]` parameters.
+fn planes(x: &Layout, weight: &Layout, bias: &Layout) -> Result<(usize, usize, usize)> {
+    let &[n, c, h, w] = x.dims() else {
+        candle_core::bail!("instance norm expects [n, c, h, w], got {:?}", x.dims())
+    };
+    if weight.dims() != [c] || bias.dims() != [c] || h * w == 0 {
+        candle_core::bail!(
+            "instance norm parameters {:?} {:?} do not fit {:?}",
+            weight.dims(),
+            bias.dims(),
+            x.dims()
+        )
+    }
+    Ok((n, c, h * w))
+}
+
+/// Mean and `1/σ` of one plane (two passes, as exact as the reference's mean of squares).
+fn moments(x: &[f32], eps: f64) -> (f32, f32) {
+    let m = x.len() as f64;
+    let mean = x.iter().map(|&v| v as f64).sum::<f64>() / m;
+    let var = x.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / m;
+    (mean as f32, (1.0 / (var + eps).sqrt()) as f32)
+}
+
+impl InstanceNormRelu {
+    /// The op on `x` `[n, c, h, w]` with per-channel `weight` and `bias`.
+    pub fn apply(self, x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
+        x.contiguous()?
+            .apply_op3(&weight.contiguous()?, &bias.contiguous()?, self)
+    }
+}
+
+impl CustomOp3 for InstanceNormRelu {
+    fn name(&self) -> &'static str {
+        "qbc-instance-norm-relu"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (_, c, m) = planes(l1, l2, l3)?;
+        let x = contiguous(s1, l1, "input")?;
+        let (gamma, beta) = (contiguous(s2, l2, "weight")?, contiguous(s3, l3, "bias")?);
+        let mut y = vec![0f32; x.len()];
+        y.par_chunks_mut(m)
+            .zip(x.par_chunks(m))
+            .enumerate()
+            .for_each(|(p, (y, x))| {
+                let (mean, inv) = moments(x, self.eps);
+                let (scale, shift) = (gamma[p % c] * inv, beta[p % c] - gamma[p % c] * inv * mean);
+                for (y, &x) in y.iter_mut().zip(x) {
+                    *y = (scale * x + shift).max(0.0);
+                }
+            });
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        _bias: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (n, c, h, w) = x.dims4()?;
+        // One op computes all three gradients, laid end to end: [∂x | ∂γ | ∂β].
+        let packed = Tensor::cat(
+            &[
+                &x.flatten_all()?,
+                &res.flatten_all()?,
+                &grad.contiguous()?.flatten_all()?,
+            ],
+            0,
+        )?;
+        let all = packed.apply_op2_no_bwd(
+            weight,
+            &Backward {
+                eps: self.eps,
+                n,
+                c,
+                m: h * w,
+            },
+        )?;
+        let len = n * c * h * w;
+        Ok((
+            Some(all.narrow(0, 0, len)?.reshape((n, c, h, w))?),
+            Some(all.narrow(0, len, c)?),
+            Some(all.narrow(0, len + c, c)?),
+        ))
+    }
+}
+
+/// The backward of [`InstanceNormRelu`]: input `[x | y | ∂L/∂y]` flattened, output
+/// `[∂x | ∂γ | ∂β]`.
+struct Backward {
+    eps: f64,
+    n: usize,
+    c: usize,
+    m: usize,
+}
+
+impl CustomOp2 for Backward {
+    fn name(&self) -> &'static str {
+        "qbc-instance-norm-relu-backward"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (n, c, m) = (self.n, self.c, self.m);
+        let len = n * c * m;
+        let packed = contiguous(s1, l1, "packed input")?;
+        let gamma = contiguous(s2, l2, "weight")?;
+        if packed.len() != 3 * len || gamma.len() != c {
+            candle_core::bail!("instance norm backward: packed input of {}", packed.len())
+        }
+        let (x, rest) = packed.split_at(len);
+        let (y, gy) = rest.split_at(len);
+        let mut out = vec![0f32; len + 2 * c];
+        let (gx, _) = out.split_at_mut(len);
+        // Per plane: (Σ g, Σ g·x̂), summed per channel afterwards in plane order (deterministic).
+        let sums: Vec<(f64, f64)> = gx
+            .par_chunks_mut(m)
+            .enumerate()
+            .map(|(p, gx)| {
+                let range = p * m..(p + 1) * m;
+                let (x, y, gy) = (&x[range.clone()], &y[range.clone()], &gy[range]);
+                let (mean, inv) = moments(x, self.eps);
+                let (mut sg, mut sgx) = (0f64, 0f64);
+                for k in 0..m {
+                    let g = if y[k] > 0.0 { gy[k] } else { 0.0 };
+                    sg += g as f64;
+                    sgx += (g * (x[k] - mean) * inv) as f64;
+                }
+                let gamma = gamma[p % c];
+                let (mg, mgx) = ((sg / m as f64) as f32, (sgx / m as f64) as f32);
+                for k in 0..m {
+                    let g = if y[k] > 0.0 { gy[k] } else { 0.0 };
+                    let xhat = (x[k] - mean) * inv;
+                    gx[k] = gamma * inv * (g - mg - xhat * mgx);
+                }
+                (sg, sgx)
+            })
+            .collect();
+        for (p, (sg, sgx)) in sums.iter().enumerate() {
+            out[len + p % c] += *sgx as f32;
+            out[len + c + p % c] += *sg as f32;
+        }
+        Ok((CpuStorage::F32(out), Shape::from(len + 2 * c)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{D, Device, Var};
+
+    /// The reference: InstanceNorm from tensor ops (as `policy.rs` writes it), then ReLU.
+    fn reference(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f64) -> Result<Tensor> {
+        let (n, c, h, w) = x.dims4()?;
+        let flat = x.reshape((n, c, h * w))?;
+        let centred = flat.broadcast_sub(&flat.mean_keepdim(D::Minus1)?)?;
+        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
+        centred
+            .broadcast_div(&(var + eps)?.sqrt()?)?
+            .broadcast_mul(&gamma.reshape((1, c, 1))?)?
+            .broadcast_add(&beta.reshape((1, c, 1))?)?
+            .reshape((n, c, h, w))?
+            .relu()
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> Result<(f32, f32)> {
+        let d = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+        Ok((d, b.abs()?.max_all()?.to_scalar::<f32>()?))
+    }
+
+    #[test]
+    fn matches_the_tensor_op_reference_forward_and_gradients() -> Result<()> {
+        let dev = Device::Cpu;
+        for (n, c, h) in [(4, 16, 24), (3, 32, 12), (5, 128, 3), (2, 3, 1)] {
+            let x = Var::rand(-2f32, 2.0, (n, c, h, h), &dev)?;
+            let gamma = Var::rand(0.5f32, 1.5, c, &dev)?;
+            let beta = Var::rand(-0.5f32, 0.5, c, &dev)?;
+            let ours = InstanceNormRelu { eps: 1e-5 }.apply(&x, &gamma, &beta)?;
+            let theirs = reference(&x, &gamma, &beta, 1e-5)?;
+            let (d, s) = max_diff(&ours, &theirs)?;
+            assert!(d <= 1e-4 * s.max(1.0), "forward {n} {c} {h}: {d}");
+            let r = Tensor::rand(-1f32, 1.0, ours.shape(), &dev)?;
+            let g_ours = (ours * &r)?.sum_all()?.backward()?;
+            let g_ref = (theirs * &r)?.sum_all()?.backward()?;
+            for (v, what) in [(&x, "input"), (&gamma, "weight"), (&beta, "bias")] {
+                let (Some(a), Some(b)) = (g_ours.get(v), g_ref.get(v)) else {
+                    panic!("{what} gradient missing")
+                };
+                let (d, s) = max_diff(a, b)?;
+                assert!(
+                    d <= 1e-4 * s + 1e-5,
+                    "{what} gradient {n} {c} {h}: {d} of {s}"
+                );
+            }
+        }
+        Ok(())
+    }
+}
