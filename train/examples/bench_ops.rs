@@ -60,6 +60,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let name = format!("conv{}", i + 1);
         let x = Var::rand(0f32, 1.0, (batch, c, h, h), &dev)?;
         let w = Var::rand(-0.1f32, 0.1, (oc, c, k, k), &dev)?;
+        let b = Var::rand(-0.1f32, 0.1, oc, &dev)?;
         let oh = (h + 2 * padding - k) / stride + 1;
         let flop = 2.0 * (batch * oc * oh * oh * c * k * k) as f64;
         let y = x.conv2d(&w, padding, stride, 1, 1)?;
@@ -91,13 +92,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         };
         line(
             &format!("{name} forward, fast"),
-            median_ms(|| op.apply(&x, &w).map(|_| ()))?,
+            median_ms(|| op.apply(&x, &w, &b).map(|_| ()))?,
             flop,
         );
         let passes = if i > 0 { 3.0 } else { 2.0 };
         line(
             &format!("{name} forward + backward, fast"),
-            median_ms(|| (op.apply(&x, &w)? * &g)?.sum_all()?.backward().map(|_| ()))?,
+            median_ms(|| {
+                (op.apply(&x, &w, &b)? * &g)?
+                    .sum_all()?
+                    .backward()
+                    .map(|_| ())
+            })?,
             passes * flop,
         );
         if i + 1 < layers.len() {

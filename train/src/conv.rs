@@ -5,8 +5,9 @@
 //! `conv_transpose2d` and the kernel gradient through a convolution of transposed tensors,
 //! both far from GEMM speed on this network, and it computes the input gradient of the first
 //! layer although images are not parameters (BENCHMARKS.md has the profile). Here:
-//! - forward: `out[b] = W · cols(x[b])`, `W` as `[oc, c·k·k]`;
-//! - kernel gradient: `gW = Σ_b g[b] · cols(x[b])ᵀ`;
+//! - forward: `out[b] = W · cols(x[b]) + bias`, `W` as `[oc, c·k·k]`;
+//! - kernel gradient: `gW = Σ_b g[b] · cols(x[b])ᵀ`, and the bias gradient `Σ_b Σ_p g[b]`
+//!   with it (candle's reduction over all but the channel axis was slow here too);
 //! - input gradient: `gx[b] = col2im(Wᵀ · g[b])`, skipped when the op is told the input needs
 //!   none.
 //!
@@ -14,7 +15,7 @@
 //! (3×3 and 1×1 outputs) still make GEMMs wide enough to run at speed; blocks go to rayon's
 //! threads, each GEMM single-threaded, unless there are fewer blocks than threads.
 
-use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 use gemm::Parallelism;
 use rayon::prelude::*;
 
@@ -272,7 +273,7 @@ fn contiguous<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]
     }
 }
 
-/// `conv2d(x, w)` (no bias, square kernel, equal stride and padding on both axes).
+/// `conv2d(x, w) + bias` (square kernel, equal stride and padding on both axes).
 #[derive(Debug, Clone, Copy)]
 pub struct Conv2d {
     /// Stride.
@@ -284,13 +285,14 @@ pub struct Conv2d {
 }
 
 impl Conv2d {
-    /// The convolution of `x` `[n, c, h, w]` with `w` `[oc, c, k, k]`.
-    pub fn apply(self, x: &Tensor, w: &Tensor) -> Result<Tensor> {
-        x.contiguous()?.apply_op2(&w.contiguous()?, self)
+    /// The convolution of `x` `[n, c, h, w]` with `w` `[oc, c, k, k]`, plus `bias` `[oc]`.
+    pub fn apply(self, x: &Tensor, w: &Tensor, bias: &Tensor) -> Result<Tensor> {
+        x.contiguous()?
+            .apply_op3(&w.contiguous()?, &bias.contiguous()?, self)
     }
 }
 
-impl CustomOp2 for Conv2d {
+impl CustomOp3 for Conv2d {
     fn name(&self) -> &'static str {
         "qbc-conv2d"
     }
@@ -301,9 +303,15 @@ impl CustomOp2 for Conv2d {
         l1: &Layout,
         s2: &CpuStorage,
         l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let g = Geometry::new(l1.dims(), l2.dims(), self.stride, self.padding)?;
         let (x, w) = (contiguous(s1, l1, "input")?, contiguous(s2, l2, "kernel")?);
+        let bias = contiguous(s3, l3, "bias")?;
+        if bias.len() != g.oc {
+            candle_core::bail!("conv2d bias {:?} for {} channels", l3.dims(), g.oc)
+        }
         let (ohw, ckk, bk) = (g.ohw(), g.ckk(), g.block(FORWARD_COLUMNS));
         let mut out = vec![0f32; g.n * g.oc * ohw];
         let wm = Mat::new(w, g.oc, ckk);
@@ -313,11 +321,13 @@ impl CustomOp2 for Conv2d {
             let cols = g.im2col(x, imgs);
             let mut tmp = vec![0f32; g.oc * imgs * ohw];
             matmul(&mut tmp, wm, Mat::new(&cols, ckk, imgs * ohw), false, par);
-            // [oc, b·ohw] to [b, oc, ohw].
+            // [oc, b·ohw] to [b, oc, ohw], adding the bias on the way.
             for b in 0..imgs {
                 for o in 0..g.oc {
-                    out[(b * g.oc + o) * ohw..][..ohw]
-                        .copy_from_slice(&tmp[o * imgs * ohw + b * ohw..][..ohw]);
+                    let src = &tmp[o * imgs * ohw + b * ohw..][..ohw];
+                    for (d, v) in out[(b * g.oc + o) * ohw..][..ohw].iter_mut().zip(src) {
+                        *d = v + bias[o];
+                    }
                 }
             }
         };
@@ -336,22 +346,26 @@ impl CustomOp2 for Conv2d {
         &self,
         x: &Tensor,
         w: &Tensor,
+        _bias: &Tensor,
         _res: &Tensor,
         grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let grad = grad.contiguous()?;
-        let k = w.dims4()?.3;
-        let gw = x.apply_op2_no_bwd(&grad, &KernelGrad(*self, k))?;
+        let (oc, c, k, _) = w.dims4()?;
+        // One op gives both parameter gradients, end to end: [gW | g_bias].
+        let both = x.apply_op2_no_bwd(&grad, &KernelGrad(*self, k))?;
+        let gw = both.narrow(0, 0, oc * c * k * k)?.reshape((oc, c, k, k))?;
+        let gb = both.narrow(0, oc * c * k * k, oc)?;
         let gx = if self.input_grad {
             Some(grad.apply_op2_no_bwd(w, &InputGrad(*self, x.dims4()?))?)
         } else {
             None
         };
-        Ok((gx, Some(gw)))
+        Ok((gx, Some(gw), Some(gb)))
     }
 }
 
-/// `gW = Σ_b g[b] · cols(x[b])ᵀ`; args `(x, grad)`, with the kernel size.
+/// `[gW | g_bias]` with `gW = Σ_b g[b] · cols(x[b])ᵀ`; args `(x, grad)`, with the kernel size.
 struct KernelGrad(Conv2d, usize);
 
 impl CustomOp2 for KernelGrad {
@@ -393,9 +407,12 @@ impl CustomOp2 for KernelGrad {
                         .copy_from_slice(&grad[(b * oc + o) * ohw..][..ohw]);
                 }
             }
-            let mut gw = vec![0f32; oc * ckk];
+            let mut gw = vec![0f32; oc * ckk + oc];
             let cm = Mat::new(&cols, ckk, imgs * ohw);
             matmul(&mut gw, Mat::new(&gm, oc, imgs * ohw), cm.t(), false, par);
+            for (o, row) in gm.chunks_exact(imgs * ohw).enumerate() {
+                gw[oc * ckk + o] = row.iter().sum();
+            }
             gw
         };
         // Partials summed in block order, so the result does not depend on which thread
@@ -407,11 +424,11 @@ impl CustomOp2 for KernelGrad {
                 .collect(),
             (false, par) => (0..blocks).map(|i| partial(i, par)).collect(),
         };
-        let mut gw = vec![0f32; oc * ckk];
+        let mut gw = vec![0f32; oc * ckk + oc];
         for p in partials {
             gw.iter_mut().zip(&p).for_each(|(a, b)| *a += b);
         }
-        Ok((CpuStorage::F32(gw), Shape::from((oc, c, k, k))))
+        Ok((CpuStorage::F32(gw), Shape::from(oc * ckk + oc)))
     }
 }
 
@@ -509,13 +526,17 @@ mod tests {
         for (n, c, h, oc, k, stride, padding) in cases {
             let x = Var::rand(-1f32, 1.0, (n, c, h, h), &dev)?;
             let w = Var::rand(-0.5f32, 0.5, (oc, c, k, k), &dev)?;
-            let reference = x.as_tensor().conv2d(&w, padding, stride, 1, 1)?;
+            let b = Var::rand(-0.5f32, 0.5, oc, &dev)?;
+            let reference = x
+                .as_tensor()
+                .conv2d(&w, padding, stride, 1, 1)?
+                .broadcast_add(&b.reshape((1, oc, 1, 1))?)?;
             let ours = Conv2d {
                 stride,
                 padding,
                 input_grad: true,
             }
-            .apply(&x, &w)?;
+            .apply(&x, &w, &b)?;
             assert!(
                 max_rel(&ours, &reference) < 1e-4,
                 "forward {n} {c} {h} {oc} {k}"
@@ -524,7 +545,7 @@ mod tests {
             let r = Tensor::rand(-1f32, 1.0, reference.shape(), &dev)?;
             let g_ref = (reference * &r)?.sum_all()?.backward()?;
             let g_ours = (ours * &r)?.sum_all()?.backward()?;
-            for (v, what) in [(&x, "input"), (&w, "kernel")] {
+            for (v, what) in [(&x, "input"), (&w, "kernel"), (&b, "bias")] {
                 let (a, b) = (g_ours.get(v), g_ref.get(v));
                 let (Some(a), Some(b)) = (a, b) else {
                     panic!("{what} gradient missing")
@@ -545,13 +566,14 @@ mod tests {
         let dev = Device::Cpu;
         let x = Var::rand(0f32, 1.0, (64, 16, 24, 24), &dev)?;
         let w = Var::rand(-0.5f32, 0.5, (32, 16, 4, 4), &dev)?;
+        let b = Var::rand(-0.5f32, 0.5, 32, &dev)?;
         let op = Conv2d {
             stride: 2,
             padding: 1,
             input_grad: true,
         };
         let grad = || -> Result<Vec<f32>> {
-            let g = op.apply(&x, &w)?.sqr()?.sum_all()?.backward()?;
+            let g = op.apply(&x, &w, &b)?.sqr()?.sum_all()?.backward()?;
             g.get(&w)
                 .map_or(Ok(Vec::new()), |t| t.flatten_all()?.to_vec1())
         };
@@ -567,14 +589,15 @@ mod tests {
         let dev = Device::Cpu;
         let x = Var::rand(0f32, 1.0, (2, 3, 16, 16), &dev)?;
         let w = Var::rand(-0.5f32, 0.5, (4, 3, 4, 4), &dev)?;
+        let b = Var::rand(-0.5f32, 0.5, 4, &dev)?;
         let y = Conv2d {
             stride: 2,
             padding: 1,
             input_grad: false,
         }
-        .apply(&x, &w)?;
+        .apply(&x, &w, &b)?;
         let g = y.sum_all()?.backward()?;
-        assert!(g.get(&x).is_none() && g.get(&w).is_some());
+        assert!(g.get(&x).is_none() && g.get(&w).is_some() && g.get(&b).is_some());
         Ok(())
     }
 }

@@ -202,12 +202,12 @@ impl Conv {
     }
 
     fn forward(&self, x: &Tensor, reference: bool) -> Result<Tensor> {
-        let y = if reference {
+        if reference {
             x.conv2d(&self.weight, self.op.padding, self.op.stride, 1, 1)?
+                .broadcast_add(&self.bias.reshape((1, (), 1, 1))?)
         } else {
-            self.op.apply(x, &self.weight)?
-        };
-        y.broadcast_add(&self.bias.reshape((1, (), 1, 1))?)
+            self.op.apply(x, &self.weight, &self.bias)
+        }
     }
 }
 
@@ -368,10 +368,16 @@ mod tests {
                 panic!("{name}: gradient missing")
             };
             let diff = (f - r)?.abs()?.max_all()?.to_scalar::<f32>()?;
-            // Relative to the largest entry; the absolute floor is for the conv biases before
-            // an InstanceNorm, whose gradient is 0 up to rounding.
             let scale = r.abs()?.max_all()?.to_scalar::<f32>()?;
-            assert!(diff <= 1e-4 * scale + 1e-5, "{name}: {diff} of {scale}");
+            let before_a_norm =
+                name.starts_with("conv") && name.ends_with(".bias") && name != "conv5.bias";
+            if before_a_norm {
+                // An InstanceNorm removes the bias: its gradient is 0 up to rounding in both.
+                let ours = f.abs()?.max_all()?.to_scalar::<f32>()?;
+                assert!(ours < 1e-3 && scale < 1e-3, "{name}: {ours} and {scale}");
+            } else {
+                assert!(diff <= 1e-4 * scale + 1e-6, "{name}: {diff} of {scale}");
+            }
         }
         Ok(())
     }
