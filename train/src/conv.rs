@@ -109,10 +109,10 @@ impl Geometry {
     }
 
     /// `cols[r, b·ohw + p]` for the `bk` images of `x`, row `r = (ci, ki, kj)`, pixel
-    /// `p = (oy, ox)`. Written in memory order, so the buffer needs no zeroing first.
-    fn im2col(&self, x: &[f32], bk: usize) -> Vec<f32> {
-        let mut cols = Vec::with_capacity(self.ckk() * bk * self.ohw());
-        let zeros = |cols: &mut Vec<f32>, n: usize| cols.extend(std::iter::repeat_n(0.0, n));
+    /// `p = (oy, ox)`. Every element is written, so `cols` may hold anything before.
+    fn im2col(&self, x: &[f32], bk: usize, cols: &mut [f32]) {
+        let (ow, s) = (self.ow, self.stride);
+        let mut lines = cols.chunks_exact_mut(ow);
         for ci in 0..self.c {
             for ki in 0..self.k {
                 for kj in 0..self.k {
@@ -120,27 +120,28 @@ impl Geometry {
                     for b in 0..bk {
                         let plane = &x[(b * self.c + ci) * self.h * self.w..][..self.h * self.w];
                         for oy in 0..self.oh {
+                            let Some(dst) = lines.next() else { return };
                             let Some(y) = self.row(oy, ki).filter(|_| !valid.is_empty()) else {
-                                zeros(&mut cols, self.ow);
+                                dst.fill(0.0);
                                 continue;
                             };
-                            zeros(&mut cols, valid.start);
                             let line = &plane[y * self.w..(y + 1) * self.w];
-                            let first = valid.start * self.stride + kj - self.padding;
-                            if self.stride == 1 {
-                                cols.extend_from_slice(&line[first..first + valid.len()]);
+                            let first = valid.start * s + kj - self.padding;
+                            dst[..valid.start].fill(0.0);
+                            let inside = &mut dst[valid.clone()];
+                            if s == 1 {
+                                inside.copy_from_slice(&line[first..first + inside.len()]);
                             } else {
-                                cols.extend(
-                                    line[first..].iter().step_by(self.stride).take(valid.len()),
-                                );
+                                for (i, d) in inside.iter_mut().enumerate() {
+                                    *d = line[first + i * s];
+                                }
                             }
-                            zeros(&mut cols, self.ow - valid.end);
+                            dst[valid.end..].fill(0.0);
                         }
                     }
                 }
             }
         }
-        cols
     }
 
     /// Adds the column gradients of a block back onto the image gradients (the transpose of
@@ -172,6 +173,43 @@ impl Geometry {
             }
         }
     }
+}
+
+/// `[b, oc, ohw]` to `[oc, b·ohw]`: a block's gradient with the channels as GEMM rows.
+fn by_channel(grad: &[f32], oc: usize, ohw: usize, gm: &mut [f32]) {
+    let imgs = grad.len() / (oc * ohw);
+    for b in 0..imgs {
+        for o in 0..oc {
+            gm[o * imgs * ohw + b * ohw..][..ohw]
+                .copy_from_slice(&grad[(b * oc + o) * ohw..][..ohw]);
+        }
+    }
+}
+
+thread_local! {
+    /// Per-thread scratch for column matrices and regrouped gradients. rayon's threads live
+    /// as long as the process, so the buffers are allocated (and page-faulted) once rather
+    /// than for every block of every step.
+    static SCRATCH: std::cell::RefCell<(Vec<f32>, Vec<f32>)> =
+        const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// Runs `f` on this thread's scratch buffers of `a` and `b` elements (contents unspecified).
+fn with_scratch<R>(a: usize, b: usize, f: impl FnOnce(&mut [f32], &mut [f32]) -> R) -> R {
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut bufs) => {
+            let (x, y) = &mut *bufs;
+            if x.len() < a {
+                x.resize(a, 0.0);
+            }
+            if y.len() < b {
+                y.resize(b, 0.0);
+            }
+            f(&mut x[..a], &mut y[..b])
+        }
+        // Re-entered on the same thread (a nested rayon task): fresh buffers.
+        Err(_) => f(&mut vec![0.0; a], &mut vec![0.0; b]),
+    })
 }
 
 /// A row-major matrix view: `rows × cols` with a row stride, or its transpose.
@@ -318,18 +356,19 @@ impl CustomOp3 for Conv2d {
         let run = |(i, out): (usize, &mut [f32]), par| {
             let imgs = out.len() / (g.oc * ohw);
             let x = &x[i * bk * g.c * g.h * g.w..][..imgs * g.c * g.h * g.w];
-            let cols = g.im2col(x, imgs);
-            let mut tmp = vec![0f32; g.oc * imgs * ohw];
-            matmul(&mut tmp, wm, Mat::new(&cols, ckk, imgs * ohw), false, par);
-            // [oc, b·ohw] to [b, oc, ohw], adding the bias on the way.
-            for b in 0..imgs {
-                for o in 0..g.oc {
-                    let src = &tmp[o * imgs * ohw + b * ohw..][..ohw];
-                    for (d, v) in out[(b * g.oc + o) * ohw..][..ohw].iter_mut().zip(src) {
-                        *d = v + bias[o];
+            with_scratch(ckk * imgs * ohw, g.oc * imgs * ohw, |cols, tmp| {
+                g.im2col(x, imgs, cols);
+                matmul(tmp, wm, Mat::new(cols, ckk, imgs * ohw), false, par);
+                // [oc, b·ohw] to [b, oc, ohw], adding the bias on the way.
+                for b in 0..imgs {
+                    for o in 0..g.oc {
+                        let src = &tmp[o * imgs * ohw + b * ohw..][..ohw];
+                        for (d, v) in out[(b * g.oc + o) * ohw..][..ohw].iter_mut().zip(src) {
+                            *d = v + bias[o];
+                        }
                     }
                 }
-            }
+            })
         };
         let size = bk * g.oc * ohw;
         match plan(g.n.div_ceil(bk)) {
@@ -397,23 +436,18 @@ impl CustomOp2 for KernelGrad {
         let partial = |i: usize, par| {
             let imgs = bk.min(n - i * bk);
             let x = &x[i * bk * c * g.h * g.w..][..imgs * c * g.h * g.w];
-            let cols = g.im2col(x, imgs);
-            // [b, oc, ohw] to [oc, b·ohw].
             let grad = &grad[i * bk * oc * ohw..][..imgs * oc * ohw];
-            let mut gm = vec![0f32; oc * imgs * ohw];
-            for b in 0..imgs {
-                for o in 0..oc {
-                    gm[o * imgs * ohw + b * ohw..][..ohw]
-                        .copy_from_slice(&grad[(b * oc + o) * ohw..][..ohw]);
+            with_scratch(ckk * imgs * ohw, oc * imgs * ohw, |cols, gm| {
+                g.im2col(x, imgs, cols);
+                by_channel(grad, oc, ohw, gm);
+                let mut gw = vec![0f32; oc * ckk + oc];
+                let cm = Mat::new(cols, ckk, imgs * ohw);
+                matmul(&mut gw, Mat::new(gm, oc, imgs * ohw), cm.t(), false, par);
+                for (o, row) in gm.chunks_exact(imgs * ohw).enumerate() {
+                    gw[oc * ckk + o] = row.iter().sum();
                 }
-            }
-            let mut gw = vec![0f32; oc * ckk + oc];
-            let cm = Mat::new(&cols, ckk, imgs * ohw);
-            matmul(&mut gw, Mat::new(&gm, oc, imgs * ohw), cm.t(), false, par);
-            for (o, row) in gm.chunks_exact(imgs * ohw).enumerate() {
-                gw[oc * ckk + o] = row.iter().sum();
-            }
-            gw
+                gw
+            })
         };
         // Partials summed in block order, so the result does not depend on which thread
         // finished first: the same seed and threads give the same weights.
@@ -462,16 +496,11 @@ impl CustomOp2 for InputGrad {
         let run = |(i, gx): (usize, &mut [f32]), par| {
             let imgs = gx.len() / (c * h * wd);
             let grad = &grad[i * bk * g.oc * ohw..][..imgs * g.oc * ohw];
-            let mut gm = vec![0f32; g.oc * imgs * ohw];
-            for b in 0..imgs {
-                for o in 0..g.oc {
-                    gm[o * imgs * ohw + b * ohw..][..ohw]
-                        .copy_from_slice(&grad[(b * g.oc + o) * ohw..][..ohw]);
-                }
-            }
-            let mut cols = vec![0f32; ckk * imgs * ohw];
-            matmul(&mut cols, wt, Mat::new(&gm, g.oc, imgs * ohw), false, par);
-            g.col2im(&cols, imgs, gx);
+            with_scratch(ckk * imgs * ohw, g.oc * imgs * ohw, |cols, gm| {
+                by_channel(grad, g.oc, ohw, gm);
+                matmul(cols, wt, Mat::new(gm, g.oc, imgs * ohw), false, par);
+                g.col2im(cols, imgs, gx);
+            })
         };
         let size = bk * c * h * wd;
         match plan(n.div_ceil(bk)) {
