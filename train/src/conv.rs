@@ -110,33 +110,35 @@ impl Geometry {
 
     /// `cols[r, b·ohw + p]` for the `bk` images of `x`, row `r = (ci, ki, kj)`, pixel
     /// `p = (oy, ox)`. Every element is written, so `cols` may hold anything before.
+    ///
+    /// Each zero-padded image row is first split by phase: `t[y][j % s][j / s] = row_y[j]`.
+    /// Kernel column `kj` of output row `oy` is then the contiguous run
+    /// `t[oy·s + ki][kj % s][kj / s ..][..ow]`, so every copy is a `memcpy` even for the
+    /// stride-4 first layer (a strided gather was a third of the training step).
     fn im2col(&self, x: &[f32], bk: usize, cols: &mut [f32]) {
-        let (ow, s) = (self.ow, self.stride);
-        let mut lines = cols.chunks_exact_mut(ow);
+        let (s, p, ow, oh) = (self.stride, self.padding, self.ow, self.oh);
+        let q = (self.w + 2 * p).div_ceil(s);
+        let hp = self.h + 2 * p;
+        let width = bk * self.ohw();
+        let mut t = vec![0f32; hp * s * q];
         for ci in 0..self.c {
-            for ki in 0..self.k {
-                for kj in 0..self.k {
-                    let valid = self.valid(kj);
-                    for b in 0..bk {
-                        let plane = &x[(b * self.c + ci) * self.h * self.w..][..self.h * self.w];
-                        for oy in 0..self.oh {
-                            let Some(dst) = lines.next() else { return };
-                            let Some(y) = self.row(oy, ki).filter(|_| !valid.is_empty()) else {
-                                dst.fill(0.0);
-                                continue;
-                            };
-                            let line = &plane[y * self.w..(y + 1) * self.w];
-                            let first = valid.start * s + kj - self.padding;
-                            dst[..valid.start].fill(0.0);
-                            let inside = &mut dst[valid.clone()];
-                            if s == 1 {
-                                inside.copy_from_slice(&line[first..first + inside.len()]);
-                            } else {
-                                for (i, d) in inside.iter_mut().enumerate() {
-                                    *d = line[first + i * s];
-                                }
-                            }
-                            dst[valid.end..].fill(0.0);
+            for b in 0..bk {
+                let plane = &x[(b * self.c + ci) * self.h * self.w..][..self.h * self.w];
+                // Padded rows stay zero; image rows are split by phase.
+                for (y, line) in plane.chunks_exact(self.w).enumerate() {
+                    let phases = &mut t[(y + p) * s * q..][..s * q];
+                    for (xx, &v) in line.iter().enumerate() {
+                        let j = xx + p;
+                        phases[(j % s) * q + j / s] = v;
+                    }
+                }
+                for ki in 0..self.k {
+                    for kj in 0..self.k {
+                        let row = (ci * self.k + ki) * self.k + kj;
+                        let dst = &mut cols[row * width + b * self.ohw()..][..self.ohw()];
+                        for (oy, d) in dst.chunks_exact_mut(ow).enumerate().take(oh) {
+                            let yp = oy * s + ki;
+                            d.copy_from_slice(&t[(yp * s + kj % s) * q + kj / s..][..ow]);
                         }
                     }
                 }
