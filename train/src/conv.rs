@@ -127,9 +127,16 @@ impl Geometry {
                 // Padded rows stay zero; image rows are split by phase.
                 for (y, line) in plane.chunks_exact(self.w).enumerate() {
                     let phases = &mut t[(y + p) * s * q..][..s * q];
-                    for (xx, &v) in line.iter().enumerate() {
-                        let j = xx + p;
-                        phases[(j % s) * q + j / s] = v;
+                    // Phase r holds the padded columns r, r + s, r + 2s, ...
+                    for r in 0..s {
+                        let first = (r + s - p % s) % s; // first image column of phase r
+                        let dst = &mut phases[r * q + (first + p) / s..(r + 1) * q];
+                        for (d, v) in dst
+                            .iter_mut()
+                            .zip(line[first.min(line.len())..].iter().step_by(s))
+                        {
+                            *d = *v;
+                        }
                     }
                 }
                 for ki in 0..self.k {
