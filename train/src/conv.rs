@@ -121,23 +121,15 @@ impl Geometry {
         let hp = self.h + 2 * p;
         let width = bk * self.ohw();
         let mut t = vec![0f32; hp * s * q];
+        // One padded image row; its padding stays zero.
+        let mut padded = vec![0f32; s * q];
         for ci in 0..self.c {
             for b in 0..bk {
                 let plane = &x[(b * self.c + ci) * self.h * self.w..][..self.h * self.w];
                 // Padded rows stay zero; image rows are split by phase.
                 for (y, line) in plane.chunks_exact(self.w).enumerate() {
-                    let phases = &mut t[(y + p) * s * q..][..s * q];
-                    // Phase r holds the padded columns r, r + s, r + 2s, ...
-                    for r in 0..s {
-                        let first = (r + s - p % s) % s; // first image column of phase r
-                        let dst = &mut phases[r * q + (first + p) / s..(r + 1) * q];
-                        for (d, v) in dst
-                            .iter_mut()
-                            .zip(line[first.min(line.len())..].iter().step_by(s))
-                        {
-                            *d = *v;
-                        }
-                    }
+                    padded[p..p + self.w].copy_from_slice(line);
+                    split_phases(&padded, s, &mut t[(y + p) * s * q..][..s * q]);
                 }
                 for ki in 0..self.k {
                     for kj in 0..self.k {
@@ -178,6 +170,32 @@ impl Geometry {
                             }
                         }
                     }
+                }
+            }
+        }
+    }
+}
+
+/// `phases[r][i] = row[i·s + r]`: a `[q, s]` to `[s, q]` transpose, with the stride known at
+/// compile time for the policy's strides so the inner loop unrolls.
+fn split_phases(row: &[f32], s: usize, phases: &mut [f32]) {
+    fn fixed<const S: usize>(row: &[f32], phases: &mut [f32]) {
+        let q = row.len() / S;
+        for (i, chunk) in row.chunks_exact(S).enumerate() {
+            for r in 0..S {
+                phases[r * q + i] = chunk[r];
+            }
+        }
+    }
+    match s {
+        1 => phases.copy_from_slice(row),
+        2 => fixed::<2>(row, phases),
+        4 => fixed::<4>(row, phases),
+        _ => {
+            let q = row.len() / s;
+            for (i, chunk) in row.chunks_exact(s).enumerate() {
+                for (r, v) in chunk.iter().enumerate() {
+                    phases[r * q + i] = *v;
                 }
             }
         }

@@ -48,12 +48,31 @@ fn planes(x: &Layout, weight: &Layout, bias: &Layout) -> Result<(usize, usize, u
     Ok((n, c, h * w))
 }
 
-/// Mean and `1/σ` of one plane (two passes, as exact as the reference's mean of squares).
+/// `Σ f(a_k, b_k)` in eight independent lanes, so the loop vectorises (a single running sum
+/// is one long dependency chain, and floats may not be reassociated by the compiler).
+fn sum_pairs(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) -> f32 {
+    let mut lanes = [0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(&x, &y)| f(x, y))
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for i in 0..8 {
+            lanes[i] += f(x[i], y[i]);
+        }
+    }
+    lanes.iter().sum::<f32>() + tail
+}
+
+/// Mean and `1/σ` of one plane (two passes, as the reference's mean of squares).
 fn moments(x: &[f32], eps: f64) -> (f32, f32) {
-    let m = x.len() as f64;
-    let mean = x.iter().map(|&v| v as f64).sum::<f64>() / m;
-    let var = x.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / m;
-    (mean as f32, (1.0 / (var + eps).sqrt()) as f32)
+    let m = x.len() as f32;
+    let mean = sum_pairs(x, x, |v, _| v) / m;
+    let var = sum_pairs(x, x, |v, _| (v - mean) * (v - mean)) / m;
+    (mean, (1.0 / (var as f64 + eps).sqrt()) as f32)
 }
 
 impl InstanceNormRelu {
@@ -164,32 +183,31 @@ impl CustomOp2 for Backward {
         let mut out = vec![0f32; len + 2 * c];
         let (gx, _) = out.split_at_mut(len);
         // Per plane: (Σ g, Σ g·x̂), summed per channel afterwards in plane order (deterministic).
-        let sums: Vec<(f64, f64)> = gx
+        let sums: Vec<(f32, f32)> = gx
             .par_chunks_mut(m)
             .enumerate()
             .map(|(p, gx)| {
                 let range = p * m..(p + 1) * m;
                 let (x, y, gy) = (&x[range.clone()], &y[range.clone()], &gy[range]);
                 let (mean, inv) = moments(x, self.eps);
-                let (mut sg, mut sgx) = (0f64, 0f64);
-                for k in 0..m {
-                    let g = if y[k] > 0.0 { gy[k] } else { 0.0 };
-                    sg += g as f64;
-                    sgx += (g * (x[k] - mean) * inv) as f64;
+                // g, the gradient through the ReLU, first into gx.
+                for ((g, &y), &gy) in gx.iter_mut().zip(y).zip(gy) {
+                    *g = if y > 0.0 { gy } else { 0.0 };
                 }
+                let sg = sum_pairs(gx, gx, |g, _| g);
+                let sgx = sum_pairs(gx, x, |g, x| g * (x - mean) * inv);
                 let gamma = gamma[p % c];
-                let (mg, mgx) = ((sg / m as f64) as f32, (sgx / m as f64) as f32);
-                for k in 0..m {
-                    let g = if y[k] > 0.0 { gy[k] } else { 0.0 };
-                    let xhat = (x[k] - mean) * inv;
-                    gx[k] = gamma * inv * (g - mg - xhat * mgx);
+                let (mg, mgx) = (sg / m as f32, sgx / m as f32);
+                for (g, &x) in gx.iter_mut().zip(x) {
+                    let xhat = (x - mean) * inv;
+                    *g = gamma * inv * (*g - mg - xhat * mgx);
                 }
                 (sg, sgx)
             })
             .collect();
         for (p, (sg, sgx)) in sums.iter().enumerate() {
-            out[len + p % c] += *sgx as f32;
-            out[len + c + p % c] += *sg as f32;
+            out[len + p % c] += sgx;
+            out[len + c + p % c] += sg;
         }
         Ok((CpuStorage::F32(out), Shape::from(len + 2 * c)))
     }
