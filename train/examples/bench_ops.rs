@@ -85,6 +85,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             })?,
             3.0 * flop,
         );
+        // What the harness itself costs: the weighted sum and its backward, on a variable of
+        // the output's shape. Subtract it from the forward + backward lines.
+        let out = Var::rand(-1f32, 1.0, y.shape(), &dev)?;
+        line(
+            &format!("{name} harness (sum of y*g, its backward)"),
+            median_ms(|| (out.as_tensor() * &g)?.sum_all()?.backward().map(|_| ()))?,
+            0.0,
+        );
         let op = Conv2d {
             stride,
             padding,
