@@ -1,12 +1,14 @@
 //! Per-op profile of a training step of the paper's network, candle's kernels against the fast
 //! path, for BENCHMARKS.md: `cargo run --release -p qbc-train --example bench_ops -- [BATCH]`.
 //! Each line: median milliseconds of 10 runs after 3 warm-up runs, and the GFLOP/s of the
-//! GEMM work it does (2·m·n·k per product).
+//! GEMM work it does (2·m·n·k per product). The backward lines differentiate the plain sum of
+//! the output (a weighted sum made candle's own backward of the product dominate).
 
 use std::time::Instant;
 
-use candle_core::{D, Device, Tensor, Var};
+use candle_core::{D, DType, Device, Tensor, Var};
 use qbc_train::conv::Conv2d;
+use qbc_train::norm::InstanceNormRelu;
 
 fn median_ms(mut f: impl FnMut() -> candle_core::Result<()>) -> candle_core::Result<f64> {
     let mut times = Vec::new();
@@ -78,20 +80,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         line(
             &format!("{name} forward + backward, candle"),
             median_ms(|| {
-                (x.conv2d(&w, padding, stride, 1, 1)? * &g)?
+                x.conv2d(&w, padding, stride, 1, 1)?
                     .sum_all()?
                     .backward()
                     .map(|_| ())
             })?,
             3.0 * flop,
-        );
-        // What the harness itself costs: the weighted sum and its backward, on a variable of
-        // the output's shape. Subtract it from the forward + backward lines.
-        let out = Var::rand(-1f32, 1.0, y.shape(), &dev)?;
-        line(
-            &format!("{name} harness (sum of y*g, its backward)"),
-            median_ms(|| (out.as_tensor() * &g)?.sum_all()?.backward().map(|_| ()))?,
-            0.0,
         );
         let op = Conv2d {
             stride,
@@ -106,20 +100,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let passes = if i > 0 { 3.0 } else { 2.0 };
         line(
             &format!("{name} forward + backward, fast"),
-            median_ms(|| {
-                (op.apply(&x, &w, &b)? * &g)?
-                    .sum_all()?
-                    .backward()
-                    .map(|_| ())
-            })?,
+            median_ms(|| op.apply(&x, &w, &b)?.sum_all()?.backward().map(|_| ()))?,
             passes * flop,
         );
         if i + 1 < layers.len() {
             let z = Var::rand(-1f32, 1.0, y.shape(), &dev)?;
             line(
                 &format!("norm{} InstanceNorm + ReLU fwd + bwd (tensor ops)", i + 1),
+                median_ms(|| instance_norm(&z)?.relu()?.sum_all()?.backward().map(|_| ()))?,
+                0.0,
+            );
+            let (gamma, beta) = (
+                Var::ones(oc, DType::F32, &dev)?,
+                Var::zeros(oc, DType::F32, &dev)?,
+            );
+            let fused = InstanceNormRelu { eps: 1e-5 };
+            line(
+                &format!("norm{} InstanceNorm + ReLU fwd + bwd, fused", i + 1),
                 median_ms(|| {
-                    (instance_norm(&z)?.relu()? * &g)?
+                    fused
+                        .apply(&z, &gamma, &beta)?
                         .sum_all()?
                         .backward()
                         .map(|_| ())

@@ -1,12 +1,17 @@
 //! # qbc-train: Tsallis q-BC training of the paper's driving policy
 //!
 //! In: a [`qbc_schemas`] dataset. Out: a run folder with `model.safetensors` (PyTorch
-//! `state_dict` names), `config.json`, `metrics.csv` with `learning_curve.png`, and what `--resume` needs.
+//! `state_dict` names), `config.json`, `metrics.csv` with `learning_curve.png`, and what `--resume`
+//! needs.
 //! - [`Policy`], built from a [`PolicyConfig`] (the paper's by default) and a `VarBuilder`;
 //! - [`q_loss`], `L_q = −mean(ln_q π(a|s))`, ordinary BC at q = 1, and the weight [`rho`];
 //! - [`train`], the loop: episode split, seeded shuffles, Adam, a checkpoint per epoch;
 //! - [`sweep`], a grid of q × seeds scored by held-out NLL;
-//! - [`predict`], the trained policy on every frame of a dataset.
+//! - [`predict`], the trained policy on every frame of a dataset;
+//! - [`conv`] and [`norm`], the CPU fast path: convolutions as im2col + GEMM and a fused
+//!   InstanceNorm + ReLU, candle custom ops with their own backward (candle's kernels stay
+//!   as the tested reference, [`Policy::reference`]);
+//! - [`plot`], the PNG charts (learning curves, the q sweep, the curation report's).
 //!
 //! ```no_run
 //! use qbc_train::{TrainOptions, train, Silent};
