@@ -10,7 +10,8 @@ use qbc_train::{EpochMetrics, SweepOptions, TrainOptions, TrainProgress};
 use crate::cli::{SweepArgs, TrainArgs, TrainingArgs};
 use crate::commands::{Outcome, print_json};
 
-struct Bar(ProgressBar);
+/// Training progress as a bar with ETA and a line per epoch.
+pub struct Bar(pub ProgressBar);
 
 impl TrainProgress for Bar {
     fn epoch_start(&self, epoch: usize, steps: usize) {
@@ -43,7 +44,8 @@ fn options(t: &TrainingArgs, q: f64, seed: u64) -> TrainOptions {
     }
 }
 
-fn bar(quiet: bool) -> anyhow::Result<ProgressBar> {
+/// The progress bar of training (hidden with `quiet`).
+pub fn bar(quiet: bool) -> anyhow::Result<ProgressBar> {
     let bar = if quiet {
         ProgressBar::hidden()
     } else {
@@ -60,7 +62,7 @@ static STOP: AtomicBool = AtomicBool::new(false);
 
 /// Installs the Ctrl-C handler; a second Ctrl-C exits at once (the checkpoint files are
 /// replaced atomically, so even that loses no complete epoch).
-fn stop_on_ctrl_c() -> anyhow::Result<&'static AtomicBool> {
+pub fn stop_on_ctrl_c() -> anyhow::Result<&'static AtomicBool> {
     ctrlc::set_handler(|| {
         if STOP.swap(true, Ordering::SeqCst) {
             std::process::exit(130);
@@ -70,7 +72,7 @@ fn stop_on_ctrl_c() -> anyhow::Result<&'static AtomicBool> {
 }
 
 /// The exit of an interrupted run: 130, as shells report SIGINT.
-fn interrupted(what: &str) -> anyhow::Result<Outcome> {
+pub fn interrupted(what: &str) -> anyhow::Result<Outcome> {
     eprintln!("qbc: interrupted; {what} keeps its last complete epoch, continue with --resume");
     Ok(Outcome::Interrupted)
 }
