@@ -10,7 +10,7 @@
 //!
 //! ```no_run
 //! use qbc_curate::{ScoreOptions, score, write_scores};
-//! let scores = score("dataset".as_ref(), "run".as_ref(), &ScoreOptions::default())?;
+//! let scores = score("dataset".as_ref(), "run".as_ref(), &ScoreOptions::default(), &|_| ())?;
 //! write_scores("scores".as_ref(), &scores)?;
 //! println!("flagged episodes: {:?}", scores.summary.flagged_episodes);
 //! # Ok::<(), qbc_curate::Error>(())

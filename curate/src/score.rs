@@ -155,15 +155,21 @@ pub fn merge_runs(low: &[bool], gap: usize, min_len: usize) -> Vec<Range<usize>>
     runs
 }
 
-/// Scores `dataset` with the policy of `run`.
-pub fn score(dataset: &Path, run: &Path, o: &ScoreOptions) -> Result<Scores> {
+/// Scores `dataset` with the policy of `run`; `on_frames` hears the frames scored so far, an
+/// episode at a time (for a progress bar).
+pub fn score(
+    dataset: &Path,
+    run: &Path,
+    o: &ScoreOptions,
+    on_frames: &dyn Fn(u64),
+) -> Result<Scores> {
     let ds = Dataset::open(dataset)?;
     let config = qbc_train::read_run_config(run)?;
     let q = o.q.unwrap_or(config.options.q);
     if !(q.is_finite() && q > 0.0 && q <= 1.0) {
         return Err(Error::Options(format!("q must be in (0, 1], not {q}")));
     }
-    let predictions = qbc_train::predict(dataset, run, o.batch_size)?;
+    let predictions = qbc_train::predict(dataset, run, o.batch_size, on_frames)?;
     Ok(score_predictions(&ds, run, &predictions, q, o))
 }
 

@@ -16,7 +16,9 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
         episode_fraction: a.episode_fraction,
         thumbnails: a.thumbnails,
     };
-    let scores = qbc_curate::score(&a.dataset, &a.model, &o)?;
+    let bar = crate::commands::frames_bar(&a.dataset, "scoring", a.json)?;
+    let scores = qbc_curate::score(&a.dataset, &a.model, &o, &|n| bar.inc(n))?;
+    bar.finish_and_clear();
     qbc_curate::write_scores(&a.out, &scores)?;
     let s = &scores.summary;
     if a.json {

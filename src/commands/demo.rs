@@ -88,7 +88,12 @@ pub fn run(a: &DemoArgs) -> anyhow::Result<Outcome> {
     if trained.interrupted {
         return train::interrupted(&run.display().to_string());
     }
-    let scores = qbc_curate::score(&dataset, &run, &qbc_curate::ScoreOptions::default())?;
+    let scores = qbc_curate::score(
+        &dataset,
+        &run,
+        &qbc_curate::ScoreOptions::default(),
+        &|_| (),
+    )?;
     qbc_curate::write_scores(&scores_dir, &scores)?;
     let bad_episodes: Vec<usize> = drives
         .iter()

@@ -44,6 +44,25 @@ pub fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A progress bar over the frames of a dataset (hidden with `quiet`, e.g. under `--json`).
+pub fn frames_bar(
+    dataset: &std::path::Path,
+    what: &'static str,
+    quiet: bool,
+) -> anyhow::Result<indicatif::ProgressBar> {
+    let frames = qbc_schemas::Dataset::open(dataset)?.info.total_frames;
+    let bar = if quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(frames)
+    };
+    bar.set_style(indicatif::ProgressStyle::with_template(
+        "{msg} [{bar:30}] {pos}/{len} frames {elapsed_precise} (eta {eta})",
+    )?);
+    bar.set_message(what);
+    Ok(bar)
+}
+
 /// Formats log-time nanoseconds as seconds.
 pub fn secs(ns: i64) -> String {
     format!("{:.3}", ns as f64 / 1e9)

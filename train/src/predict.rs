@@ -11,8 +11,13 @@ use crate::error::Result;
 use crate::trainer::load_run;
 
 /// The policy of `run` on every frame of `dataset`: mean, log-std and `log π` of the recorded
-/// action, in dataset order.
-pub fn predict(dataset: &Path, run: &Path, batch_size: usize) -> Result<Vec<Prediction>> {
+/// action, in dataset order. `on_frames` hears the frame count of each finished episode.
+pub fn predict(
+    dataset: &Path,
+    run: &Path,
+    batch_size: usize,
+    on_frames: &dyn Fn(u64),
+) -> Result<Vec<Prediction>> {
     let ds = Dataset::open(dataset)?;
     let dev = Device::Cpu;
     let (_, policy) = load_run(run, &dev)?;
@@ -38,6 +43,7 @@ pub fn predict(dataset: &Path, run: &Path, batch_size: usize) -> Result<Vec<Pred
                 });
             }
         }
+        on_frames(e.length);
     }
     Ok(out)
 }
