@@ -128,7 +128,7 @@ fn area_weights(src: usize, dst: usize) -> Vec<Vec<(usize, f32)>> {
 ///
 /// Separable, vertical pass first: each output row is a weighted sum of whole source rows (a
 /// contiguous loop the compiler vectorises), then each output pixel a weighted sum of a few
-/// columns of that row. Both passes use the exact weights of [`area_weights`].
+/// columns of that row. Both passes use the exact weights of `area_weights`.
 pub fn resize_area(img: &Rgb, width: u32, height: u32) -> Rgb {
     let (sw, sh, dw, dh) = (
         img.width as usize,
