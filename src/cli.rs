@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use qbc_curate::{ExportOptions, ScoreOptions};
 
 /// qbc: turn a wheelchair driver's ROS logs into a noise-robust (Tsallis q-BC) driving policy.
 #[derive(Debug, Parser)]
@@ -246,25 +247,25 @@ pub struct ScoreArgs {
     #[arg(long)]
     pub q: Option<f64>,
     /// Frames per forward pass.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = ScoreOptions::default().batch_size)]
     pub batch_size: usize,
     /// A frame is low when the robust z-score of its logp is below −Z.
-    #[arg(long, default_value_t = 3.5, value_name = "Z")]
+    #[arg(long, default_value_t = ScoreOptions::default().flag_z, value_name = "Z")]
     pub flag_z: f64,
     /// Low frames at most this many frames apart form one segment.
-    #[arg(long, default_value_t = 5, value_name = "FRAMES")]
+    #[arg(long, default_value_t = ScoreOptions::default().merge_gap, value_name = "FRAMES")]
     pub merge_gap: usize,
     /// Shorter segments are not flagged.
-    #[arg(long, default_value_t = 5, value_name = "FRAMES")]
+    #[arg(long, default_value_t = ScoreOptions::default().min_segment, value_name = "FRAMES")]
     pub min_segment: usize,
     /// An episode is flagged when the robust z-score of its mean weight is below −Z…
-    #[arg(long, default_value_t = 3.5, value_name = "Z")]
+    #[arg(long, default_value_t = ScoreOptions::default().episode_z, value_name = "Z")]
     pub episode_z: f64,
     /// …or when more than this fraction of its frames is flagged.
-    #[arg(long, default_value_t = 0.3, value_name = "FRACTION")]
+    #[arg(long, default_value_t = ScoreOptions::default().episode_fraction, value_name = "FRACTION")]
     pub episode_fraction: f64,
     /// Thumbnails of the worst moments in the report.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = ScoreOptions::default().thumbnails)]
     pub thumbnails: usize,
     /// Print the summary as JSON.
     #[arg(long)]
@@ -297,7 +298,7 @@ pub struct ExportArgs {
     #[arg(long, value_enum, default_value = "segments")]
     pub drop: DropArg,
     /// Pieces of an episode left shorter than this by a cut are left out too.
-    #[arg(long, default_value_t = 10, value_name = "FRAMES")]
+    #[arg(long, default_value_t = ExportOptions::default().min_frames, value_name = "FRAMES")]
     pub min_frames: usize,
     /// Add a `weight` column (ρ / mean ρ) to every frame.
     #[arg(long)]
