@@ -16,7 +16,7 @@ use qbc_schemas::{
 };
 
 use crate::error::{Error, Result};
-use crate::score::Summary;
+use crate::score::{Summary, merge_runs};
 
 /// What to leave out.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -166,20 +166,15 @@ pub fn export(
             source_file: source.file.clone(),
             reason: reason.to_string(),
         };
-        // Removed runs, then kept runs split off by them.
-        let runs = |want: bool| -> Vec<Range<usize>> {
-            let mut out: Vec<Range<usize>> = Vec::new();
-            for (i, _) in keep.iter().enumerate().filter(|(_, k)| **k == want) {
-                match out.last_mut() {
-                    Some(r) if r.end == i => r.end = i + 1,
-                    _ => out.push(i..i + 1),
-                }
-            }
-            out
-        };
-        removed.extend(runs(false).into_iter().map(|r| removal(r, &reason_of_drop)));
+        // Removed runs, then the kept runs between them: runs without gaps, any length.
+        let dropped: Vec<bool> = keep.iter().map(|k| !k).collect();
+        removed.extend(
+            merge_runs(&dropped, 0, 1)
+                .into_iter()
+                .map(|r| removal(r, &reason_of_drop)),
+        );
         let mut episodes = Vec::new();
-        for r in runs(true) {
+        for r in merge_runs(&keep, 0, 1) {
             if r.len() < o.min_frames.max(1) {
                 let why = format!("kept piece shorter than {} frames", o.min_frames);
                 removed.push(removal(r, &why));

@@ -447,11 +447,9 @@ pub fn build(scores: &Scores, ds: &Dataset) -> Result<Report> {
     blocks.push(Block::Heading("ρ over time".into()));
     let mut pictures = Vec::new();
     for e in &ranked {
-        let frames: Vec<&SampleScore> = scores
-            .samples
-            .iter()
-            .filter(|x| x.episode_index == e.episode_index)
-            .collect();
+        // Samples are in dataset order: the episode is its row range.
+        let rows = e.dataset_from_index as usize..e.dataset_to_index as usize;
+        let frames = scores.samples.get(rows).unwrap_or_default();
         let chart = LineChart {
             title: format!(
                 "episode {} (rank {}){}",

@@ -19,6 +19,8 @@ use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tenso
 use gemm::Parallelism;
 use rayon::prelude::*;
 
+use crate::cpu::{apply3, contiguous};
+
 /// GEMM columns per block of the forward and input-gradient products: wide enough for the
 /// microkernels, small enough to stay in cache.
 const FORWARD_COLUMNS: usize = 256;
@@ -328,16 +330,6 @@ fn plan(blocks: usize) -> (bool, Parallelism) {
     }
 }
 
-fn contiguous<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
-    let CpuStorage::F32(v) = s else {
-        candle_core::bail!("{what} must be f32")
-    };
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&v[a..b]),
-        None => candle_core::bail!("{what} must be contiguous"),
-    }
-}
-
 /// `conv2d(x, w) + bias` (square kernel, equal stride and padding on both axes).
 #[derive(Debug, Clone, Copy)]
 pub struct Conv2d {
@@ -352,8 +344,7 @@ pub struct Conv2d {
 impl Conv2d {
     /// The convolution of `x` `[n, c, h, w]` with `w` `[oc, c, k, k]`, plus `bias` `[oc]`.
     pub fn apply(self, x: &Tensor, w: &Tensor, bias: &Tensor) -> Result<Tensor> {
-        x.contiguous()?
-            .apply_op3(&w.contiguous()?, &bias.contiguous()?, self)
+        apply3(self, x, w, bias)
     }
 }
 

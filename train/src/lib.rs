@@ -25,6 +25,7 @@
 
 mod adam;
 pub mod conv;
+mod cpu;
 mod data;
 mod error;
 pub mod norm;

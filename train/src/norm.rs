@@ -15,21 +15,13 @@
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
+use crate::cpu::{apply3, contiguous};
+
 /// `relu(InstanceNorm2d(x))` with affine `weight` and `bias` (PyTorch's biased variance).
 #[derive(Debug, Clone, Copy)]
 pub struct InstanceNormRelu {
     /// Added to the variance.
     pub eps: f64,
-}
-
-fn contiguous<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
-    let CpuStorage::F32(v) = s else {
-        candle_core::bail!("{what} must be f32")
-    };
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&v[a..b]),
-        None => candle_core::bail!("{what} must be contiguous"),
-    }
 }
 
 /// `(n, c, m)` of `x` `[n, c, h, w]`, checked against `[c]` parameters.
@@ -78,8 +70,7 @@ fn moments(x: &[f32], eps: f64) -> (f32, f32) {
 impl InstanceNormRelu {
     /// The op on `x` `[n, c, h, w]` with per-channel `weight` and `bias`.
     pub fn apply(self, x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
-        x.contiguous()?
-            .apply_op3(&weight.contiguous()?, &bias.contiguous()?, self)
+        apply3(self, x, weight, bias)
     }
 }
 
