@@ -38,7 +38,8 @@ def main():
             opt.step()
             if i >= warmup:
                 times.append(time.perf_counter() - t)
-        print(f"torch train step, batch {batch}: {batch / statistics.median(times):.1f} samples/s (median of {steps})")
+        print(f"torch train step, batch {batch}: {batch / statistics.median(times):.1f} samples/s "
+              f"(median of {steps}; fastest {batch / min(times):.1f})")
     with torch.no_grad():
         x = torch.rand(512, 3, 96, 96)
         times = []
@@ -47,7 +48,7 @@ def main():
             model(x)
             if i >= warmup:
                 times.append(time.perf_counter() - t)
-        print(f"torch inference, batch 512: {512 / statistics.median(times):.1f} frames/s")
+        print(f"torch inference, batch 512: {512 / statistics.median(times):.1f} frames/s (fastest {512 / min(times):.1f})")
         x = torch.rand(1, 3, 96, 96)
         times = []
         for i in range(70):
@@ -55,7 +56,7 @@ def main():
             model(x)
             if i >= 20:
                 times.append(time.perf_counter() - t)
-        print(f"torch latency, batch 1: {1e3 * statistics.median(times):.2f} ms")
+        print(f"torch latency, batch 1: {1e3 * statistics.median(times):.2f} ms (fastest {1e3 * min(times):.2f})")
 
 
 if __name__ == "__main__":

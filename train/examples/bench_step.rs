@@ -9,9 +9,11 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use qbc_train::{Adam, AdamConfig, Policy, PolicyConfig, q_loss};
 
-fn median(mut v: Vec<f64>) -> f64 {
+/// The median and the fastest of the timings: the median is what the benchmark reports; the
+/// fastest helps to compare two builds on a machine shared with other tenants.
+fn median(mut v: Vec<f64>) -> (f64, f64) {
     v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+    (v[v.len() / 2], v[0])
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -63,9 +65,11 @@ fn bench(reference: bool, warmup: usize, steps: usize) -> Result<(), Box<dyn std
                 times.push(t.elapsed().as_secs_f64());
             }
         }
+        let (mid, best) = median(times);
         println!(
-            "{label} train step, batch {batch}: {:.1} samples/s (median of {steps})",
-            batch as f64 / median(times)
+            "{label} train step, batch {batch}: {:.1} samples/s (median of {steps}; fastest {:.1})",
+            batch as f64 / mid,
+            batch as f64 / best
         );
     }
     let x = Tensor::rand(0f32, 1.0, (512, 3, 96, 96), &dev)?;
@@ -77,9 +81,11 @@ fn bench(reference: bool, warmup: usize, steps: usize) -> Result<(), Box<dyn std
             times.push(t.elapsed().as_secs_f64());
         }
     }
+    let (mid, best) = median(times);
     println!(
-        "{label} inference, batch 512: {:.1} frames/s",
-        512.0 / median(times)
+        "{label} inference, batch 512: {:.1} frames/s (fastest {:.1})",
+        512.0 / mid,
+        512.0 / best
     );
     let x = Tensor::rand(0f32, 1.0, (1, 3, 96, 96), &dev)?;
     let mut times = Vec::new();
@@ -90,6 +96,11 @@ fn bench(reference: bool, warmup: usize, steps: usize) -> Result<(), Box<dyn std
             times.push(t.elapsed().as_secs_f64());
         }
     }
-    println!("{label} latency, batch 1: {:.2} ms", 1e3 * median(times));
+    let (mid, best) = median(times);
+    println!(
+        "{label} latency, batch 1: {:.2} ms (fastest {:.2})",
+        1e3 * mid,
+        1e3 * best
+    );
     Ok(())
 }

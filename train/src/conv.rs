@@ -27,6 +27,15 @@ const FORWARD_COLUMNS: usize = 256;
 /// The kernel gradient sums over the columns (its GEMM's inner dimension), so it wants long
 /// blocks; measured on the policy's layers (BENCHMARKS.md).
 const KERNEL_GRAD_COLUMNS: usize = 4096;
+/// Output pixels per block of the direct kernel gradient: its padded input and gradient stay
+/// in the 2 MiB L2 cache while every tile streams over them.
+#[cfg(target_arch = "x86_64")]
+const DIRECT_COLUMNS: usize = 2048;
+/// The direct forward streams the whole kernel once per tile of pixels, and transposes it
+/// first: below this many output pixels (a frame or two through the late layers) the GEMM
+/// path is quicker.
+#[cfg(target_arch = "x86_64")]
+const DIRECT_MIN_PIXELS: usize = 256;
 
 /// Geometry of one convolution call.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -143,6 +152,47 @@ impl Geometry {
                         }
                     }
                 }
+            }
+        }
+    }
+
+    /// Height and width of a zero-padded image.
+    fn padded(&self) -> (usize, usize) {
+        (self.h + 2 * self.padding, self.w + 2 * self.padding)
+    }
+
+    /// Per output pixel of `bk` padded images ([`Geometry::pad`]), image by image and row by
+    /// row, the offset of its patch's top-left corner.
+    fn corners(&self, bk: usize) -> Vec<usize> {
+        let (hp, wp) = self.padded();
+        let (c, s) = (self.c, self.stride);
+        (0..bk)
+            .flat_map(|b| {
+                (0..self.oh).flat_map(move |oy| {
+                    (0..self.ow).map(move |ox| b * c * hp * wp + oy * s * wp + ox * s)
+                })
+            })
+            .collect()
+    }
+
+    /// Per kernel row `(ci, ki)`, in that order, its offset inside a padded patch.
+    fn kernel_rows(&self) -> Vec<usize> {
+        let (hp, wp) = self.padded();
+        (0..self.c)
+            .flat_map(|ci| (0..self.k).map(move |ki| ci * hp * wp + ki * wp))
+            .collect()
+    }
+
+    /// The `bk` images of `x` zero-padded, `[b][c][h + 2·pad][w + 2·pad]`; every element of
+    /// `padded` is written.
+    fn pad(&self, x: &[f32], bk: usize, padded: &mut [f32]) {
+        let (p, (hp, wp)) = (self.padding, self.padded());
+        let plane = hp * wp;
+        for (i, dst) in padded.chunks_exact_mut(plane).take(bk * self.c).enumerate() {
+            dst.fill(0.0);
+            let src = &x[i * self.h * self.w..][..self.h * self.w];
+            for (y, line) in src.chunks_exact(self.w).enumerate() {
+                dst[(y + p) * wp + p..][..self.w].copy_from_slice(line);
             }
         }
     }
@@ -368,7 +418,12 @@ impl CustomOp3 for Conv2d {
         if bias.len() != g.oc {
             candle_core::bail!("conv2d bias {:?} for {} channels", l3.dims(), g.oc)
         }
-        let (ohw, ckk, bk) = (g.ohw(), g.ckk(), g.block(FORWARD_COLUMNS));
+        let (ohw, shape) = (g.ohw(), Shape::from((g.n, g.oc, g.oh, g.ow)));
+        #[cfg(target_arch = "x86_64")]
+        if crate::direct::correlates(g.oc) && g.n * ohw >= DIRECT_MIN_PIXELS {
+            return Ok((CpuStorage::F32(direct_forward(&g, x, w, bias)), shape));
+        }
+        let (ckk, bk) = (g.ckk(), g.block(FORWARD_COLUMNS));
         let mut out = vec![0f32; g.n * g.oc * ohw];
         let wm = Mat::new(w, g.oc, ckk);
         let run = |(i, out): (usize, &mut [f32]), par| {
@@ -396,7 +451,7 @@ impl CustomOp3 for Conv2d {
                 .for_each(|c| run(c, par)),
             (false, par) => out.chunks_mut(size).enumerate().for_each(|c| run(c, par)),
         }
-        Ok((CpuStorage::F32(out), Shape::from((g.n, g.oc, g.oh, g.ow))))
+        Ok((CpuStorage::F32(out), shape))
     }
 
     fn bwd(
@@ -449,6 +504,10 @@ impl CustomOp2 for KernelGrad {
         if gn != n || g.oh != oh || g.ow != ow {
             candle_core::bail!("kernel gradient shapes {:?} {:?}", l1.dims(), l2.dims())
         }
+        #[cfg(target_arch = "x86_64")]
+        if crate::direct::supports(k, oc) {
+            return Ok(direct_kernel_grad(&g, x, grad));
+        }
         let (ohw, ckk, bk) = (g.ohw(), g.ckk(), g.block(KERNEL_GRAD_COLUMNS));
         let blocks = n.div_ceil(bk);
         let partial = |i: usize, par| {
@@ -484,6 +543,96 @@ impl CustomOp2 for KernelGrad {
     }
 }
 
+/// `dst[i][b][a] = src[i][a][b]` for each `[rows][cols]` matrix `i` of `src`: between the
+/// `[channel][pixel]` planes of candle's tensors and the `[pixel][channel]` rows of the direct
+/// kernels.
+#[cfg(target_arch = "x86_64")]
+fn transpose_each(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+    for (s, d) in src
+        .chunks_exact(rows * cols)
+        .zip(dst.chunks_exact_mut(rows * cols))
+    {
+        for (a, line) in s.chunks_exact(cols).enumerate() {
+            for (b, v) in line.iter().enumerate() {
+                d[b * rows + a] = *v;
+            }
+        }
+    }
+}
+
+/// [`Conv2d`]'s forward through the direct AVX-512 kernel ([`crate::direct::correlate`]): per
+/// block of images, the zero-padded input, no column matrix.
+#[cfg(target_arch = "x86_64")]
+fn direct_forward(g: &Geometry, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> {
+    let (ohw, ckk, oc, (hp, wp)) = (g.ohw(), g.ckk(), g.oc, g.padded());
+    let mut by_tap = vec![0f32; ckk * oc];
+    transpose_each(w, oc, ckk, &mut by_tap);
+    let taps: Vec<usize> = g
+        .kernel_rows()
+        .into_iter()
+        .flat_map(|row| (0..g.k).map(move |kj| row + kj))
+        .collect();
+    let bk = g.block(FORWARD_COLUMNS);
+    let mut out = vec![0f32; g.n * oc * ohw];
+    out.par_chunks_mut(bk * oc * ohw)
+        .enumerate()
+        .for_each(|(i, out)| {
+            let imgs = out.len() / (oc * ohw);
+            let x = &x[i * bk * g.c * g.h * g.w..][..imgs * g.c * g.h * g.w];
+            with_scratch(imgs * g.c * hp * wp, imgs * ohw * oc, |padded, by_pixel| {
+                g.pad(x, imgs, padded);
+                let corners = g.corners(imgs);
+                crate::direct::correlate(padded, &corners, &taps, &by_tap, oc, by_pixel);
+                transpose_each(by_pixel, ohw, oc, out);
+            });
+            for (plane, b) in out.chunks_exact_mut(ohw).zip(bias.iter().cycle()) {
+                plane.iter_mut().for_each(|v| *v += b);
+            }
+        });
+    out
+}
+
+/// [`KernelGrad`] through the direct AVX-512 kernel ([`crate::direct::kernel_grad`]): per
+/// block of images, the zero-padded input and the gradient as `[pixel][oc]`, no column matrix.
+#[cfg(target_arch = "x86_64")]
+fn direct_kernel_grad(g: &Geometry, x: &[f32], grad: &[f32]) -> (CpuStorage, Shape) {
+    let (ohw, ckk, oc, c, (hp, wp)) = (g.ohw(), g.ckk(), g.oc, g.c, g.padded());
+    let bk = g.block(DIRECT_COLUMNS);
+    let blocks = g.n.div_ceil(bk);
+    let rows = g.kernel_rows();
+    let partial = |i: usize| {
+        let imgs = bk.min(g.n - i * bk);
+        let x = &x[i * bk * c * g.h * g.w..][..imgs * c * g.h * g.w];
+        let grad = &grad[i * bk * oc * ohw..][..imgs * oc * ohw];
+        with_scratch(imgs * c * hp * wp, imgs * ohw * oc, |padded, by_pixel| {
+            g.pad(x, imgs, padded);
+            transpose_each(grad, oc, ohw, by_pixel);
+            let corners = g.corners(imgs);
+            let patches = crate::direct::Patches {
+                x: padded,
+                offsets: &corners,
+                rows: &rows,
+                k: g.k,
+            };
+            let mut by_tap = vec![0f32; ckk * oc];
+            crate::direct::kernel_grad(&patches, by_pixel, oc, &mut by_tap);
+            let mut gw = vec![0f32; oc * ckk + oc];
+            transpose_each(&by_tap, ckk, oc, &mut gw[..oc * ckk]);
+            for (i, plane) in grad.chunks_exact(ohw).enumerate() {
+                gw[oc * ckk + i % oc] += plane.iter().sum::<f32>();
+            }
+            gw
+        })
+    };
+    // Summed in block order, as the im2col path: deterministic for the same threads.
+    let partials: Vec<Vec<f32>> = (0..blocks).into_par_iter().map(partial).collect();
+    let mut gw = vec![0f32; oc * ckk + oc];
+    for p in partials {
+        gw.iter_mut().zip(&p).for_each(|(a, b)| *a += b);
+    }
+    (CpuStorage::F32(gw), Shape::from(oc * ckk + oc))
+}
+
 /// `gx[b] = col2im(Wᵀ · g[b])`; args `(grad, w)`, with the input's dims.
 struct InputGrad(Conv2d, (usize, usize, usize, usize));
 
@@ -517,6 +666,10 @@ impl CustomOp2 for InputGrad {
             with_scratch(ckk * imgs * ohw, g.oc * imgs * ohw, |cols, gm| {
                 by_channel(grad, g.oc, ohw, gm);
                 matmul(cols, wt, Mat::new(gm, g.oc, imgs * ohw), false, par);
+                // Written before `col2im` reads it: a first read of fresh zeroed memory maps
+                // the shared zero page, and the write after it costs a copy-on-write fault
+                // with a TLB shootdown per page (a fifth of the step in a VM).
+                gx.fill(0.0);
                 g.col2im(cols, imgs, gx);
             })
         };
@@ -569,6 +722,15 @@ mod tests {
             // Kernel columns that only ever read padding.
             (2, 1, 1, 2, 3, 1, 1),
             (3, 2, 5, 2, 4, 3, 2),
+            // Odd shapes on the direct kernels (multiples of 16 channels): partial tiles of
+            // kernel rows and of pixels, every tile shape.
+            (3, 5, 9, 16, 3, 2, 1),
+            (2, 3, 10, 48, 4, 1, 2),
+            (4, 7, 13, 32, 8, 3, 3),
+            (65, 2, 3, 64, 3, 1, 0),
+            (1, 1, 4, 16, 4, 2, 0),
+            (2, 3, 6, 96, 4, 2, 1),
+            (3, 2, 7, 32, 3, 2, 2),
         ];
         for (n, c, h, oc, k, stride, padding) in cases {
             let x = Var::rand(-1f32, 1.0, (n, c, h, h), &dev)?;

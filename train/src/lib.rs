@@ -27,6 +27,8 @@ mod adam;
 pub mod conv;
 mod cpu;
 mod data;
+#[cfg(target_arch = "x86_64")]
+mod direct;
 mod error;
 pub mod norm;
 pub mod plot;

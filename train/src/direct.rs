@@ -1,0 +1,321 @@
+//! Direct AVX-512 kernels for the convolution's kernel gradient: no column matrix.
+//!
+//! Why: through im2col the kernel gradient writes the column matrix (four times the input for
+//! conv1), the `gemm` crate packs it once more, and only then multiplies, for a product whose
+//! result (`oc × c·k·k`) is tiny. That was the slowest part of the step (BENCHMARKS.md). Here
+//! the sums are kept in registers and read straight from the zero-padded input:
+//!
+//! `gWᵀ[(row, kj)][o] = Σ_p x[offset(p) + row + kj] · g[p][o]`
+//!
+//! where `p` runs over the output pixels of a block of images, `offset(p)` is the corner of its
+//! patch, and `row` is the offset of kernel row `(c, ki)` inside a patch. A tile holds `T`
+//! kernel rows × `K` taps × `V` vectors of 16 output channels in registers; each pixel loads
+//! `V` gradient vectors and broadcasts `T·K` input values. No crate offers this (the `gemm`
+//! crate multiplies matrices it is given), and the kernel is a few dozen lines.
+
+use std::arch::x86_64::{__m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_set1_ps};
+use std::arch::x86_64::{_mm512_setzero_ps, _mm512_storeu_ps};
+
+/// One block of images, laid out for [`kernel_grad`].
+pub(crate) struct Patches<'a> {
+    /// The images, zero-padded, image after image: `[img][c][h + 2·pad][w + 2·pad]`.
+    pub x: &'a [f32],
+    /// Per output pixel of the block (image by image, row by row), the offset in `x` of the
+    /// top-left corner of its patch.
+    pub offsets: &'a [usize],
+    /// Per kernel row `(c, ki)`, in that order, its offset inside a patch.
+    pub rows: &'a [usize],
+    /// Taps per kernel row (the kernel width).
+    pub k: usize,
+}
+
+/// How many 16-lane vectors of channels a tile holds: 4, 2 or 1, dividing `n`.
+fn vectors(n: usize) -> Option<usize> {
+    [4, 2, 1].into_iter().find(|v| n.is_multiple_of(16 * v))
+}
+
+/// The register tile for kernel width `k` and `oc` output channels: `(T, V)`, or `None` when
+/// the direct kernel does not cover the shape (the caller falls back to im2col + GEMM).
+fn tile_shape(k: usize, oc: usize) -> Option<(usize, usize)> {
+    let v = vectors(oc)?;
+    // About 24 of the 32 vector registers hold sums; the rest the gradients and a broadcast.
+    match (k, v) {
+        (8, _) => Some((3, 1)),
+        (4, 1) => Some((6, 1)),
+        (4, _) => Some((3, 2)),
+        (3, 1) => Some((8, 1)),
+        (3, 2) => Some((4, 2)),
+        (3, _) => Some((2, 4)),
+        _ => None,
+    }
+}
+
+/// Whether [`kernel_grad`] runs here for kernel width `k` and `oc` output channels.
+pub(crate) fn supports(k: usize, oc: usize) -> bool {
+    tile_shape(k, oc).is_some() && std::arch::is_x86_feature_detected!("avx512f")
+}
+
+/// `gwt[(row·k + kj)·oc + o] = Σ_p x[offsets[p] + rows[row] + kj] · g[p·oc + o]`, with `g` the
+/// block's output gradient as `[pixel][oc]`. Panics unless [`supports`]`(k, oc)` and the
+/// slices fit each other.
+pub(crate) fn kernel_grad(b: &Patches, g: &[f32], oc: usize, gwt: &mut [f32]) {
+    let Some((t, v)) = tile_shape(b.k, oc) else {
+        panic!("no direct kernel for k = {}, {oc} channels", b.k)
+    };
+    assert!(std::arch::is_x86_feature_detected!("avx512f"), "AVX-512F");
+    assert_eq!(g.len(), b.offsets.len() * oc, "gradient size");
+    assert_eq!(gwt.len(), b.rows.len() * b.k * oc, "kernel gradient size");
+    if b.offsets.is_empty() || b.rows.is_empty() {
+        gwt.fill(0.0);
+        return;
+    }
+    let far = b.offsets.iter().max().copied().unwrap_or(0)
+        + b.rows.iter().max().copied().unwrap_or(0)
+        + b.k;
+    assert!(far <= b.x.len(), "a patch reaches past the block");
+    macro_rules! run {
+        ($($k:literal, $t:literal, $v:literal);*) => {
+            match (b.k, t, v) {
+                // SAFETY: AVX-512F is present (asserted). Every input read is at
+                // offsets[p] + rows[r] + kj < far ≤ x.len(); gradient reads are at
+                // p·oc + o with o < oc, p < offsets.len(); stores are inside gwt (sizes
+                // asserted above). Tiles past the last row re-read row 0 and are not stored.
+                $(($k, $t, $v) => unsafe { tiles::<$k, $t, $v>(b, g, oc, gwt) },)*
+                _ => unreachable!("tile_shape and this table agree"),
+            }
+        };
+    }
+    run!(8, 3, 1; 4, 6, 1; 4, 3, 2; 3, 8, 1; 3, 4, 2; 3, 2, 4);
+}
+
+/// All tiles of the kernel gradient: `T` kernel rows at a time, `16·V` channels at a time.
+#[target_feature(enable = "avx512f")]
+unsafe fn tiles<const K: usize, const T: usize, const V: usize>(
+    b: &Patches,
+    g: &[f32],
+    oc: usize,
+    gwt: &mut [f32],
+) {
+    for r0 in (0..b.rows.len()).step_by(T) {
+        let live = T.min(b.rows.len() - r0);
+        let rows: [usize; T] = std::array::from_fn(|i| b.rows[if i < live { r0 + i } else { 0 }]);
+        for o0 in (0..oc).step_by(16 * V) {
+            // SAFETY: as in `kernel_grad`.
+            let acc = unsafe { tile::<K, T, V>(b.x.as_ptr(), b.offsets, rows, g.as_ptr(), oc, o0) };
+            for (i, sums) in acc.iter().enumerate().take(live) {
+                for (j, lanes) in sums.iter().enumerate() {
+                    let at = ((r0 + i) * K + j) * oc + o0;
+                    let out = &mut gwt[at..at + 16 * V];
+                    for (chunk, s) in out.chunks_exact_mut(16).zip(lanes) {
+                        // SAFETY: `chunk` is 16 floats.
+                        unsafe { _mm512_storeu_ps(chunk.as_mut_ptr(), *s) }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// One tile's sums over every pixel of the block, in registers.
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn tile<const K: usize, const T: usize, const V: usize>(
+    x: *const f32,
+    offsets: &[usize],
+    rows: [usize; T],
+    g: *const f32,
+    oc: usize,
+    o0: usize,
+) -> [[[__m512; V]; K]; T] {
+    let mut acc = [[[_mm512_setzero_ps(); V]; K]; T];
+    for (p, &off) in offsets.iter().enumerate() {
+        // SAFETY (whole loop): the caller's bounds, see `kernel_grad`.
+        let gp = unsafe { g.add(p * oc + o0) };
+        let gv: [__m512; V] = std::array::from_fn(|v| unsafe { _mm512_loadu_ps(gp.add(16 * v)) });
+        for (t, sums) in acc.iter_mut().enumerate() {
+            let xr = unsafe { x.add(off + rows[t]) };
+            for (j, lanes) in sums.iter_mut().enumerate() {
+                let xv = _mm512_set1_ps(unsafe { *xr.add(j) });
+                for (s, gv) in lanes.iter_mut().zip(&gv) {
+                    *s = _mm512_fmadd_ps(xv, *gv, *s);
+                }
+            }
+        }
+    }
+    acc
+}
+
+/// The register tile of [`correlate`] for `n` output channels: `(P, V)` pixels × vectors.
+fn pixel_tile(n: usize) -> Option<(usize, usize)> {
+    // Each of the P pixels needs its own pointer: P stays within the general registers.
+    let v = vectors(n)?;
+    Some((if v == 4 { 6 } else { 12 }, v))
+}
+
+/// Whether [`correlate`] runs here for `n` output channels.
+pub(crate) fn correlates(n: usize) -> bool {
+    pixel_tile(n).is_some() && std::arch::is_x86_feature_detected!("avx512f")
+}
+
+/// `out[p·n + j] = Σ_t src[offsets[p] + taps[t]] · m[t·n + j]`: a convolution read straight
+/// from its (padded) input, `taps` the offsets of the kernel's elements inside a patch and `m`
+/// the kernel as `[tap][channel]`. Panics unless [`correlates`]`(n)` and the slices fit.
+pub(crate) fn correlate(
+    src: &[f32],
+    offsets: &[usize],
+    taps: &[usize],
+    m: &[f32],
+    n: usize,
+    out: &mut [f32],
+) {
+    let Some((p, v)) = pixel_tile(n) else {
+        panic!("no direct kernel for {n} channels")
+    };
+    assert!(std::arch::is_x86_feature_detected!("avx512f"), "AVX-512F");
+    assert_eq!(m.len(), taps.len() * n, "kernel size");
+    assert_eq!(out.len(), offsets.len() * n, "output size");
+    if offsets.is_empty() {
+        return;
+    }
+    let far = offsets.iter().max().copied().unwrap_or(0) + taps.iter().max().copied().unwrap_or(0);
+    assert!(
+        taps.is_empty() || far < src.len(),
+        "a patch reaches past the input"
+    );
+    match (p, v) {
+        // SAFETY: AVX-512F is present (asserted); every input read is at
+        // offsets[i] + taps[t] ≤ far < src.len(), kernel reads at t·n + j < m.len(), and
+        // stores inside `out` (sizes asserted). Pixels past the end re-read pixel 0 and are
+        // not stored.
+        (6, 4) => unsafe { pixel_tiles::<6, 4>(src, offsets, taps, m, n, out) },
+        (12, 2) => unsafe { pixel_tiles::<12, 2>(src, offsets, taps, m, n, out) },
+        (12, 1) => unsafe { pixel_tiles::<12, 1>(src, offsets, taps, m, n, out) },
+        _ => unreachable!("pixel_tile and this table agree"),
+    }
+}
+
+/// All tiles of [`correlate`]: `P` pixels at a time, `16·V` channels at a time.
+#[target_feature(enable = "avx512f")]
+unsafe fn pixel_tiles<const P: usize, const V: usize>(
+    src: &[f32],
+    offsets: &[usize],
+    taps: &[usize],
+    m: &[f32],
+    n: usize,
+    out: &mut [f32],
+) {
+    for p0 in (0..offsets.len()).step_by(P) {
+        let live = P.min(offsets.len() - p0);
+        let at: [usize; P] = std::array::from_fn(|i| offsets[if i < live { p0 + i } else { 0 }]);
+        for j0 in (0..n).step_by(16 * V) {
+            // SAFETY: as in `correlate`.
+            let acc = unsafe { pixel_tile_sums::<P, V>(src.as_ptr(), at, taps, m.as_ptr(), n, j0) };
+            for (i, lanes) in acc.iter().enumerate().take(live) {
+                let dst = &mut out[(p0 + i) * n + j0..][..16 * V];
+                for (chunk, s) in dst.chunks_exact_mut(16).zip(lanes) {
+                    // SAFETY: `chunk` is 16 floats.
+                    unsafe { _mm512_storeu_ps(chunk.as_mut_ptr(), *s) }
+                }
+            }
+        }
+    }
+}
+
+/// One tile of [`correlate`], summed over every tap in registers.
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn pixel_tile_sums<const P: usize, const V: usize>(
+    src: *const f32,
+    at: [usize; P],
+    taps: &[usize],
+    m: *const f32,
+    n: usize,
+    j0: usize,
+) -> [[__m512; V]; P] {
+    // SAFETY (whole function): the caller's bounds, see `correlate`.
+    let pixels: [*const f32; P] = std::array::from_fn(|i| unsafe { src.add(at[i]) });
+    let mut acc = [[_mm512_setzero_ps(); V]; P];
+    for (t, &tap) in taps.iter().enumerate() {
+        let mp = unsafe { m.add(t * n + j0) };
+        let mv: [__m512; V] = std::array::from_fn(|v| unsafe { _mm512_loadu_ps(mp.add(16 * v)) });
+        for (sums, px) in acc.iter_mut().zip(&pixels) {
+            let xv = _mm512_set1_ps(unsafe { *px.add(tap) });
+            for (s, mv) in sums.iter_mut().zip(&mv) {
+                *s = _mm512_fmadd_ps(xv, *mv, *s);
+            }
+        }
+    }
+    acc
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Against the definition, on a tiny block with a partial tile of rows.
+    #[test]
+    fn sums_match_the_definition() {
+        if !supports(3, 16) {
+            return;
+        }
+        let (k, oc) = (3, 16);
+        let x: Vec<f32> = (0..200).map(|i| ((i * 37) % 11) as f32 - 5.0).collect();
+        let offsets = [0, 7, 19, 33, 50];
+        let rows = [0, 10, 20, 60, 80];
+        let g: Vec<f32> = (0..offsets.len() * oc)
+            .map(|i| ((i * 13) % 7) as f32 - 3.0)
+            .collect();
+        let mut gwt = vec![f32::NAN; rows.len() * k * oc];
+        let b = Patches {
+            x: &x,
+            offsets: &offsets,
+            rows: &rows,
+            k,
+        };
+        kernel_grad(&b, &g, oc, &mut gwt);
+        for (r, row) in rows.iter().enumerate() {
+            for kj in 0..k {
+                for o in 0..oc {
+                    let want: f32 = offsets
+                        .iter()
+                        .enumerate()
+                        .map(|(p, off)| x[off + row + kj] * g[p * oc + o])
+                        .sum();
+                    assert_eq!(
+                        gwt[(r * k + kj) * oc + o],
+                        want,
+                        "row {r} tap {kj} channel {o}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// Against the definition, with a partial tile of pixels and every tile shape.
+    #[test]
+    fn correlation_matches_the_definition() {
+        for n in [16, 32, 64] {
+            if !correlates(n) {
+                return;
+            }
+            let src: Vec<f32> = (0..300).map(|i| ((i * 37) % 11) as f32 - 5.0).collect();
+            let offsets: Vec<usize> = (0..15).map(|i| (i * 17) % 200).collect();
+            let taps = [0, 1, 2, 30, 31, 77, 99];
+            let m: Vec<f32> = (0..taps.len() * n)
+                .map(|i| ((i * 13) % 7) as f32 - 3.0)
+                .collect();
+            let mut out = vec![f32::NAN; offsets.len() * n];
+            correlate(&src, &offsets, &taps, &m, n, &mut out);
+            for (p, off) in offsets.iter().enumerate() {
+                for j in 0..n {
+                    let want: f32 = taps
+                        .iter()
+                        .enumerate()
+                        .map(|(t, tap)| src[off + tap] * m[t * n + j])
+                        .sum();
+                    assert_eq!(out[p * n + j], want, "pixel {p} channel {j} of {n}");
+                }
+            }
+        }
+    }
+}
