@@ -33,9 +33,10 @@ const KERNEL_GRAD_COLUMNS: usize = 4096;
 const DIRECT_COLUMNS: usize = 2048;
 /// The direct forward streams the whole kernel once per tile of pixels, and transposes it
 /// first: below this many output pixels (a frame or two through the late layers) the GEMM
-/// path is quicker.
+/// path is quicker. The unit tests take the direct kernels on every shape they cover (the GEMM
+/// path is tested on the shapes the direct kernels do not cover).
 #[cfg(target_arch = "x86_64")]
-const DIRECT_MIN_PIXELS: usize = 256;
+const DIRECT_MIN_PIXELS: usize = if cfg!(test) { 1 } else { 256 };
 
 /// Geometry of one convolution call.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -175,6 +176,23 @@ impl Geometry {
             .collect()
     }
 
+    /// Whether the phase-wise input gradient ([`direct_input_grad`]) does at most twice the
+    /// products it needs: every input pixel of a phase takes every tap of the phase, including
+    /// those that fall outside the output (a 1×1 output, as conv5's, wastes 8 in 9).
+    fn phases_pay(&self) -> bool {
+        let axis = |len: usize, out: usize| {
+            let done: usize = (0..self.stride)
+                .map(|r| {
+                    let pixels = (0..len).filter(|y| (y + self.padding) % self.stride == r);
+                    pixels.count() * (r..self.k).step_by(self.stride).count()
+                })
+                .sum();
+            (done, out * self.k)
+        };
+        let ((dy, uy), (dx, ux)) = (axis(self.h, self.oh), axis(self.w, self.ow));
+        dy * dx <= 2 * uy * ux
+    }
+
     /// Per kernel row `(ci, ki)`, in that order, its offset inside a padded patch.
     fn kernel_rows(&self) -> Vec<usize> {
         let (hp, wp) = self.padded();
@@ -187,14 +205,13 @@ impl Geometry {
     /// `padded` is written.
     fn pad(&self, x: &[f32], bk: usize, padded: &mut [f32]) {
         let (p, (hp, wp)) = (self.padding, self.padded());
-        let plane = hp * wp;
-        for (i, dst) in padded.chunks_exact_mut(plane).take(bk * self.c).enumerate() {
-            dst.fill(0.0);
-            let src = &x[i * self.h * self.w..][..self.h * self.w];
-            for (y, line) in src.chunks_exact(self.w).enumerate() {
-                dst[(y + p) * wp + p..][..self.w].copy_from_slice(line);
-            }
-        }
+        pad_planes(
+            x,
+            (self.h, self.w),
+            (p, p),
+            (hp, wp),
+            &mut padded[..bk * self.c * hp * wp],
+        );
     }
 
     /// Adds the column gradients of a block back onto the image gradients (the transpose of
@@ -224,6 +241,23 @@ impl Geometry {
                     }
                 }
             }
+        }
+    }
+}
+
+/// Each `[h][w]` plane of `src` placed at `(top, left)` in a zero `[hp][wp]` plane of `dst`;
+/// every element of `dst` is written.
+fn pad_planes(
+    src: &[f32],
+    (h, w): (usize, usize),
+    (top, left): (usize, usize),
+    (hp, wp): (usize, usize),
+    dst: &mut [f32],
+) {
+    for (plane, out) in src.chunks_exact(h * w).zip(dst.chunks_exact_mut(hp * wp)) {
+        out.fill(0.0);
+        for (y, line) in plane.chunks_exact(w).enumerate() {
+            out[(y + top) * wp + left..][..w].copy_from_slice(line);
         }
     }
 }
@@ -633,6 +667,83 @@ fn direct_kernel_grad(g: &Geometry, x: &[f32], grad: &[f32]) -> (CpuStorage, Sha
     (CpuStorage::F32(gw), Shape::from(oc * ckk + oc))
 }
 
+/// [`InputGrad`] through the direct AVX-512 kernel ([`crate::direct::correlate`]), as a
+/// correlation of the output gradient, one stride phase at a time.
+///
+/// Input pixel `y` gets its gradient from kernel rows `ki ≡ y + pad (mod s)` only: with
+/// `ki = ki0 + a·s` and `Y = (y + pad − ki0)/s`, from output row `oy = Y − a`. So each phase
+/// `(ki0, kj0)` of the input is a stride-1 correlation of the zero-padded output gradient with
+/// the taps `(o, a, b)` of the kernel `W[o][·][ki0 + a·s][kj0 + b·s]`, vectorised over the
+/// input channels. No column matrix and no scattered `+=`: every input pixel is written once.
+#[cfg(target_arch = "x86_64")]
+fn direct_input_grad(g: &Geometry, grad: &[f32], w: &[f32]) -> Vec<f32> {
+    let (c, oc, k, s, p, hw) = (g.c, g.oc, g.k, g.stride, g.padding, g.h * g.w);
+    // Taps per axis at most; the gradient is padded by `span − 1` before and `span` after, so
+    // that `oy = Y − a` from −(span − 1) to past the last row reads zeros.
+    let span = k.div_ceil(s);
+    let (hg, wg) = (g.oh + 2 * span - 1, g.ow + 2 * span - 1);
+    let plane = hg * wg;
+    // Per phase: the taps (offsets into a padded image of gradients) and the kernel as
+    // [tap][c], and the input pixels of the phase as (y, x).
+    let phases: Vec<(Vec<usize>, Vec<f32>, Vec<(usize, usize)>)> = (0..s)
+        .flat_map(|ki0| (0..s).map(move |kj0| (ki0, kj0)))
+        .map(|(ki0, kj0)| {
+            let (rows, cols) = ((ki0..k).step_by(s).count(), (kj0..k).step_by(s).count());
+            let mut taps = Vec::new();
+            let mut m = Vec::new();
+            for o in 0..oc {
+                for a in 0..rows {
+                    for b in 0..cols {
+                        taps.push(o * plane + (span - 1 - a) * wg + (span - 1 - b));
+                        let (ki, kj) = (ki0 + a * s, kj0 + b * s);
+                        m.extend((0..c).map(|ci| w[((o * c + ci) * k + ki) * k + kj]));
+                    }
+                }
+            }
+            let pixels = (0..g.h)
+                .filter(|y| (y + p) % s == ki0)
+                .flat_map(|y| {
+                    (0..g.w)
+                        .filter(move |x| (x + p) % s == kj0)
+                        .map(move |x| (y, x))
+                })
+                .collect();
+            (taps, m, pixels)
+        })
+        .collect();
+    let most = phases.iter().map(|ph| ph.2.len()).max().unwrap_or(0);
+    let bk = g.block(DIRECT_COLUMNS);
+    let mut gx = vec![0f32; g.n * c * hw];
+    gx.par_chunks_mut(bk * c * hw)
+        .enumerate()
+        .for_each(|(i, gx)| {
+            let imgs = gx.len() / (c * hw);
+            let grad = &grad[i * bk * oc * g.ohw()..][..imgs * oc * g.ohw()];
+            with_scratch(imgs * oc * plane, imgs * most * c, |padded, by_pixel| {
+                pad_planes(grad, (g.oh, g.ow), (span - 1, span - 1), (hg, wg), padded);
+                for (taps, m, pixels) in phases.iter().filter(|ph| !ph.2.is_empty()) {
+                    let at = |b: usize, &(y, x): &(usize, usize)| {
+                        b * oc * plane + (y + p) / s * wg + (x + p) / s
+                    };
+                    let offsets: Vec<usize> = (0..imgs)
+                        .flat_map(|b| pixels.iter().map(move |px| at(b, px)))
+                        .collect();
+                    let out = &mut by_pixel[..offsets.len() * c];
+                    crate::direct::correlate(padded, &offsets, taps, m, c, out);
+                    for (b, image) in out.chunks_exact(pixels.len() * c).enumerate() {
+                        let dst = &mut gx[b * c * hw..][..c * hw];
+                        for (&(y, x), channels) in pixels.iter().zip(image.chunks_exact(c)) {
+                            for (ci, v) in channels.iter().enumerate() {
+                                dst[ci * hw + y * g.w + x] = *v;
+                            }
+                        }
+                    }
+                }
+            })
+        });
+    gx
+}
+
 /// `gx[b] = col2im(Wᵀ · g[b])`; args `(grad, w)`, with the input's dims.
 struct InputGrad(Conv2d, (usize, usize, usize, usize));
 
@@ -656,6 +767,11 @@ impl CustomOp2 for InputGrad {
         let g = Geometry::new(&[n, c, h, wd], l2.dims(), self.0.stride, self.0.padding)?;
         if l1.dims() != [n, g.oc, g.oh, g.ow] {
             candle_core::bail!("input gradient shape {:?}", l1.dims())
+        }
+        let shape = Shape::from((n, c, h, wd));
+        #[cfg(target_arch = "x86_64")]
+        if crate::direct::correlates(c) && n * h * wd >= DIRECT_MIN_PIXELS && g.phases_pay() {
+            return Ok((CpuStorage::F32(direct_input_grad(&g, grad, w)), shape));
         }
         let (ohw, ckk, bk) = (g.ohw(), g.ckk(), g.block(FORWARD_COLUMNS));
         let mut gx = vec![0f32; n * c * h * wd];
@@ -681,7 +797,7 @@ impl CustomOp2 for InputGrad {
                 .for_each(|c| run(c, par)),
             (false, par) => gx.chunks_mut(size).enumerate().for_each(|c| run(c, par)),
         }
-        Ok((CpuStorage::F32(gx), Shape::from((n, c, h, wd))))
+        Ok((CpuStorage::F32(gx), shape))
     }
 }
 
@@ -731,6 +847,14 @@ mod tests {
             (1, 1, 4, 16, 4, 2, 0),
             (2, 3, 6, 96, 4, 2, 1),
             (3, 2, 7, 32, 3, 2, 2),
+            // The direct input gradient (multiples of 16 input channels), also for kernels
+            // the direct kernel gradient leaves to GEMM, and a stride above the kernel size.
+            (3, 16, 7, 16, 3, 2, 1),
+            (2, 32, 5, 16, 4, 3, 2),
+            (2, 16, 10, 32, 8, 4, 2),
+            (2, 16, 5, 16, 5, 2, 2),
+            (2, 16, 9, 16, 3, 4, 0),
+            (1, 16, 1, 16, 3, 1, 1),
         ];
         for (n, c, h, oc, k, stride, padding) in cases {
             let x = Var::rand(-1f32, 1.0, (n, c, h, h), &dev)?;

@@ -194,6 +194,11 @@ pub(crate) fn correlate(
     }
 }
 
+/// Taps per pass of [`correlate`]: a pass streams its part of the kernel (`taps × 16·V`
+/// floats, 32 KiB at 128 taps and 64 channels) once per tile of pixels, so it stays in the L1
+/// cache; the sums go through `out` between passes.
+const TAPS_PER_PASS: usize = 128;
+
 /// All tiles of [`correlate`]: `P` pixels at a time, `16·V` channels at a time.
 #[target_feature(enable = "avx512f")]
 unsafe fn pixel_tiles<const P: usize, const V: usize>(
@@ -204,24 +209,43 @@ unsafe fn pixel_tiles<const P: usize, const V: usize>(
     n: usize,
     out: &mut [f32],
 ) {
-    for p0 in (0..offsets.len()).step_by(P) {
-        let live = P.min(offsets.len() - p0);
-        let at: [usize; P] = std::array::from_fn(|i| offsets[if i < live { p0 + i } else { 0 }]);
-        for j0 in (0..n).step_by(16 * V) {
-            // SAFETY: as in `correlate`.
-            let acc = unsafe { pixel_tile_sums::<P, V>(src.as_ptr(), at, taps, m.as_ptr(), n, j0) };
-            for (i, lanes) in acc.iter().enumerate().take(live) {
-                let dst = &mut out[(p0 + i) * n + j0..][..16 * V];
-                for (chunk, s) in dst.chunks_exact_mut(16).zip(lanes) {
-                    // SAFETY: `chunk` is 16 floats.
-                    unsafe { _mm512_storeu_ps(chunk.as_mut_ptr(), *s) }
+    let passes = taps.len().div_ceil(TAPS_PER_PASS).max(1);
+    for pass in 0..passes {
+        let hi = ((pass + 1) * TAPS_PER_PASS).min(taps.len());
+        let lo = (pass * TAPS_PER_PASS).min(hi);
+        let (taps, m) = (&taps[lo..hi], &m[lo * n..]);
+        for p0 in (0..offsets.len()).step_by(P) {
+            let live = P.min(offsets.len() - p0);
+            let at: [usize; P] =
+                std::array::from_fn(|i| offsets[if i < live { p0 + i } else { 0 }]);
+            for j0 in (0..n).step_by(16 * V) {
+                let mut acc = [[_mm512_setzero_ps(); V]; P];
+                if pass > 0 {
+                    for (i, lanes) in acc.iter_mut().enumerate().take(live) {
+                        let sums = &out[(p0 + i) * n + j0..][..16 * V];
+                        for (s, chunk) in lanes.iter_mut().zip(sums.chunks_exact(16)) {
+                            // SAFETY: `chunk` is 16 floats.
+                            *s = unsafe { _mm512_loadu_ps(chunk.as_ptr()) };
+                        }
+                    }
+                }
+                // SAFETY: as in `correlate`.
+                unsafe {
+                    pixel_tile_sums::<P, V>(src.as_ptr(), at, taps, m.as_ptr(), n, j0, &mut acc)
+                };
+                for (i, lanes) in acc.iter().enumerate().take(live) {
+                    let dst = &mut out[(p0 + i) * n + j0..][..16 * V];
+                    for (chunk, s) in dst.chunks_exact_mut(16).zip(lanes) {
+                        // SAFETY: `chunk` is 16 floats.
+                        unsafe { _mm512_storeu_ps(chunk.as_mut_ptr(), *s) }
+                    }
                 }
             }
         }
     }
 }
 
-/// One tile of [`correlate`], summed over every tap in registers.
+/// One tile of [`correlate`]: adds the products of `taps` to the sums in registers.
 #[target_feature(enable = "avx512f")]
 #[inline]
 unsafe fn pixel_tile_sums<const P: usize, const V: usize>(
@@ -231,21 +255,22 @@ unsafe fn pixel_tile_sums<const P: usize, const V: usize>(
     m: *const f32,
     n: usize,
     j0: usize,
-) -> [[__m512; V]; P] {
+    acc: &mut [[__m512; V]; P],
+) {
     // SAFETY (whole function): the caller's bounds, see `correlate`.
     let pixels: [*const f32; P] = std::array::from_fn(|i| unsafe { src.add(at[i]) });
-    let mut acc = [[_mm512_setzero_ps(); V]; P];
+    let mut sums = *acc;
     for (t, &tap) in taps.iter().enumerate() {
         let mp = unsafe { m.add(t * n + j0) };
         let mv: [__m512; V] = std::array::from_fn(|v| unsafe { _mm512_loadu_ps(mp.add(16 * v)) });
-        for (sums, px) in acc.iter_mut().zip(&pixels) {
+        for (lanes, px) in sums.iter_mut().zip(&pixels) {
             let xv = _mm512_set1_ps(unsafe { *px.add(tap) });
-            for (s, mv) in sums.iter_mut().zip(&mv) {
+            for (s, mv) in lanes.iter_mut().zip(&mv) {
                 *s = _mm512_fmadd_ps(xv, *mv, *s);
             }
         }
     }
-    acc
+    *acc = sums;
 }
 
 #[cfg(test)]
