@@ -667,6 +667,17 @@ fn direct_kernel_grad(g: &Geometry, x: &[f32], grad: &[f32]) -> (CpuStorage, Sha
     (CpuStorage::F32(gw), Shape::from(oc * ckk + oc))
 }
 
+/// One stride phase of [`direct_input_grad`].
+#[cfg(target_arch = "x86_64")]
+struct Phase {
+    /// Offsets of the taps `(o, a, b)` in a padded image of output gradients.
+    taps: Vec<usize>,
+    /// The kernel as `[tap][input channel]`.
+    m: Vec<f32>,
+    /// The input pixels `(y, x)` of the phase.
+    pixels: Vec<(usize, usize)>,
+}
+
 /// [`InputGrad`] through the direct AVX-512 kernel ([`crate::direct::correlate`]), as a
 /// correlation of the output gradient, one stride phase at a time.
 ///
@@ -685,7 +696,7 @@ fn direct_input_grad(g: &Geometry, grad: &[f32], w: &[f32]) -> Vec<f32> {
     let plane = hg * wg;
     // Per phase: the taps (offsets into a padded image of gradients) and the kernel as
     // [tap][c], and the input pixels of the phase as (y, x).
-    let phases: Vec<(Vec<usize>, Vec<f32>, Vec<(usize, usize)>)> = (0..s)
+    let phases: Vec<Phase> = (0..s)
         .flat_map(|ki0| (0..s).map(move |kj0| (ki0, kj0)))
         .map(|(ki0, kj0)| {
             let (rows, cols) = ((ki0..k).step_by(s).count(), (kj0..k).step_by(s).count());
@@ -708,10 +719,10 @@ fn direct_input_grad(g: &Geometry, grad: &[f32], w: &[f32]) -> Vec<f32> {
                         .map(move |x| (y, x))
                 })
                 .collect();
-            (taps, m, pixels)
+            Phase { taps, m, pixels }
         })
         .collect();
-    let most = phases.iter().map(|ph| ph.2.len()).max().unwrap_or(0);
+    let most = phases.iter().map(|ph| ph.pixels.len()).max().unwrap_or(0);
     let bk = g.block(DIRECT_COLUMNS);
     let mut gx = vec![0f32; g.n * c * hw];
     gx.par_chunks_mut(bk * c * hw)
@@ -721,7 +732,7 @@ fn direct_input_grad(g: &Geometry, grad: &[f32], w: &[f32]) -> Vec<f32> {
             let grad = &grad[i * bk * oc * g.ohw()..][..imgs * oc * g.ohw()];
             with_scratch(imgs * oc * plane, imgs * most * c, |padded, by_pixel| {
                 pad_planes(grad, (g.oh, g.ow), (span - 1, span - 1), (hg, wg), padded);
-                for (taps, m, pixels) in phases.iter().filter(|ph| !ph.2.is_empty()) {
+                for Phase { taps, m, pixels } in phases.iter().filter(|ph| !ph.pixels.is_empty()) {
                     let at = |b: usize, &(y, x): &(usize, usize)| {
                         b * oc * plane + (y + p) / s * wg + (x + p) / s
                     };
