@@ -577,18 +577,25 @@ impl CustomOp2 for KernelGrad {
     }
 }
 
-/// `dst[i][b][a] = src[i][a][b]` for each `[rows][cols]` matrix `i` of `src`: between the
-/// `[channel][pixel]` planes of candle's tensors and the `[pixel][channel]` rows of the direct
-/// kernels.
+/// `dst[i][b][a] = src[i][a][b] + shift[b]` for each `[rows][cols]` matrix `i` of `src` (no
+/// shift when `shift` is empty): between the `[channel][pixel]` planes of candle's tensors and
+/// the `[pixel][channel]` rows of the direct kernels, with the bias added on the way. In
+/// 16 × 16 blocks, so that both sides move whole cache lines.
 #[cfg(target_arch = "x86_64")]
-fn transpose_each(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+fn transpose_each(src: &[f32], rows: usize, cols: usize, shift: &[f32], dst: &mut [f32]) {
+    const BLOCK: usize = 16;
     for (s, d) in src
         .chunks_exact(rows * cols)
         .zip(dst.chunks_exact_mut(rows * cols))
     {
-        for (a, line) in s.chunks_exact(cols).enumerate() {
-            for (b, v) in line.iter().enumerate() {
-                d[b * rows + a] = *v;
+        for a0 in (0..rows).step_by(BLOCK) {
+            let a1 = (a0 + BLOCK).min(rows);
+            for b in 0..cols {
+                let add = shift.get(b).copied().unwrap_or(0.0);
+                let line = &mut d[b * rows + a0..b * rows + a1];
+                for (a, v) in (a0..a1).zip(line) {
+                    *v = s[a * cols + b] + add;
+                }
             }
         }
     }
@@ -600,7 +607,7 @@ fn transpose_each(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
 fn direct_forward(g: &Geometry, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> {
     let (ohw, ckk, oc, (hp, wp)) = (g.ohw(), g.ckk(), g.oc, g.padded());
     let mut by_tap = vec![0f32; ckk * oc];
-    transpose_each(w, oc, ckk, &mut by_tap);
+    transpose_each(w, oc, ckk, &[], &mut by_tap);
     let taps: Vec<usize> = g
         .kernel_rows()
         .into_iter()
@@ -617,11 +624,8 @@ fn direct_forward(g: &Geometry, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> 
                 g.pad(x, imgs, padded);
                 let corners = g.corners(imgs);
                 crate::direct::correlate(padded, &corners, &taps, &by_tap, oc, by_pixel);
-                transpose_each(by_pixel, ohw, oc, out);
+                transpose_each(by_pixel, ohw, oc, bias, out);
             });
-            for (plane, b) in out.chunks_exact_mut(ohw).zip(bias.iter().cycle()) {
-                plane.iter_mut().for_each(|v| *v += b);
-            }
         });
     out
 }
@@ -640,7 +644,7 @@ fn direct_kernel_grad(g: &Geometry, x: &[f32], grad: &[f32]) -> (CpuStorage, Sha
         let grad = &grad[i * bk * oc * ohw..][..imgs * oc * ohw];
         with_scratch(imgs * c * hp * wp, imgs * ohw * oc, |padded, by_pixel| {
             g.pad(x, imgs, padded);
-            transpose_each(grad, oc, ohw, by_pixel);
+            transpose_each(grad, oc, ohw, &[], by_pixel);
             let corners = g.corners(imgs);
             let patches = crate::direct::Patches {
                 x: padded,
@@ -651,7 +655,7 @@ fn direct_kernel_grad(g: &Geometry, x: &[f32], grad: &[f32]) -> (CpuStorage, Sha
             let mut by_tap = vec![0f32; ckk * oc];
             crate::direct::kernel_grad(&patches, by_pixel, oc, &mut by_tap);
             let mut gw = vec![0f32; oc * ckk + oc];
-            transpose_each(&by_tap, ckk, oc, &mut gw[..oc * ckk]);
+            transpose_each(&by_tap, ckk, oc, &[], &mut gw[..oc * ckk]);
             for (i, plane) in grad.chunks_exact(ohw).enumerate() {
                 gw[oc * ckk + i % oc] += plane.iter().sum::<f32>();
             }
