@@ -1,6 +1,7 @@
 //! Training-step and inference timings of the paper's network in candle, on candle's own
 //! kernels and on the fast path, for BENCHMARKS.md:
-//! `cargo run --release -p qbc-train --example bench_step -- [WARMUP] [STEPS] [candle|fast|both]`.
+//! `cargo run --release -p qbc-train --example bench_step -- [WARMUP] [STEPS] [candle|fast|both]
+//! [BATCHES]`, BATCHES the training batch sizes, `512,64` by default.
 //! Compare with `bench/train_torch.py` (same network, same batches, same threads).
 
 use std::time::Instant;
@@ -21,10 +22,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let warmup: usize = args.next().map_or(Ok(3), |s| s.parse())?;
     let steps: usize = args.next().map_or(Ok(5), |s| s.parse())?;
     let kernels = args.next().unwrap_or_else(|| "both".into());
+    let batches = args.next().unwrap_or_else(|| "512,64".into());
+    let batches: Vec<usize> = batches
+        .split(',')
+        .map(str::parse)
+        .collect::<Result<_, _>>()?;
     println!("threads: {}", rayon::current_num_threads());
     for reference in [true, false] {
         if kernels == "both" || (kernels == "candle") == reference {
-            bench(reference, warmup, steps)?;
+            bench(reference, warmup, steps, &batches)?;
         }
     }
     Ok(())
@@ -32,7 +38,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
 /// The step, inference and latency timings of one kernel set: candle's own (`reference`) or
 /// the fast path.
-fn bench(reference: bool, warmup: usize, steps: usize) -> Result<(), Box<dyn std::error::Error>> {
+fn bench(
+    reference: bool,
+    warmup: usize,
+    steps: usize,
+    batches: &[usize],
+) -> Result<(), Box<dyn std::error::Error>> {
     let label = if reference { "candle" } else { "qbc fast" };
     let dev = Device::Cpu;
     let vm = VarMap::new();
@@ -53,7 +64,7 @@ fn bench(reference: bool, warmup: usize, steps: usize) -> Result<(), Box<dyn std
         .map(|(k, v)| (k.clone(), v.clone()))
         .collect();
     let mut adam = Adam::new(vars, AdamConfig::with_lr(1e-5))?;
-    for batch in [512usize, 64] {
+    for &batch in batches {
         let x = Tensor::rand(0f32, 1.0, (batch, 3, 96, 96), &dev)?;
         let a = Tensor::rand(-1f32, 1.0, (batch, 2), &dev)?;
         let mut times = Vec::new();

@@ -593,8 +593,8 @@ fn transpose_each(src: &[f32], rows: usize, cols: usize, shift: &[f32], dst: &mu
             for b in 0..cols {
                 let add = shift.get(b).copied().unwrap_or(0.0);
                 let line = &mut d[b * rows + a0..b * rows + a1];
-                for (a, v) in (a0..a1).zip(line) {
-                    *v = s[a * cols + b] + add;
+                for (v, x) in line.iter_mut().zip(s[a0 * cols + b..].iter().step_by(cols)) {
+                    *v = x + add;
                 }
             }
         }
@@ -652,22 +652,24 @@ fn direct_kernel_grad(g: &Geometry, x: &[f32], grad: &[f32]) -> (CpuStorage, Sha
                 rows: &rows,
                 k: g.k,
             };
-            let mut by_tap = vec![0f32; ckk * oc];
-            crate::direct::kernel_grad(&patches, by_pixel, oc, &mut by_tap);
-            let mut gw = vec![0f32; oc * ckk + oc];
-            transpose_each(&by_tap, ckk, oc, &[], &mut gw[..oc * ckk]);
+            // [kk][o], then the bias gradient.
+            let mut by_tap = vec![0f32; ckk * oc + oc];
+            crate::direct::kernel_grad(&patches, by_pixel, oc, &mut by_tap[..ckk * oc]);
             for (i, plane) in grad.chunks_exact(ohw).enumerate() {
-                gw[oc * ckk + i % oc] += plane.iter().sum::<f32>();
+                by_tap[ckk * oc + i % oc] += plane.iter().sum::<f32>();
             }
-            gw
+            by_tap
         })
     };
     // Summed in block order, as the im2col path: deterministic for the same threads.
     let partials: Vec<Vec<f32>> = (0..blocks).into_par_iter().map(partial).collect();
-    let mut gw = vec![0f32; oc * ckk + oc];
+    let mut by_tap = vec![0f32; ckk * oc + oc];
     for p in partials {
-        gw.iter_mut().zip(&p).for_each(|(a, b)| *a += b);
+        by_tap.iter_mut().zip(&p).for_each(|(a, b)| *a += b);
     }
+    let mut gw = vec![0f32; oc * ckk + oc];
+    transpose_each(&by_tap[..ckk * oc], ckk, oc, &[], &mut gw[..oc * ckk]);
+    gw[oc * ckk..].copy_from_slice(&by_tap[ckk * oc..]);
     (CpuStorage::F32(gw), Shape::from(oc * ckk + oc))
 }
 
