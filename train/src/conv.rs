@@ -40,7 +40,7 @@ const DIRECT_MIN_PIXELS: usize = if cfg!(test) { 1 } else { 256 };
 
 /// Geometry of one convolution call.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Geometry {
+pub(crate) struct Geometry {
     n: usize,
     c: usize,
     h: usize,
@@ -54,7 +54,8 @@ struct Geometry {
 }
 
 impl Geometry {
-    fn new(x: &[usize], w: &[usize], stride: usize, padding: usize) -> Result<Self> {
+    /// Checked from the input's `[n, c, h, w]` and the kernel's `[oc, c, k, k]` dims.
+    pub(crate) fn new(x: &[usize], w: &[usize], stride: usize, padding: usize) -> Result<Self> {
         let (&[n, c, h, wd], &[oc, wc, k, k2]) = (x, w) else {
             candle_core::bail!("conv2d expects [n, c, h, w] and [oc, c, k, k], got {x:?} and {w:?}")
         };
@@ -414,6 +415,123 @@ fn plan(blocks: usize) -> (bool, Parallelism) {
     }
 }
 
+/// The convolution of `x` `[n, c, h, w]` with `w` `[oc, c, k, k]` plus `bias`, `[n, oc, oh,
+/// ow]`: the direct kernel where it covers the shape, else im2col + GEMM.
+pub(crate) fn forward(g: &Geometry, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> {
+    let ohw = g.ohw();
+    #[cfg(target_arch = "x86_64")]
+    if crate::direct::correlates(g.oc) && g.n * ohw >= DIRECT_MIN_PIXELS {
+        return direct_forward(g, x, w, bias);
+    }
+    let (ckk, bk) = (g.ckk(), g.block(FORWARD_COLUMNS));
+    let mut out = vec![0f32; g.n * g.oc * ohw];
+    let wm = Mat::new(w, g.oc, ckk);
+    let run = |(i, out): (usize, &mut [f32]), par| {
+        let imgs = out.len() / (g.oc * ohw);
+        let x = &x[i * bk * g.c * g.h * g.w..][..imgs * g.c * g.h * g.w];
+        with_scratch(ckk * imgs * ohw, g.oc * imgs * ohw, |cols, tmp| {
+            g.im2col(x, imgs, cols);
+            matmul(tmp, wm, Mat::new(cols, ckk, imgs * ohw), false, par);
+            // [oc, b·ohw] to [b, oc, ohw], adding the bias on the way.
+            for b in 0..imgs {
+                for o in 0..g.oc {
+                    let src = &tmp[o * imgs * ohw + b * ohw..][..ohw];
+                    for (d, v) in out[(b * g.oc + o) * ohw..][..ohw].iter_mut().zip(src) {
+                        *d = v + bias[o];
+                    }
+                }
+            }
+        })
+    };
+    let size = bk * g.oc * ohw;
+    match plan(g.n.div_ceil(bk)) {
+        (true, par) => out
+            .par_chunks_mut(size)
+            .enumerate()
+            .for_each(|c| run(c, par)),
+        (false, par) => out.chunks_mut(size).enumerate().for_each(|c| run(c, par)),
+    }
+    out
+}
+
+/// `[gW | g_bias]` for input `x` and output gradient `grad`, the kernel gradient summed over
+/// the images and the bias gradient: the direct kernel where it covers the shape, else
+/// im2col + GEMM.
+pub(crate) fn kernel_grad(g: &Geometry, x: &[f32], grad: &[f32]) -> Vec<f32> {
+    let (n, c, oc) = (g.n, g.c, g.oc);
+    #[cfg(target_arch = "x86_64")]
+    if crate::direct::supports(g.k, g.oc) {
+        return direct_kernel_grad(g, x, grad);
+    }
+    let (ohw, ckk, bk) = (g.ohw(), g.ckk(), g.block(KERNEL_GRAD_COLUMNS));
+    let blocks = n.div_ceil(bk);
+    let partial = |i: usize, par| {
+        let imgs = bk.min(n - i * bk);
+        let x = &x[i * bk * c * g.h * g.w..][..imgs * c * g.h * g.w];
+        let grad = &grad[i * bk * oc * ohw..][..imgs * oc * ohw];
+        with_scratch(ckk * imgs * ohw, oc * imgs * ohw, |cols, gm| {
+            g.im2col(x, imgs, cols);
+            by_channel(grad, oc, ohw, gm);
+            let mut gw = vec![0f32; oc * ckk + oc];
+            let cm = Mat::new(cols, ckk, imgs * ohw);
+            matmul(&mut gw, Mat::new(gm, oc, imgs * ohw), cm.t(), false, par);
+            for (o, row) in gm.chunks_exact(imgs * ohw).enumerate() {
+                gw[oc * ckk + o] = row.iter().sum();
+            }
+            gw
+        })
+    };
+    // Partials summed in block order, so the result does not depend on which thread
+    // finished first: the same seed and threads give the same weights.
+    let partials: Vec<Vec<f32>> = match plan(blocks) {
+        (true, par) => (0..blocks)
+            .into_par_iter()
+            .map(|i| partial(i, par))
+            .collect(),
+        (false, par) => (0..blocks).map(|i| partial(i, par)).collect(),
+    };
+    let mut gw = vec![0f32; oc * ckk + oc];
+    for p in partials {
+        gw.iter_mut().zip(&p).for_each(|(a, b)| *a += b);
+    }
+    gw
+}
+
+/// The gradient of the input `[n, c, h, w]` from the output gradient `grad` and the kernel
+/// `w`: the direct kernel where it pays, else GEMM + col2im.
+pub(crate) fn input_grad(g: &Geometry, grad: &[f32], w: &[f32]) -> Vec<f32> {
+    let (n, c, h, wd) = (g.n, g.c, g.h, g.w);
+    #[cfg(target_arch = "x86_64")]
+    if crate::direct::correlates(c) && n * h * wd >= DIRECT_MIN_PIXELS && g.phases_pay() {
+        return direct_input_grad(g, grad, w);
+    }
+    let (ohw, ckk, bk) = (g.ohw(), g.ckk(), g.block(FORWARD_COLUMNS));
+    let mut gx = vec![0f32; n * c * h * wd];
+    let wt = Mat::new(w, g.oc, ckk).t();
+    let run = |(i, gx): (usize, &mut [f32]), par| {
+        let imgs = gx.len() / (c * h * wd);
+        let grad = &grad[i * bk * g.oc * ohw..][..imgs * g.oc * ohw];
+        with_scratch(ckk * imgs * ohw, g.oc * imgs * ohw, |cols, gm| {
+            by_channel(grad, g.oc, ohw, gm);
+            matmul(cols, wt, Mat::new(gm, g.oc, imgs * ohw), false, par);
+            // Written before `col2im` reads it: a first read of fresh zeroed memory maps
+            // the shared zero page, and the write after it costs a copy-on-write fault
+            // with a TLB shootdown per page (a fifth of the step in a VM).
+            gx.fill(0.0);
+            g.col2im(cols, imgs, gx);
+        })
+    };
+    let size = bk * c * h * wd;
+    match plan(n.div_ceil(bk)) {
+        (true, par) => gx
+            .par_chunks_mut(size)
+            .enumerate()
+            .for_each(|c| run(c, par)),
+        (false, par) => gx.chunks_mut(size).enumerate().for_each(|c| run(c, par)),
+    }
+    gx
+}
+
 /// `conv2d(x, w) + bias` (square kernel, equal stride and padding on both axes).
 #[derive(Debug, Clone, Copy)]
 pub struct Conv2d {
@@ -452,40 +570,8 @@ impl CustomOp3 for Conv2d {
         if bias.len() != g.oc {
             candle_core::bail!("conv2d bias {:?} for {} channels", l3.dims(), g.oc)
         }
-        let (ohw, shape) = (g.ohw(), Shape::from((g.n, g.oc, g.oh, g.ow)));
-        #[cfg(target_arch = "x86_64")]
-        if crate::direct::correlates(g.oc) && g.n * ohw >= DIRECT_MIN_PIXELS {
-            return Ok((CpuStorage::F32(direct_forward(&g, x, w, bias)), shape));
-        }
-        let (ckk, bk) = (g.ckk(), g.block(FORWARD_COLUMNS));
-        let mut out = vec![0f32; g.n * g.oc * ohw];
-        let wm = Mat::new(w, g.oc, ckk);
-        let run = |(i, out): (usize, &mut [f32]), par| {
-            let imgs = out.len() / (g.oc * ohw);
-            let x = &x[i * bk * g.c * g.h * g.w..][..imgs * g.c * g.h * g.w];
-            with_scratch(ckk * imgs * ohw, g.oc * imgs * ohw, |cols, tmp| {
-                g.im2col(x, imgs, cols);
-                matmul(tmp, wm, Mat::new(cols, ckk, imgs * ohw), false, par);
-                // [oc, b·ohw] to [b, oc, ohw], adding the bias on the way.
-                for b in 0..imgs {
-                    for o in 0..g.oc {
-                        let src = &tmp[o * imgs * ohw + b * ohw..][..ohw];
-                        for (d, v) in out[(b * g.oc + o) * ohw..][..ohw].iter_mut().zip(src) {
-                            *d = v + bias[o];
-                        }
-                    }
-                }
-            })
-        };
-        let size = bk * g.oc * ohw;
-        match plan(g.n.div_ceil(bk)) {
-            (true, par) => out
-                .par_chunks_mut(size)
-                .enumerate()
-                .for_each(|c| run(c, par)),
-            (false, par) => out.chunks_mut(size).enumerate().for_each(|c| run(c, par)),
-        }
-        Ok((CpuStorage::F32(out), shape))
+        let shape = Shape::from((g.n, g.oc, g.oh, g.ow));
+        Ok((CpuStorage::F32(forward(&g, x, w, bias)), shape))
     }
 
     fn bwd(
@@ -538,42 +624,10 @@ impl CustomOp2 for KernelGrad {
         if gn != n || g.oh != oh || g.ow != ow {
             candle_core::bail!("kernel gradient shapes {:?} {:?}", l1.dims(), l2.dims())
         }
-        #[cfg(target_arch = "x86_64")]
-        if crate::direct::supports(k, oc) {
-            return Ok(direct_kernel_grad(&g, x, grad));
-        }
-        let (ohw, ckk, bk) = (g.ohw(), g.ckk(), g.block(KERNEL_GRAD_COLUMNS));
-        let blocks = n.div_ceil(bk);
-        let partial = |i: usize, par| {
-            let imgs = bk.min(n - i * bk);
-            let x = &x[i * bk * c * g.h * g.w..][..imgs * c * g.h * g.w];
-            let grad = &grad[i * bk * oc * ohw..][..imgs * oc * ohw];
-            with_scratch(ckk * imgs * ohw, oc * imgs * ohw, |cols, gm| {
-                g.im2col(x, imgs, cols);
-                by_channel(grad, oc, ohw, gm);
-                let mut gw = vec![0f32; oc * ckk + oc];
-                let cm = Mat::new(cols, ckk, imgs * ohw);
-                matmul(&mut gw, Mat::new(gm, oc, imgs * ohw), cm.t(), false, par);
-                for (o, row) in gm.chunks_exact(imgs * ohw).enumerate() {
-                    gw[oc * ckk + o] = row.iter().sum();
-                }
-                gw
-            })
-        };
-        // Partials summed in block order, so the result does not depend on which thread
-        // finished first: the same seed and threads give the same weights.
-        let partials: Vec<Vec<f32>> = match plan(blocks) {
-            (true, par) => (0..blocks)
-                .into_par_iter()
-                .map(|i| partial(i, par))
-                .collect(),
-            (false, par) => (0..blocks).map(|i| partial(i, par)).collect(),
-        };
-        let mut gw = vec![0f32; oc * ckk + oc];
-        for p in partials {
-            gw.iter_mut().zip(&p).for_each(|(a, b)| *a += b);
-        }
-        Ok((CpuStorage::F32(gw), Shape::from(oc * ckk + oc)))
+        Ok((
+            CpuStorage::F32(kernel_grad(&g, x, grad)),
+            Shape::from(oc * g.ckk() + oc),
+        ))
     }
 }
 
@@ -633,7 +687,7 @@ fn direct_forward(g: &Geometry, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> 
 /// [`KernelGrad`] through the direct AVX-512 kernel ([`crate::direct::kernel_grad`]): per
 /// block of images, the zero-padded input and the gradient as `[pixel][oc]`, no column matrix.
 #[cfg(target_arch = "x86_64")]
-fn direct_kernel_grad(g: &Geometry, x: &[f32], grad: &[f32]) -> (CpuStorage, Shape) {
+fn direct_kernel_grad(g: &Geometry, x: &[f32], grad: &[f32]) -> Vec<f32> {
     let (ohw, ckk, oc, c, (hp, wp)) = (g.ohw(), g.ckk(), g.oc, g.c, g.padded());
     let bk = g.block(DIRECT_COLUMNS);
     let blocks = g.n.div_ceil(bk);
@@ -670,7 +724,7 @@ fn direct_kernel_grad(g: &Geometry, x: &[f32], grad: &[f32]) -> (CpuStorage, Sha
     let mut gw = vec![0f32; oc * ckk + oc];
     transpose_each(&by_tap[..ckk * oc], ckk, oc, &[], &mut gw[..oc * ckk]);
     gw[oc * ckk..].copy_from_slice(&by_tap[ckk * oc..]);
-    (CpuStorage::F32(gw), Shape::from(oc * ckk + oc))
+    gw
 }
 
 /// One stride phase of [`direct_input_grad`].
@@ -786,35 +840,7 @@ impl CustomOp2 for InputGrad {
             candle_core::bail!("input gradient shape {:?}", l1.dims())
         }
         let shape = Shape::from((n, c, h, wd));
-        #[cfg(target_arch = "x86_64")]
-        if crate::direct::correlates(c) && n * h * wd >= DIRECT_MIN_PIXELS && g.phases_pay() {
-            return Ok((CpuStorage::F32(direct_input_grad(&g, grad, w)), shape));
-        }
-        let (ohw, ckk, bk) = (g.ohw(), g.ckk(), g.block(FORWARD_COLUMNS));
-        let mut gx = vec![0f32; n * c * h * wd];
-        let wt = Mat::new(w, g.oc, ckk).t();
-        let run = |(i, gx): (usize, &mut [f32]), par| {
-            let imgs = gx.len() / (c * h * wd);
-            let grad = &grad[i * bk * g.oc * ohw..][..imgs * g.oc * ohw];
-            with_scratch(ckk * imgs * ohw, g.oc * imgs * ohw, |cols, gm| {
-                by_channel(grad, g.oc, ohw, gm);
-                matmul(cols, wt, Mat::new(gm, g.oc, imgs * ohw), false, par);
-                // Written before `col2im` reads it: a first read of fresh zeroed memory maps
-                // the shared zero page, and the write after it costs a copy-on-write fault
-                // with a TLB shootdown per page (a fifth of the step in a VM).
-                gx.fill(0.0);
-                g.col2im(cols, imgs, gx);
-            })
-        };
-        let size = bk * c * h * wd;
-        match plan(n.div_ceil(bk)) {
-            (true, par) => gx
-                .par_chunks_mut(size)
-                .enumerate()
-                .for_each(|c| run(c, par)),
-            (false, par) => gx.chunks_mut(size).enumerate().for_each(|c| run(c, par)),
-        }
-        Ok((CpuStorage::F32(gx), shape))
+        Ok((CpuStorage::F32(input_grad(&g, grad, w)), shape))
     }
 }
 

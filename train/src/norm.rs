@@ -12,7 +12,7 @@
 //! `μ` and `σ` are recomputed in the backward rather than stored: one cheap pass over a plane
 //! that is in cache anyway.
 
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 use crate::cpu::{apply3, contiguous};
@@ -67,6 +67,70 @@ fn moments(x: &[f32], eps: f64) -> (f32, f32) {
     (mean, (1.0 / (var as f64 + eps).sqrt()) as f32)
 }
 
+/// `relu(γ·x̂ + β)` of `x`, planes of `m` pixels of `c` channels in turn.
+pub(crate) fn forward(
+    x: &[f32],
+    (c, m): (usize, usize),
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f64,
+) -> Vec<f32> {
+    let mut y = vec![0f32; x.len()];
+    y.par_chunks_mut(m)
+        .zip(x.par_chunks(m))
+        .enumerate()
+        .for_each(|(p, (y, x))| {
+            let (mean, inv) = moments(x, eps);
+            let (scale, shift) = (gamma[p % c] * inv, beta[p % c] - gamma[p % c] * inv * mean);
+            for (y, &x) in y.iter_mut().zip(x) {
+                *y = (scale * x + shift).max(0.0);
+            }
+        });
+    y
+}
+
+/// `[∂x | ∂γ | ∂β]` from the input `x`, the output `y` and its gradient `gy`.
+pub(crate) fn backward(
+    x: &[f32],
+    y: &[f32],
+    gy: &[f32],
+    (c, m): (usize, usize),
+    gamma: &[f32],
+    eps: f64,
+) -> Vec<f32> {
+    let len = x.len();
+    let mut out = vec![0f32; len + 2 * c];
+    let (gx, _) = out.split_at_mut(len);
+    // Per plane: (Σ g, Σ g·x̂), summed per channel afterwards in plane order (deterministic).
+    let sums: Vec<(f32, f32)> = gx
+        .par_chunks_mut(m)
+        .enumerate()
+        .map(|(p, gx)| {
+            let range = p * m..(p + 1) * m;
+            let (x, y, gy) = (&x[range.clone()], &y[range.clone()], &gy[range]);
+            let (mean, inv) = moments(x, eps);
+            // g, the gradient through the ReLU, first into gx.
+            for ((g, &y), &gy) in gx.iter_mut().zip(y).zip(gy) {
+                *g = if y > 0.0 { gy } else { 0.0 };
+            }
+            let sg = sum_pairs(gx, gx, |g, _| g);
+            let sgx = sum_pairs(gx, x, |g, x| g * (x - mean) * inv);
+            let gamma = gamma[p % c];
+            let (mg, mgx) = (sg / m as f32, sgx / m as f32);
+            for (g, &x) in gx.iter_mut().zip(x) {
+                let xhat = (x - mean) * inv;
+                *g = gamma * inv * (*g - mg - xhat * mgx);
+            }
+            (sg, sgx)
+        })
+        .collect();
+    for (p, (sg, sgx)) in sums.iter().enumerate() {
+        out[len + p % c] += sgx;
+        out[len + c + p % c] += sg;
+    }
+    out
+}
+
 impl InstanceNormRelu {
     /// The op on `x` `[n, c, h, w]` with per-channel `weight` and `bias`.
     pub fn apply(self, x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
@@ -91,17 +155,7 @@ impl CustomOp3 for InstanceNormRelu {
         let (_, c, m) = planes(l1, l2, l3)?;
         let x = contiguous(s1, l1, "input")?;
         let (gamma, beta) = (contiguous(s2, l2, "weight")?, contiguous(s3, l3, "bias")?);
-        let mut y = vec![0f32; x.len()];
-        y.par_chunks_mut(m)
-            .zip(x.par_chunks(m))
-            .enumerate()
-            .for_each(|(p, (y, x))| {
-                let (mean, inv) = moments(x, self.eps);
-                let (scale, shift) = (gamma[p % c] * inv, beta[p % c] - gamma[p % c] * inv * mean);
-                for (y, &x) in y.iter_mut().zip(x) {
-                    *y = (scale * x + shift).max(0.0);
-                }
-            });
+        let y = forward(x, (c, m), gamma, beta, self.eps);
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
 
@@ -115,23 +169,11 @@ impl CustomOp3 for InstanceNormRelu {
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (n, c, h, w) = x.dims4()?;
         // One op computes all three gradients, laid end to end: [∂x | ∂γ | ∂β].
-        let packed = Tensor::cat(
-            &[
-                &x.flatten_all()?,
-                &res.flatten_all()?,
-                &grad.contiguous()?.flatten_all()?,
-            ],
-            0,
-        )?;
-        let all = packed.apply_op2_no_bwd(
-            weight,
-            &Backward {
-                eps: self.eps,
-                n,
-                c,
-                m: h * w,
-            },
-        )?;
+        let op = Backward {
+            eps: self.eps,
+            gamma: weight.to_vec1()?,
+        };
+        let all = x.apply_op3_no_bwd(res, &grad.contiguous()?, &op)?;
         let len = n * c * h * w;
         Ok((
             Some(all.narrow(0, 0, len)?.reshape((n, c, h, w))?),
@@ -141,16 +183,13 @@ impl CustomOp3 for InstanceNormRelu {
     }
 }
 
-/// The backward of [`InstanceNormRelu`]: input `[x | y | ∂L/∂y]` flattened, output
-/// `[∂x | ∂γ | ∂β]`.
+/// The backward of [`InstanceNormRelu`]: args `(x, y, ∂L/∂y)`, output `[∂x | ∂γ | ∂β]`.
 struct Backward {
     eps: f64,
-    n: usize,
-    c: usize,
-    m: usize,
+    gamma: Vec<f32>,
 }
 
-impl CustomOp2 for Backward {
+impl CustomOp3 for Backward {
     fn name(&self) -> &'static str {
         "qbc-instance-norm-relu-backward"
     }
@@ -161,46 +200,29 @@ impl CustomOp2 for Backward {
         l1: &Layout,
         s2: &CpuStorage,
         l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (n, c, m) = (self.n, self.c, self.m);
-        let len = n * c * m;
-        let packed = contiguous(s1, l1, "packed input")?;
-        let gamma = contiguous(s2, l2, "weight")?;
-        if packed.len() != 3 * len || gamma.len() != c {
-            candle_core::bail!("instance norm backward: packed input of {}", packed.len())
+        let &[_, c, h, w] = l1.dims() else {
+            candle_core::bail!(
+                "instance norm backward expects [n, c, h, w], got {:?}",
+                l1.dims()
+            )
+        };
+        if l2.dims() != l1.dims() || l3.dims() != l1.dims() || self.gamma.len() != c {
+            candle_core::bail!(
+                "instance norm backward shapes {:?} {:?}",
+                l2.dims(),
+                l3.dims()
+            )
         }
-        let (x, rest) = packed.split_at(len);
-        let (y, gy) = rest.split_at(len);
-        let mut out = vec![0f32; len + 2 * c];
-        let (gx, _) = out.split_at_mut(len);
-        // Per plane: (Σ g, Σ g·x̂), summed per channel afterwards in plane order (deterministic).
-        let sums: Vec<(f32, f32)> = gx
-            .par_chunks_mut(m)
-            .enumerate()
-            .map(|(p, gx)| {
-                let range = p * m..(p + 1) * m;
-                let (x, y, gy) = (&x[range.clone()], &y[range.clone()], &gy[range]);
-                let (mean, inv) = moments(x, self.eps);
-                // g, the gradient through the ReLU, first into gx.
-                for ((g, &y), &gy) in gx.iter_mut().zip(y).zip(gy) {
-                    *g = if y > 0.0 { gy } else { 0.0 };
-                }
-                let sg = sum_pairs(gx, gx, |g, _| g);
-                let sgx = sum_pairs(gx, x, |g, x| g * (x - mean) * inv);
-                let gamma = gamma[p % c];
-                let (mg, mgx) = (sg / m as f32, sgx / m as f32);
-                for (g, &x) in gx.iter_mut().zip(x) {
-                    let xhat = (x - mean) * inv;
-                    *g = gamma * inv * (*g - mg - xhat * mgx);
-                }
-                (sg, sgx)
-            })
-            .collect();
-        for (p, (sg, sgx)) in sums.iter().enumerate() {
-            out[len + p % c] += sgx;
-            out[len + c + p % c] += sg;
-        }
-        Ok((CpuStorage::F32(out), Shape::from(len + 2 * c)))
+        let x = contiguous(s1, l1, "input")?;
+        let (y, gy) = (
+            contiguous(s2, l2, "output")?,
+            contiguous(s3, l3, "gradient")?,
+        );
+        let out = backward(x, y, gy, (c, h * w), &self.gamma, self.eps);
+        Ok((CpuStorage::F32(out), Shape::from(x.len() + 2 * c)))
     }
 }
 
