@@ -86,6 +86,11 @@ impl Geometry {
         })
     }
 
+    /// The output's dims, `[n, oc, oh, ow]`.
+    pub(crate) fn output(&self) -> [usize; 4] {
+        [self.n, self.oc, self.oh, self.ow]
+    }
+
     /// Rows of a column matrix: `c·k·k`.
     fn ckk(&self) -> usize {
         self.c * self.k * self.k

@@ -37,6 +37,7 @@ mod predict;
 mod q_log;
 mod sweep;
 mod trainer;
+mod trunk;
 
 pub use adam::{Adam, AdamConfig};
 pub use data::Frames;

@@ -11,6 +11,8 @@
 
 use candle_core::{D, Module, Result, Tensor};
 use candle_nn::{Init, Linear, VarBuilder};
+
+use crate::trunk::Trunk;
 use serde::{Deserialize, Serialize};
 
 /// One convolution: output channels, kernel, stride, padding.
@@ -126,18 +128,6 @@ impl InstanceNorm {
     }
 }
 
-impl InstanceNorm {
-    /// `relu(norm(x))`: the fused op of the fast path, or the tensor ops of the reference.
-    fn forward_relu(&self, x: &Tensor, reference: bool) -> Result<Tensor> {
-        if reference {
-            self.forward(x)?.relu()
-        } else {
-            let op = crate::norm::InstanceNormRelu { eps: self.0.eps };
-            op.apply(x, &self.0.weight, &self.0.bias)
-        }
-    }
-}
-
 impl Module for InstanceNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (n, c, h, w) = x.dims4()?;
@@ -167,16 +157,16 @@ impl Module for LayerNorm {
     }
 }
 
-/// A convolution with bias, PyTorch's `Conv2d` parameters, run by the fast path
-/// ([`crate::conv::Conv2d`]) or, as the reference, by candle's own `conv2d`.
+/// A convolution with bias, PyTorch's `Conv2d` parameters. The fast path runs all of them at
+/// once ([`crate::trunk`]); candle's own `conv2d` is the reference.
 struct Conv {
     weight: Tensor,
     bias: Tensor,
-    op: crate::conv::Conv2d,
+    spec: ConvSpec,
 }
 
 impl Conv {
-    fn new(input: usize, spec: &ConvSpec, first: bool, vb: VarBuilder) -> Result<Self> {
+    fn new(input: usize, spec: &ConvSpec, vb: VarBuilder) -> Result<Self> {
         let k = spec.kernel;
         let weight = vb.get_with_hints(
             (spec.out, input, k, k),
@@ -192,22 +182,18 @@ impl Conv {
                 up: bound,
             },
         )?;
-        let op = crate::conv::Conv2d {
-            stride: spec.stride,
-            padding: spec.padding,
-            // The images are not parameters: the first layer needs no input gradient.
-            input_grad: !first,
-        };
-        Ok(Conv { weight, bias, op })
+        Ok(Conv {
+            weight,
+            bias,
+            spec: *spec,
+        })
     }
+}
 
-    fn forward(&self, x: &Tensor, reference: bool) -> Result<Tensor> {
-        if reference {
-            x.conv2d(&self.weight, self.op.padding, self.op.stride, 1, 1)?
-                .broadcast_add(&self.bias.reshape((1, (), 1, 1))?)
-        } else {
-            self.op.apply(x, &self.weight, &self.bias)
-        }
+impl Module for Conv {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        x.conv2d(&self.weight, self.spec.padding, self.spec.stride, 1, 1)?
+            .broadcast_add(&self.bias.reshape((1, (), 1, 1))?)
     }
 }
 
@@ -251,12 +237,7 @@ impl Policy {
         let mut channels = 3;
         let last = config.convs.len();
         for (i, c) in config.convs.iter().enumerate() {
-            convs.push(Conv::new(
-                channels,
-                c,
-                i == 0,
-                vb.pp(format!("conv{}", i + 1)),
-            )?);
+            convs.push(Conv::new(channels, c, vb.pp(format!("conv{}", i + 1)))?);
             if i + 1 < last {
                 conv_norms.push(InstanceNorm::new(
                     c.out,
@@ -311,18 +292,12 @@ impl Policy {
 
     /// The policy for a batch of images, `[batch, 3, h, w]` floats in [0, 1].
     pub fn forward(&self, images: &Tensor) -> Result<Gaussian> {
-        let mut x = images.clone();
-        for (conv, norm) in self.convs.iter().zip(&self.conv_norms) {
-            x = norm.forward_relu(&conv.forward(&x, self.reference)?, self.reference)?;
-        }
-        let last = self
-            .convs
-            .last()
-            .ok_or_else(|| candle_core::Error::msg("no convolution"))?;
-        x = self
-            .flat_norm
-            .forward(&last.forward(&x, self.reference)?.flatten_from(1)?)?
-            .relu()?;
+        let features = if self.reference {
+            self.trunk_reference(images)?
+        } else {
+            self.trunk(images)?
+        };
+        let mut x = self.flat_norm.forward(&features)?.relu()?;
         for (fc, norm) in self.fcs.iter().zip(&self.fc_norms) {
             x = norm.forward(&fc.forward(&x)?)?.relu()?;
         }
@@ -337,6 +312,38 @@ impl Policy {
             mean: out.narrow(1, 0, a)?,
             log_std: out.narrow(1, a, a)?.clamp(lo, hi)?,
         })
+    }
+}
+
+impl Policy {
+    /// The convolutions with their norms, `[batch, features]`, as one fast-path op.
+    fn trunk(&self, images: &Tensor) -> Result<Tensor> {
+        let convs = self
+            .convs
+            .iter()
+            .map(|c| Ok((c.weight.flatten_all()?, c.bias.clone())))
+            .collect::<Result<Vec<_>>>()?;
+        let norms: Vec<_> = self
+            .conv_norms
+            .iter()
+            .map(|n| (n.0.weight.clone(), n.0.bias.clone()))
+            .collect();
+        let params = Tensor::cat(&Trunk::order(&convs, &norms), 0)?;
+        let op = Trunk::new(self.config.convs.clone(), self.config.eps);
+        images.contiguous()?.apply_op2(&params, op)
+    }
+
+    /// [`Policy::trunk`] layer by layer on candle's kernels and tensor ops.
+    fn trunk_reference(&self, images: &Tensor) -> Result<Tensor> {
+        let mut x = images.clone();
+        for (conv, norm) in self.convs.iter().zip(&self.conv_norms) {
+            x = norm.forward(&conv.forward(&x)?)?.relu()?;
+        }
+        let last = self
+            .convs
+            .last()
+            .ok_or_else(|| candle_core::Error::msg("no convolution"))?;
+        last.forward(&x)?.flatten_from(1)
     }
 }
 

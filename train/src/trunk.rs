@@ -1,0 +1,246 @@
+//! The convolutional trunk of the policy as one candle op, the fast path of training:
+//! `[conv → InstanceNorm → ReLU] × 4 → conv5`, forward and backward in the kernels of
+//! [`crate::conv`] and [`crate::norm`].
+//!
+//! Why one op: candle's autograd adds every gradient into a freshly zeroed tensor and allocates
+//! each layer's result anew, which for the trunk's large activations cost as much memory traffic
+//! as the kernels themselves (BENCHMARKS.md). As one op, the activations its backward needs are
+//! kept by the op, and the gradients pass from layer to layer as plain buffers. The parameters
+//! come in as one flat tensor, their concatenation in [`Trunk::order`], so candle still hands
+//! each its own gradient.
+
+use std::sync::{Arc, Mutex};
+
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
+
+use crate::conv::{self, Geometry};
+use crate::cpu::contiguous;
+use crate::norm;
+use crate::policy::ConvSpec;
+
+/// Where a layer's parameters start in the flat parameter tensor.
+#[derive(Debug, Clone, Copy)]
+struct Offsets {
+    weight: usize,
+    bias: usize,
+    /// The norm after the layer (none after the last).
+    norm: Option<(usize, usize)>,
+}
+
+/// The trunk op: args `(images [n, c, h, w], parameters)`, result `[n, features]`.
+pub(crate) struct Trunk {
+    layers: Vec<ConvSpec>,
+    eps: f64,
+    /// What the forward kept for the backward: per layer but the last, the convolution's output
+    /// and the norm's.
+    saved: Mutex<Option<Arc<Saved>>>,
+}
+
+struct Saved {
+    conv: Vec<Vec<f32>>,
+    norm: Vec<Vec<f32>>,
+}
+
+impl Trunk {
+    /// The trunk of `layers`, each but the last followed by InstanceNorm (epsilon `eps`) + ReLU.
+    pub(crate) fn new(layers: Vec<ConvSpec>, eps: f64) -> Self {
+        Trunk {
+            layers,
+            eps,
+            saved: Mutex::new(None),
+        }
+    }
+
+    /// The order of the parameters in the flat tensor: per layer its kernel, its bias, then the
+    /// weight and bias of the norm after it.
+    pub(crate) fn order<T>(convs: &[(T, T)], norms: &[(T, T)]) -> Vec<T>
+    where
+        T: Clone,
+    {
+        let mut out = Vec::new();
+        for (i, (w, b)) in convs.iter().enumerate() {
+            out.extend([w.clone(), b.clone()]);
+            if let Some((g, beta)) = norms.get(i) {
+                out.extend([g.clone(), beta.clone()]);
+            }
+        }
+        out
+    }
+
+    /// Each layer's geometry for images of `dims`, and its parameters' offsets; an error
+    /// unless `params` floats is what they take.
+    fn plan(&self, dims: &[usize], params: usize) -> Result<(Vec<Geometry>, Vec<Offsets>)> {
+        let &[n, mut c, mut h, mut w] = dims else {
+            candle_core::bail!("the trunk takes [n, c, h, w] images, got {dims:?}")
+        };
+        let (mut geometries, mut offsets, mut at) = (Vec::new(), Vec::new(), 0);
+        for (i, l) in self.layers.iter().enumerate() {
+            let k = l.kernel;
+            let g = Geometry::new(&[n, c, h, w], &[l.out, c, k, k], l.stride, l.padding)?;
+            let (weight, bias) = (at, at + l.out * c * k * k);
+            at = bias + l.out;
+            let norm = (i + 1 < self.layers.len()).then(|| {
+                at += 2 * l.out;
+                (at - 2 * l.out, at - l.out)
+            });
+            offsets.push(Offsets { weight, bias, norm });
+            [_, c, h, w] = g.output();
+            geometries.push(g);
+        }
+        if at != params {
+            candle_core::bail!("the trunk takes {at} parameters, got {params}")
+        }
+        Ok((geometries, offsets))
+    }
+
+    /// The forward, keeping the activations for the backward.
+    fn forward(&self, x: &[f32], dims: &[usize], params: &[f32]) -> Result<(CpuStorage, Shape)> {
+        let (geometries, offsets) = self.plan(dims, params.len())?;
+        let (mut conv_out, mut norm_out): (Vec<Vec<f32>>, Vec<Vec<f32>>) = (Vec::new(), Vec::new());
+        let mut last = Vec::new();
+        for (i, (g, o)) in geometries.iter().zip(&offsets).enumerate() {
+            let [_, oc, oh, ow] = g.output();
+            let input: &[f32] = if i == 0 { x } else { &norm_out[i - 1] };
+            let z = conv::forward(g, input, &params[o.weight..o.bias], &params[o.bias..][..oc]);
+            match o.norm {
+                Some((gamma, beta)) => {
+                    let (gamma, beta) = (&params[gamma..][..oc], &params[beta..][..oc]);
+                    norm_out.push(norm::forward(&z, (oc, oh * ow), gamma, beta, self.eps));
+                    conv_out.push(z);
+                }
+                None => last = z,
+            }
+        }
+        let saved = Saved {
+            conv: conv_out,
+            norm: norm_out,
+        };
+        *self
+            .saved
+            .lock()
+            .map_err(|_| candle_core::Error::msg("trunk cache poisoned"))? = Some(Arc::new(saved));
+        let n = dims[0];
+        let shape = Shape::from((n, last.len() / n.max(1)));
+        Ok((CpuStorage::F32(last), shape))
+    }
+}
+
+impl CustomOp2 for Trunk {
+    fn name(&self) -> &'static str {
+        "qbc-trunk"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, params) = (
+            contiguous(s1, l1, "images")?,
+            contiguous(s2, l2, "parameters")?,
+        );
+        // On a rayon worker: the layers' parallel loops then start inside the pool instead of
+        // each handing over from the calling thread (two context switches each, most of the
+        // latency of one frame).
+        rayon::scope(|_| self.forward(x, l1.dims(), params))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        params: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let saved = self
+            .saved
+            .lock()
+            .map_err(|_| candle_core::Error::msg("trunk cache poisoned"))?
+            .clone()
+            .ok_or_else(|| candle_core::Error::msg("trunk backward before its forward"))?;
+        let op = Backward {
+            trunk: Trunk::new(self.layers.clone(), self.eps),
+            saved,
+        };
+        // The images are not parameters: no gradient for them.
+        let g = x.apply_op3_no_bwd(params, &grad.contiguous()?, &op)?;
+        Ok((None, Some(g)))
+    }
+}
+
+/// The trunk's backward: args `(images, parameters, ∂L/∂features)`, result the gradient of the
+/// flat parameters.
+struct Backward {
+    trunk: Trunk,
+    saved: Arc<Saved>,
+}
+
+impl CustomOp3 for Backward {
+    fn name(&self) -> &'static str {
+        "qbc-trunk-backward"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let x = contiguous(s1, l1, "images")?;
+        let params = contiguous(s2, l2, "parameters")?;
+        let grad = contiguous(s3, l3, "gradient")?;
+        // On a rayon worker, as the forward.
+        rayon::scope(|_| self.backward(x, l1.dims(), params, grad))
+    }
+}
+
+impl Backward {
+    /// The gradient of the flat parameters from the gradient of the features.
+    fn backward(
+        &self,
+        x: &[f32],
+        dims: &[usize],
+        params: &[f32],
+        grad: &[f32],
+    ) -> Result<(CpuStorage, Shape)> {
+        let (geometries, offsets) = self.trunk.plan(dims, params.len())?;
+        let mut grad = grad.to_vec();
+        let mut out = vec![0f32; params.len()];
+        for (i, (g, o)) in geometries.iter().zip(&offsets).enumerate().rev() {
+            if grad.len() != g.output().iter().product::<usize>() {
+                candle_core::bail!("trunk gradient of {} for layer {}", grad.len(), i + 1)
+            }
+            let input: &[f32] = if i == 0 { x } else { &self.saved.norm[i - 1] };
+            let both = conv::kernel_grad(g, input, &grad);
+            out[o.weight..o.weight + both.len()].copy_from_slice(&both);
+            if i == 0 {
+                break;
+            }
+            let into_norm = conv::input_grad(g, &grad, &params[o.weight..o.bias]);
+            let before = &offsets[i - 1];
+            let Some((gamma, beta)) = before.norm else {
+                candle_core::bail!("layer {} has no norm", i)
+            };
+            let [_, c, h, w] = geometries[i - 1].output();
+            let all = norm::backward(
+                &self.saved.conv[i - 1],
+                &self.saved.norm[i - 1],
+                &into_norm,
+                (c, h * w),
+                &params[gamma..][..c],
+                self.trunk.eps,
+            );
+            let len = into_norm.len();
+            out[gamma..][..c].copy_from_slice(&all[len..len + c]);
+            out[beta..][..c].copy_from_slice(&all[len + c..]);
+            grad = all;
+            grad.truncate(len);
+        }
+        Ok((CpuStorage::F32(out), Shape::from(params.len())))
+    }
+}
