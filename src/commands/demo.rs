@@ -29,7 +29,7 @@ struct DemoReport {
 fn training(quick: bool) -> qbc_train::TrainOptions {
     qbc_train::TrainOptions {
         q: 0.8,
-        lr: 1e-3,
+        lr: 3e-4,
         batch_size: 32,
         epochs: if quick { 3 } else { 8 },
         test_fraction: 0.0,
