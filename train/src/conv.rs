@@ -429,7 +429,7 @@ pub(crate) fn forward(g: &Geometry, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f
         return direct_forward(g, x, w, bias);
     }
     let (ckk, bk) = (g.ckk(), g.block(FORWARD_COLUMNS));
-    let mut out = vec![0f32; g.n * g.oc * ohw];
+    let mut out = crate::cpu::zeroed(g.n * g.oc * ohw);
     let wm = Mat::new(w, g.oc, ckk);
     let run = |(i, out): (usize, &mut [f32]), par| {
         let imgs = out.len() / (g.oc * ohw);
@@ -511,7 +511,7 @@ pub(crate) fn input_grad(g: &Geometry, grad: &[f32], w: &[f32]) -> Vec<f32> {
         return direct_input_grad(g, grad, w);
     }
     let (ohw, ckk, bk) = (g.ohw(), g.ckk(), g.block(FORWARD_COLUMNS));
-    let mut gx = vec![0f32; n * c * h * wd];
+    let mut gx = crate::cpu::zeroed(n * c * h * wd);
     let wt = Mat::new(w, g.oc, ckk).t();
     let run = |(i, gx): (usize, &mut [f32]), par| {
         let imgs = gx.len() / (c * h * wd);
@@ -673,7 +673,7 @@ fn direct_forward(g: &Geometry, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> 
         .flat_map(|row| (0..g.k).map(move |kj| row + kj))
         .collect();
     let bk = g.block(FORWARD_COLUMNS);
-    let mut out = vec![0f32; g.n * oc * ohw];
+    let mut out = crate::cpu::zeroed(g.n * oc * ohw);
     out.par_chunks_mut(bk * oc * ohw)
         .enumerate()
         .for_each(|(i, out)| {
@@ -789,7 +789,7 @@ fn direct_input_grad(g: &Geometry, grad: &[f32], w: &[f32]) -> Vec<f32> {
         .collect();
     let most = phases.iter().map(|ph| ph.pixels.len()).max().unwrap_or(0);
     let bk = g.block(DIRECT_COLUMNS);
-    let mut gx = vec![0f32; g.n * c * hw];
+    let mut gx = crate::cpu::zeroed(g.n * c * hw);
     gx.par_chunks_mut(bk * c * hw)
         .enumerate()
         .for_each(|(i, gx)| {

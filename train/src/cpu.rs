@@ -1,4 +1,5 @@
-//! What the fast-path ops (`conv.rs`, `norm.rs`) share: access to candle's CPU storage.
+//! What the fast-path ops (`conv.rs`, `norm.rs`, `trunk.rs`) share: access to candle's CPU
+//! storage, and a pool of large buffers.
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Tensor};
 
@@ -23,4 +24,64 @@ pub(crate) fn apply3<C: CustomOp3 + Send + Sync + 'static>(
 ) -> Result<Tensor> {
     a.contiguous()?
         .apply_op3(&b.contiguous()?, &c.contiguous()?, op)
+}
+
+/// Buffers handed back by [`recycle`], reused by [`zeroed`].
+///
+/// Why: the trunk's activations and gradients are a few large buffers per step (140 MB at
+/// batch 512). Freshly allocated, every page of them is faulted in and cleared by the kernel
+/// each step, which in a VM cost about a tenth of the step; reused, they stay mapped.
+static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
+
+/// Buffers smaller than this are not worth pooling (the allocator reuses them anyway).
+const POOLED: usize = 1 << 16;
+/// At most this many buffers wait in the pool; beyond, the largest is freed.
+const POOL_SIZE: usize = 24;
+
+/// `len` zeros, in a pooled buffer when one is large enough.
+pub(crate) fn zeroed(len: usize) -> Vec<f32> {
+    if len >= POOLED
+        && let Ok(mut pool) = POOL.lock()
+    {
+        let best = (0..pool.len())
+            .filter(|&i| pool[i].capacity() >= len)
+            .min_by_key(|&i| pool[i].capacity());
+        if let Some(i) = best {
+            let mut v = pool.swap_remove(i);
+            v.clear();
+            v.resize(len, 0.0);
+            return v;
+        }
+    }
+    vec![0.0; len]
+}
+
+/// Hands `v` back for [`zeroed`] to reuse.
+pub(crate) fn recycle(v: Vec<f32>) {
+    if v.capacity() < POOLED {
+        return;
+    }
+    if let Ok(mut pool) = POOL.lock() {
+        pool.push(v);
+        if pool.len() > POOL_SIZE
+            && let Some(i) = (0..pool.len()).max_by_key(|&i| pool[i].capacity())
+        {
+            pool.swap_remove(i);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A recycled buffer comes back zeroed and at the asked length.
+    #[test]
+    fn pooled_buffers_come_back_zeroed() {
+        recycle(vec![7.0; 3 * POOLED]);
+        let v = zeroed(2 * POOLED);
+        assert_eq!(v.len(), 2 * POOLED);
+        assert!(v.iter().all(|&x| x == 0.0));
+        assert_eq!(zeroed(5), vec![0.0; 5]);
+    }
 }

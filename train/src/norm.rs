@@ -67,39 +67,44 @@ fn moments(x: &[f32], eps: f64) -> (f32, f32) {
     (mean, (1.0 / (var as f64 + eps).sqrt()) as f32)
 }
 
-/// `relu(γ·x̂ + β)` of `x`, planes of `m` pixels of `c` channels in turn.
+/// `relu(γ·x̂ + β)` of `x`, planes of `m` pixels of `c` channels in turn, and each plane's
+/// mean and `1/σ` (which the backward can take instead of recomputing them).
 pub(crate) fn forward(
     x: &[f32],
     (c, m): (usize, usize),
     gamma: &[f32],
     beta: &[f32],
     eps: f64,
-) -> Vec<f32> {
-    let mut y = vec![0f32; x.len()];
-    y.par_chunks_mut(m)
+) -> (Vec<f32>, Vec<(f32, f32)>) {
+    let mut y = crate::cpu::zeroed(x.len());
+    let stats = y
+        .par_chunks_mut(m)
         .zip(x.par_chunks(m))
         .enumerate()
-        .for_each(|(p, (y, x))| {
+        .map(|(p, (y, x))| {
             let (mean, inv) = moments(x, eps);
             let (scale, shift) = (gamma[p % c] * inv, beta[p % c] - gamma[p % c] * inv * mean);
             for (y, &x) in y.iter_mut().zip(x) {
                 *y = (scale * x + shift).max(0.0);
             }
-        });
-    y
+            (mean, inv)
+        })
+        .collect();
+    (y, stats)
 }
 
-/// `[∂x | ∂γ | ∂β]` from the input `x`, the output `y` and its gradient `gy`.
+/// `[∂x | ∂γ | ∂β]` from the input `x`, the output `y` and its gradient `gy`, with the
+/// forward's plane statistics if kept (else they are recomputed).
 pub(crate) fn backward(
     x: &[f32],
     y: &[f32],
     gy: &[f32],
     (c, m): (usize, usize),
     gamma: &[f32],
-    eps: f64,
+    (eps, stats): (f64, Option<&[(f32, f32)]>),
 ) -> Vec<f32> {
     let len = x.len();
-    let mut out = vec![0f32; len + 2 * c];
+    let mut out = crate::cpu::zeroed(len + 2 * c);
     let (gx, _) = out.split_at_mut(len);
     // Per plane: (Σ g, Σ g·x̂), summed per channel afterwards in plane order (deterministic).
     let sums: Vec<(f32, f32)> = gx
@@ -108,7 +113,7 @@ pub(crate) fn backward(
         .map(|(p, gx)| {
             let range = p * m..(p + 1) * m;
             let (x, y, gy) = (&x[range.clone()], &y[range.clone()], &gy[range]);
-            let (mean, inv) = moments(x, eps);
+            let (mean, inv) = stats.map_or_else(|| moments(x, eps), |s| s[p]);
             // g, the gradient through the ReLU, first into gx.
             for ((g, &y), &gy) in gx.iter_mut().zip(y).zip(gy) {
                 *g = if y > 0.0 { gy } else { 0.0 };
@@ -155,7 +160,7 @@ impl CustomOp3 for InstanceNormRelu {
         let (_, c, m) = planes(l1, l2, l3)?;
         let x = contiguous(s1, l1, "input")?;
         let (gamma, beta) = (contiguous(s2, l2, "weight")?, contiguous(s3, l3, "bias")?);
-        let y = forward(x, (c, m), gamma, beta, self.eps);
+        let (y, _) = forward(x, (c, m), gamma, beta, self.eps);
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
 
@@ -221,7 +226,7 @@ impl CustomOp3 for Backward {
             contiguous(s2, l2, "output")?,
             contiguous(s3, l3, "gradient")?,
         );
-        let out = backward(x, y, gy, (c, h * w), &self.gamma, self.eps);
+        let out = backward(x, y, gy, (c, h * w), &self.gamma, (self.eps, None));
         Ok((CpuStorage::F32(out), Shape::from(x.len() + 2 * c)))
     }
 }

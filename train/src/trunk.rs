@@ -39,6 +39,16 @@ pub(crate) struct Trunk {
 struct Saved {
     conv: Vec<Vec<f32>>,
     norm: Vec<Vec<f32>>,
+    /// Each norm's per-plane mean and `1/σ`.
+    stats: Vec<Vec<(f32, f32)>>,
+}
+
+impl Drop for Saved {
+    fn drop(&mut self) {
+        for v in self.conv.drain(..).chain(self.norm.drain(..)) {
+            crate::cpu::recycle(v);
+        }
+    }
 }
 
 impl Trunk {
@@ -97,7 +107,7 @@ impl Trunk {
     fn forward(&self, x: &[f32], dims: &[usize], params: &[f32]) -> Result<(CpuStorage, Shape)> {
         let (geometries, offsets) = self.plan(dims, params.len())?;
         let (mut conv_out, mut norm_out): (Vec<Vec<f32>>, Vec<Vec<f32>>) = (Vec::new(), Vec::new());
-        let mut last = Vec::new();
+        let (mut last, mut stats) = (Vec::new(), Vec::new());
         for (i, (g, o)) in geometries.iter().zip(&offsets).enumerate() {
             let [_, oc, oh, ow] = g.output();
             let input: &[f32] = if i == 0 { x } else { &norm_out[i - 1] };
@@ -105,7 +115,9 @@ impl Trunk {
             match o.norm {
                 Some((gamma, beta)) => {
                     let (gamma, beta) = (&params[gamma..][..oc], &params[beta..][..oc]);
-                    norm_out.push(norm::forward(&z, (oc, oh * ow), gamma, beta, self.eps));
+                    let (y, moments) = norm::forward(&z, (oc, oh * ow), gamma, beta, self.eps);
+                    norm_out.push(y);
+                    stats.push(moments);
                     conv_out.push(z);
                 }
                 None => last = z,
@@ -114,6 +126,7 @@ impl Trunk {
         let saved = Saved {
             conv: conv_out,
             norm: norm_out,
+            stats,
         };
         *self
             .saved
@@ -233,14 +246,16 @@ impl Backward {
                 &into_norm,
                 (c, h * w),
                 &params[gamma..][..c],
-                self.trunk.eps,
+                (self.trunk.eps, Some(&self.saved.stats[i - 1])),
             );
             let len = into_norm.len();
             out[gamma..][..c].copy_from_slice(&all[len..len + c]);
             out[beta..][..c].copy_from_slice(&all[len + c..]);
-            grad = all;
+            crate::cpu::recycle(into_norm);
+            crate::cpu::recycle(std::mem::replace(&mut grad, all));
             grad.truncate(len);
         }
+        crate::cpu::recycle(grad);
         Ok((CpuStorage::F32(out), Shape::from(params.len())))
     }
 }
