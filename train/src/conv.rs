@@ -261,9 +261,14 @@ fn pad_planes(
     dst: &mut [f32],
 ) {
     for (plane, out) in src.chunks_exact(h * w).zip(dst.chunks_exact_mut(hp * wp)) {
-        out.fill(0.0);
+        // Only the border is cleared: the image rows are copied over the rest.
+        out[..top * wp].fill(0.0);
+        out[(top + h) * wp..].fill(0.0);
         for (y, line) in plane.chunks_exact(w).enumerate() {
-            out[(y + top) * wp + left..][..w].copy_from_slice(line);
+            let row = &mut out[(y + top) * wp..(y + top + 1) * wp];
+            row[..left].fill(0.0);
+            row[left..left + w].copy_from_slice(line);
+            row[left + w..].fill(0.0);
         }
     }
 }
@@ -637,26 +642,16 @@ impl CustomOp2 for KernelGrad {
 }
 
 /// `dst[i][b][a] = src[i][a][b] + shift[b]` for each `[rows][cols]` matrix `i` of `src` (no
-/// shift when `shift` is empty): between the `[channel][pixel]` planes of candle's tensors and
-/// the `[pixel][channel]` rows of the direct kernels, with the bias added on the way. In
-/// 16 × 16 blocks, so that both sides move whole cache lines.
+/// shift when `shift` is empty), by [`crate::direct::transpose`]: between the `[channel][pixel]`
+/// planes of candle's tensors and the `[pixel][channel]` rows of the direct kernels, with the
+/// bias added on the way.
 #[cfg(target_arch = "x86_64")]
 fn transpose_each(src: &[f32], rows: usize, cols: usize, shift: &[f32], dst: &mut [f32]) {
-    const BLOCK: usize = 16;
     for (s, d) in src
         .chunks_exact(rows * cols)
         .zip(dst.chunks_exact_mut(rows * cols))
     {
-        for a0 in (0..rows).step_by(BLOCK) {
-            let a1 = (a0 + BLOCK).min(rows);
-            for b in 0..cols {
-                let add = shift.get(b).copied().unwrap_or(0.0);
-                let line = &mut d[b * rows + a0..b * rows + a1];
-                for (v, x) in line.iter_mut().zip(s[a0 * cols + b..].iter().step_by(cols)) {
-                    *v = x + add;
-                }
-            }
-        }
+        crate::direct::transpose(s, rows, cols, shift, d);
     }
 }
 
@@ -673,7 +668,7 @@ fn direct_forward(g: &Geometry, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> 
         .flat_map(|row| (0..g.k).map(move |kj| row + kj))
         .collect();
     let bk = g.block(FORWARD_COLUMNS);
-    let mut out = crate::cpu::zeroed(g.n * oc * ohw);
+    let mut out = crate::cpu::reused(g.n * oc * ohw);
     out.par_chunks_mut(bk * oc * ohw)
         .enumerate()
         .for_each(|(i, out)| {
@@ -789,7 +784,7 @@ fn direct_input_grad(g: &Geometry, grad: &[f32], w: &[f32]) -> Vec<f32> {
         .collect();
     let most = phases.iter().map(|ph| ph.pixels.len()).max().unwrap_or(0);
     let bk = g.block(DIRECT_COLUMNS);
-    let mut gx = crate::cpu::zeroed(g.n * c * hw);
+    let mut gx = crate::cpu::reused(g.n * c * hw);
     gx.par_chunks_mut(bk * c * hw)
         .enumerate()
         .for_each(|(i, gx)| {

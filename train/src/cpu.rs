@@ -40,6 +40,14 @@ const POOL_SIZE: usize = 24;
 
 /// `len` zeros, in a pooled buffer when one is large enough.
 pub(crate) fn zeroed(len: usize) -> Vec<f32> {
+    let mut v = reused(len);
+    v.fill(0.0);
+    v
+}
+
+/// `len` floats of any value, in a pooled buffer when one is large enough: for results whose
+/// every element is written (saves [`zeroed`]'s pass).
+pub(crate) fn reused(len: usize) -> Vec<f32> {
     if len >= POOLED
         && let Ok(mut pool) = POOL.lock()
     {
@@ -48,7 +56,6 @@ pub(crate) fn zeroed(len: usize) -> Vec<f32> {
             .min_by_key(|&i| pool[i].capacity());
         if let Some(i) = best {
             let mut v = pool.swap_remove(i);
-            v.clear();
             v.resize(len, 0.0);
             return v;
         }

@@ -14,7 +14,10 @@
 //! crate multiplies matrices it is given), and the kernel is a few dozen lines.
 
 use std::arch::x86_64::{__m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_set1_ps};
-use std::arch::x86_64::{_mm512_setzero_ps, _mm512_storeu_ps};
+use std::arch::x86_64::{_mm512_add_ps, _mm512_i32gather_ps, _mm512_mullo_epi32};
+use std::arch::x86_64::{
+    _mm512_set1_epi32, _mm512_setr_epi32, _mm512_setzero_ps, _mm512_storeu_ps,
+};
 
 /// One block of images, laid out for [`kernel_grad`].
 pub(crate) struct Patches<'a> {
@@ -273,6 +276,51 @@ unsafe fn pixel_tile_sums<const P: usize, const V: usize>(
     *acc = sums;
 }
 
+/// `dst[b·rows + a] = src[a·cols + b] + shift[b]` for a `[rows][cols]` matrix (no shift when
+/// `shift` is empty): between the `[pixel][channel]` rows of the kernels above and candle's
+/// `[channel][pixel]` planes. Each output run of 16 is one AVX-512 gather down a column, so
+/// the writes are whole vectors. Panics unless AVX-512F is present and the sizes fit.
+pub(crate) fn transpose(src: &[f32], rows: usize, cols: usize, shift: &[f32], dst: &mut [f32]) {
+    assert!(std::arch::is_x86_feature_detected!("avx512f"), "AVX-512F");
+    assert!(
+        src.len() >= rows * cols && dst.len() >= rows * cols,
+        "transpose sizes"
+    );
+    assert!(shift.is_empty() || shift.len() >= cols, "transpose shift");
+    assert!(16 * cols <= i32::MAX as usize, "transpose stride");
+    // SAFETY: AVX-512F is present; gathers read src[(a0 + i)·cols + b] with a0 + i < rows and
+    // b < cols, stores write dst[b·rows + a0 ..][..16] with a0 + 16 ≤ rows (asserted sizes).
+    unsafe { transpose_gathered(src, rows, cols, shift, dst) }
+}
+
+#[target_feature(enable = "avx512f")]
+unsafe fn transpose_gathered(
+    src: &[f32],
+    rows: usize,
+    cols: usize,
+    shift: &[f32],
+    dst: &mut [f32],
+) {
+    let down = _mm512_mullo_epi32(
+        _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
+        _mm512_set1_epi32(cols as i32),
+    );
+    let whole = rows / 16 * 16;
+    for b in 0..cols {
+        let add = shift.get(b).copied().unwrap_or(0.0);
+        let line = &mut dst[b * rows..(b + 1) * rows];
+        for a0 in (0..whole).step_by(16) {
+            // SAFETY: as in `transpose`.
+            let v = unsafe { _mm512_i32gather_ps::<4>(down, src.as_ptr().add(a0 * cols + b)) };
+            let v = _mm512_add_ps(v, _mm512_set1_ps(add));
+            unsafe { _mm512_storeu_ps(line.as_mut_ptr().add(a0), v) };
+        }
+        for (a, d) in line.iter_mut().enumerate().skip(whole) {
+            *d = src[a * cols + b] + add;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -339,6 +387,25 @@ mod tests {
                         .map(|(t, tap)| src[off + tap] * m[t * n + j])
                         .sum();
                     assert_eq!(out[p * n + j], want, "pixel {p} channel {j} of {n}");
+                }
+            }
+        }
+    }
+
+    /// Against the plain transpose, with a partial run of 16 and a shift.
+    #[test]
+    fn transpose_matches_the_definition() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        for (rows, cols) in [(37, 5), (16, 16), (3, 40), (576, 16)] {
+            let src: Vec<f32> = (0..rows * cols).map(|i| i as f32).collect();
+            let shift: Vec<f32> = (0..cols).map(|b| 1000.0 * b as f32).collect();
+            let mut dst = vec![f32::NAN; rows * cols];
+            transpose(&src, rows, cols, &shift, &mut dst);
+            for a in 0..rows {
+                for b in 0..cols {
+                    assert_eq!(dst[b * rows + a], src[a * cols + b] + shift[b]);
                 }
             }
         }

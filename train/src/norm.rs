@@ -76,7 +76,7 @@ pub(crate) fn forward(
     beta: &[f32],
     eps: f64,
 ) -> (Vec<f32>, Vec<(f32, f32)>) {
-    let mut y = crate::cpu::zeroed(x.len());
+    let mut y = crate::cpu::reused(x.len());
     let stats = y
         .par_chunks_mut(m)
         .zip(x.par_chunks(m))
