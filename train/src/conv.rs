@@ -1,15 +1,21 @@
-//! The fast path of the convolutions: im2col + one large GEMM per block of images, forward
-//! and both gradients, as a candle custom op so autograd still composes.
+//! The fast path of the convolutions, forward and both gradients: the direct AVX-512 kernels
+//! of [`crate::direct`] where they cover the shape, else im2col + one large GEMM per block of
+//! images. [`Conv2d`] is one layer as a candle custom op (autograd still composes); the
+//! policy's trunk calls the same functions ([`crate::trunk`]).
 //!
-//! Why our own op: candle 0.11's CPU backward of `conv2d` takes the input gradient through
+//! Why our own kernels: candle 0.11's CPU backward of `conv2d` takes the input gradient through
 //! `conv_transpose2d` and the kernel gradient through a convolution of transposed tensors,
 //! both far from GEMM speed on this network, and it computes the input gradient of the first
-//! layer although images are not parameters (BENCHMARKS.md has the profile). Here:
+//! layer although images are not parameters (BENCHMARKS.md has the profile). The GEMM path:
 //! - forward: `out[b] = W · cols(x[b]) + bias`, `W` as `[oc, c·k·k]`;
 //! - kernel gradient: `gW = Σ_b g[b] · cols(x[b])ᵀ`, and the bias gradient `Σ_b Σ_p g[b]`
 //!   with it (candle's reduction over all but the channel axis was slow here too);
 //! - input gradient: `gx[b] = col2im(Wᵀ · g[b])`, skipped when the op is told the input needs
 //!   none.
+//!
+//! The direct path reads the zero-padded input straight from memory (no column matrix, which
+//! is four times the input for conv1) and keeps its sums in registers; the input gradient is a
+//! correlation of the output gradient, one stride phase at a time.
 //!
 //! Images are processed in blocks whose columns are laid side by side, so the late layers
 //! (3×3 and 1×1 outputs) still make GEMMs wide enough to run at speed; blocks go to rayon's

@@ -8,9 +8,10 @@
 //! - [`train`], the loop: episode split, seeded shuffles, Adam, a checkpoint per epoch;
 //! - [`sweep`], a grid of q × seeds scored by held-out NLL;
 //! - [`predict`], the trained policy on every frame of a dataset;
-//! - [`conv`] and [`norm`], the CPU fast path: convolutions as im2col + GEMM and a fused
-//!   InstanceNorm + ReLU, candle custom ops with their own backward (candle's kernels stay
-//!   as the tested reference, [`Policy::reference`]);
+//! - [`conv`] and [`norm`], the CPU fast path: convolutions on direct AVX-512 kernels (GEMM
+//!   where those do not apply) and a fused InstanceNorm + ReLU, as candle custom ops with their
+//!   own backward; the policy runs its whole convolutional trunk as one such op (candle's
+//!   kernels stay as the tested reference, [`Policy::reference`]);
 //! - [`plot`], the PNG charts (learning curves, the q sweep, the curation report's).
 //!
 //! ```no_run

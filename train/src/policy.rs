@@ -6,8 +6,10 @@
 //! image u8 → /255 → [conv → InstanceNorm → ReLU] × 4 → conv5 (3×3 → 1×1) → LayerNorm → ReLU
 //!         → [fc → LayerNorm → ReLU] × 2 → fc3 → mean = out[0:2], log_std = clamp(out[2:4], -5, 2)
 //! ```
-//! The norms are written with tensor ops: candle has no InstanceNorm, and `candle_nn::LayerNorm`
-//! has no backward on contiguous input (its gradients silently stop).
+//! The convolutions with their norms run as one op of our own kernels ([`crate::trunk`]); the
+//! reference ([`Policy::reference`]) runs them on candle's `conv2d` with the norms written from
+//! tensor ops (candle has no InstanceNorm). The LayerNorms are tensor ops in both:
+//! `candle_nn::LayerNorm` has no backward on contiguous input (its gradients silently stop).
 
 use candle_core::{D, Module, Result, Tensor};
 use candle_nn::{Init, Linear, VarBuilder};
