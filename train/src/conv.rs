@@ -1,7 +1,7 @@
 //! The fast path of the convolutions, forward and both gradients: the direct AVX-512 kernels
-//! of [`crate::direct`] where they cover the shape, else im2col + one large GEMM per block of
+//! of `direct.rs` where they cover the shape, else im2col + one large GEMM per block of
 //! images. [`Conv2d`] is one layer as a candle custom op (autograd still composes); the
-//! policy's trunk calls the same functions ([`crate::trunk`]).
+//! policy's trunk calls the same functions (`trunk.rs`).
 //!
 //! Why our own kernels: candle 0.11's CPU backward of `conv2d` takes the input gradient through
 //! `conv_transpose2d` and the kernel gradient through a convolution of transposed tensors,

@@ -1,4 +1,5 @@
-//! The convolutional trunk of the policy as one candle op, the fast path of training:
+//! The convolutional trunk of the policy as one candle op, the fast path of training and
+//! inference:
 //! `[conv → InstanceNorm → ReLU] × 4 → conv5`, forward and backward in the kernels of
 //! [`crate::conv`] and [`crate::norm`].
 //!
@@ -6,8 +7,10 @@
 //! each layer's result anew, which for the trunk's large activations cost as much memory traffic
 //! as the kernels themselves (BENCHMARKS.md). As one op, the activations its backward needs are
 //! kept by the op, and the gradients pass from layer to layer as plain buffers. The parameters
-//! come in as one flat tensor, their concatenation in [`Trunk::order`], so candle still hands
-//! each its own gradient.
+//! come in as one flat tensor, their concatenation in `Trunk::order`, so candle still hands
+//! each its own gradient. The activations live as long as the op's result (also at inference,
+//! about what candle would keep for a backward); then their buffers go back to the pool of
+//! `cpu.rs`.
 
 use std::sync::{Arc, Mutex};
 
@@ -36,6 +39,7 @@ pub(crate) struct Trunk {
     saved: Mutex<Option<Arc<Saved>>>,
 }
 
+/// The activations of one forward.
 struct Saved {
     conv: Vec<Vec<f32>>,
     norm: Vec<Vec<f32>>,
