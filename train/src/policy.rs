@@ -355,17 +355,25 @@ mod tests {
     use candle_core::{DType, Device};
     use candle_nn::VarMap;
 
-    /// The fast convolutions give the reference network's outputs and gradients.
+    /// The fast trunk gives the reference network's outputs and gradients, for a small batch
+    /// and for one that the kernels split into several blocks.
     #[test]
     fn fast_path_matches_candle_kernels() -> Result<()> {
+        for batch in [6, 37] {
+            matches_candle_kernels(batch)?;
+        }
+        Ok(())
+    }
+
+    fn matches_candle_kernels(batch: usize) -> Result<()> {
         let dev = Device::Cpu;
         let vm = VarMap::new();
         let cfg = PolicyConfig::paper();
         let fast = Policy::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
         let reference =
             Policy::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &dev))?.reference();
-        let x = Tensor::rand(0f32, 1.0, (6, 3, 96, 96), &dev)?;
-        let a = Tensor::rand(-1f32, 1.0, (6, 2), &dev)?;
+        let x = Tensor::rand(0f32, 1.0, (batch, 3, 96, 96), &dev)?;
+        let a = Tensor::rand(-1f32, 1.0, (batch, 2), &dev)?;
         let loss = |p: &Policy| p.forward(&x)?.log_prob(&a)?.mean_all();
         let (lf, lr) = (loss(&fast)?, loss(&reference)?);
         let (vf, vr) = (lf.to_scalar::<f32>()?, lr.to_scalar::<f32>()?);
@@ -385,7 +393,10 @@ mod tests {
                 let ours = f.abs()?.max_all()?.to_scalar::<f32>()?;
                 assert!(ours < 1e-3 && scale < 1e-3, "{name}: {ours} and {scale}");
             } else {
-                assert!(diff <= 1e-4 * scale + 1e-6, "{name}: {diff} of {scale}");
+                assert!(
+                    diff <= 1e-4 * scale + 1e-6,
+                    "{name} at batch {batch}: {diff} of {scale}"
+                );
             }
         }
         Ok(())
