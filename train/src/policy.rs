@@ -357,23 +357,38 @@ mod tests {
 
     /// The fast trunk gives the reference network's outputs and gradients, for a small batch
     /// and for one that the kernels split into several blocks.
+    ///
+    /// Seeded weights and inputs, so the comparison is repeatable. With fresh random draws, now
+    /// and then a pre-activation lies within rounding of a ReLU's kink, falls on different sides
+    /// in the two kernel sets, and moves a kernel gradient by up to 2 % (about one run in six at
+    /// batch 37).
     #[test]
     fn fast_path_matches_candle_kernels() -> Result<()> {
-        for batch in [6, 37] {
-            matches_candle_kernels(batch)?;
+        for (batch, seed) in [(6, 1), (37, 2)] {
+            matches_candle_kernels(batch, seed)?;
         }
         Ok(())
     }
 
-    fn matches_candle_kernels(batch: usize) -> Result<()> {
+    fn matches_candle_kernels(batch: usize, seed: u64) -> Result<()> {
+        use rand::{Rng, SeedableRng};
         let dev = Device::Cpu;
         let vm = VarMap::new();
         let cfg = PolicyConfig::paper();
         let fast = Policy::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
         let reference =
             Policy::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &dev))?.reference();
-        let x = Tensor::rand(0f32, 1.0, (batch, 3, 96, 96), &dev)?;
-        let a = Tensor::rand(-1f32, 1.0, (batch, 2), &dev)?;
+        crate::trainer::init_weights(&vm, seed).map_err(candle_core::Error::wrap)?;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let mut draw = |n: usize, lo: f32, hi: f32| -> Vec<f32> {
+            (0..n).map(|_| rng.random_range(lo..hi)).collect()
+        };
+        let x = Tensor::from_vec(
+            draw(batch * 3 * 96 * 96, 0.0, 1.0),
+            (batch, 3, 96, 96),
+            &dev,
+        )?;
+        let a = Tensor::from_vec(draw(batch * 2, -1.0, 1.0), (batch, 2), &dev)?;
         let loss = |p: &Policy| p.forward(&x)?.log_prob(&a)?.mean_all();
         let (lf, lr) = (loss(&fast)?, loss(&reference)?);
         let (vf, vr) = (lf.to_scalar::<f32>()?, lr.to_scalar::<f32>()?);

@@ -175,7 +175,7 @@ pub fn split(episodes: u64, o: &TrainOptions) -> Result<(Vec<u64>, Vec<u64>)> {
 
 /// PyTorch's default initialisation from `seed`: conv and linear weights and biases uniform in
 /// ±1/√fan_in, norm scales 1 and shifts 0. (candle's CPU initialisers cannot be seeded.)
-fn init_weights(vm: &VarMap, seed: u64) -> Result<()> {
+pub(crate) fn init_weights(vm: &VarMap, seed: u64) -> Result<()> {
     let data = vm
         .data()
         .lock()
