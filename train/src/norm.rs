@@ -235,6 +235,7 @@ impl CustomOp3 for Backward {
 mod tests {
     use super::*;
     use candle_core::{D, Device, Var};
+    use rand::{Rng, SeedableRng};
 
     /// The reference: InstanceNorm from tensor ops (as `policy.rs` writes it), then ReLU.
     fn reference(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f64) -> Result<Tensor> {
@@ -259,14 +260,23 @@ mod tests {
     fn matches_the_tensor_op_reference_forward_and_gradients() -> Result<()> {
         let dev = Device::Cpu;
         for (n, c, h) in [(4, 16, 24), (3, 32, 12), (5, 128, 3), (2, 3, 1)] {
-            let x = Var::rand(-2f32, 2.0, (n, c, h, h), &dev)?;
-            let gamma = Var::rand(0.5f32, 1.5, c, &dev)?;
-            let beta = Var::rand(-0.5f32, 0.5, c, &dev)?;
+            // Seeded: with fresh draws an input at a ReLU's kink now and then falls on
+            // different sides of it in the two versions (see the policy test).
+            let mut rng = rand::rngs::StdRng::seed_from_u64((n * c * h) as u64);
+            let mut draw = |shape: &[usize], lo: f32, hi: f32| {
+                let v: Vec<f32> = (0..shape.iter().product())
+                    .map(|_| rng.random_range(lo..hi))
+                    .collect();
+                Var::from_tensor(&Tensor::from_vec(v, shape, &dev)?)
+            };
+            let x = draw(&[n, c, h, h], -2.0, 2.0)?;
+            let gamma = draw(&[c], 0.5, 1.5)?;
+            let beta = draw(&[c], -0.5, 0.5)?;
             let ours = InstanceNormRelu { eps: 1e-5 }.apply(&x, &gamma, &beta)?;
             let theirs = reference(&x, &gamma, &beta, 1e-5)?;
             let (d, s) = max_diff(&ours, &theirs)?;
             assert!(d <= 1e-4 * s.max(1.0), "forward {n} {c} {h}: {d}");
-            let r = Tensor::rand(-1f32, 1.0, ours.shape(), &dev)?;
+            let r = draw(ours.dims(), -1.0, 1.0)?.as_tensor().clone();
             let g_ours = (ours * &r)?.sum_all()?.backward()?;
             let g_ref = (theirs * &r)?.sum_all()?.backward()?;
             for (v, what) in [(&x, "input"), (&gamma, "weight"), (&beta, "bias")] {
