@@ -40,27 +40,34 @@ const POOL_SIZE: usize = 24;
 
 /// `len` zeros, in a pooled buffer when one is large enough.
 pub(crate) fn zeroed(len: usize) -> Vec<f32> {
-    let mut v = reused(len);
-    v.fill(0.0);
-    v
+    match pooled(len) {
+        Some(mut v) => {
+            v.fill(0.0);
+            v
+        }
+        // Fresh memory is zero already: no second pass over it.
+        None => vec![0.0; len],
+    }
 }
 
 /// `len` floats of any value, in a pooled buffer when one is large enough: for results whose
 /// every element is written (saves [`zeroed`]'s pass).
 pub(crate) fn reused(len: usize) -> Vec<f32> {
-    if len >= POOLED
-        && let Ok(mut pool) = POOL.lock()
-    {
-        let best = (0..pool.len())
-            .filter(|&i| pool[i].capacity() >= len)
-            .min_by_key(|&i| pool[i].capacity());
-        if let Some(i) = best {
-            let mut v = pool.swap_remove(i);
-            v.resize(len, 0.0);
-            return v;
-        }
+    pooled(len).unwrap_or_else(|| vec![0.0; len])
+}
+
+/// The smallest pooled buffer that holds `len` floats, at length `len` (contents unspecified).
+fn pooled(len: usize) -> Option<Vec<f32>> {
+    if len < POOLED {
+        return None;
     }
-    vec![0.0; len]
+    let mut pool = POOL.lock().ok()?;
+    let best = (0..pool.len())
+        .filter(|&i| pool[i].capacity() >= len)
+        .min_by_key(|&i| pool[i].capacity())?;
+    let mut v = pool.swap_remove(best);
+    v.resize(len, 0.0);
+    Some(v)
 }
 
 /// Hands `v` back for [`zeroed`] to reuse.
