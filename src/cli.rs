@@ -4,6 +4,19 @@ use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use qbc_curate::{ExportOptions, ScoreOptions};
+use qbc_ingest::IngestOptions;
+use qbc_train::{Kernels, TrainOptions};
+
+/// The defaults of the stages' options: the CLI shows them and never copies them.
+fn ingest() -> IngestOptions {
+    IngestOptions::default()
+}
+fn training() -> TrainOptions {
+    TrainOptions::default()
+}
+fn scoring() -> ScoreOptions {
+    ScoreOptions::default()
+}
 
 /// qbc: turn a wheelchair driver's ROS logs into a noise-robust (Tsallis q-BC) driving policy.
 #[derive(Debug, Parser)]
@@ -41,8 +54,8 @@ pub enum Command {
 /// `qbc demo`.
 #[derive(Debug, Args)]
 pub struct DemoArgs {
-    /// Output folder (log, dataset).
-    #[arg(long, default_value = "qbc-demo")]
+    /// Output folder (log, dataset, run, scores).
+    #[arg(long, default_value_os_t = qbc::demo::DemoOptions::default().out)]
     pub out: PathBuf,
     /// Fewer drives, for a fast smoke run.
     #[arg(long)]
@@ -99,13 +112,13 @@ pub struct IngestArgs {
     #[command(flatten)]
     pub topics: TopicArgs,
     /// Joy axes read as forward,turn (WHILL convention: 1,0).
-    #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = [1, 0])]
+    #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = ingest().action_axes)]
     pub action_axes: Vec<usize>,
     /// Twist linear.x that means full forward deflection.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = ingest().max_linear)]
     pub max_linear: f64,
     /// Twist angular.z that means full left deflection.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = ingest().max_angular)]
     pub max_angular: f64,
     /// Clock for pairing and splitting.
     #[arg(long, value_enum, default_value_t = StampArg::Log)]
@@ -114,22 +127,22 @@ pub struct IngestArgs {
     #[arg(long)]
     pub fps: Option<u32>,
     /// Oldest action (seconds before the frame) that may label it.
-    #[arg(long, default_value_t = 0.2)]
+    #[arg(long, default_value_t = ingest().max_age_s)]
     pub max_age: f64,
     /// Still thresholds |forward|,|turn| below which the chair stands still.
-    #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = [0.02, 0.1])]
+    #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = ingest().still)]
     pub still: Vec<f32>,
     /// Seconds of standing still that end an episode.
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = ingest().split_on_stop_s)]
     pub split_on_stop: f64,
     /// Keep every log as one episode.
     #[arg(long)]
     pub no_split: bool,
     /// Stored image size, WIDTHxHEIGHT.
-    #[arg(long, default_value = "96x96", value_parser = parse_size)]
+    #[arg(long, default_value = format_size(ingest().size), value_parser = parse_size)]
     pub size: (u32, u32),
     /// Data files roll over at this size in MB (LeRobot's default).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = ingest().data_file_mb)]
     pub data_file_mb: u64,
     /// Worker threads (default: all cores).
     #[arg(long)]
@@ -153,16 +166,16 @@ pub struct InfoArgs {
 #[derive(Debug, Args, Clone)]
 pub struct TrainingArgs {
     /// Adam learning rate.
-    #[arg(long, default_value_t = 1e-5)]
+    #[arg(long, default_value_t = training().lr)]
     pub lr: f64,
     /// Frames per step.
-    #[arg(long, default_value_t = 512)]
+    #[arg(long, default_value_t = training().batch_size)]
     pub batch_size: usize,
     /// Passes over the training frames.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = training().epochs)]
     pub epochs: usize,
     /// Fraction of episodes held out for the test NLL.
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = training().test_fraction)]
     pub test_fraction: f64,
     /// Episodes held out, instead of a random fraction (comma-separated).
     #[arg(long, value_delimiter = ',')]
@@ -171,8 +184,12 @@ pub struct TrainingArgs {
     #[arg(long)]
     pub resume: bool,
     /// Refuse datasets whose decoded frames need more memory than this (GiB).
-    #[arg(long, default_value_t = 16.0)]
+    #[arg(long, default_value_t = (training().max_memory >> 30) as f64)]
     pub max_memory_gb: f64,
+    /// Kernel set of the convolutions, for debugging: auto, avx512, gemm or candle (the
+    /// reference, 10-30x slower).
+    #[arg(long, hide = true, default_value_t = Kernels::Auto, value_parser = parse_kernels)]
+    pub kernels: Kernels,
     /// Print a machine-readable summary.
     #[arg(long)]
     pub json: bool,
@@ -187,10 +204,10 @@ pub struct TrainArgs {
     #[arg(short, long)]
     pub out: PathBuf,
     /// Tsallis q: 1 is ordinary behavioral cloning, below 1 ignores unlikely (noisy) samples.
-    #[arg(long, default_value_t = 0.8)]
+    #[arg(long, default_value_t = training().q)]
     pub q: f64,
     /// Seed of the split, initial weights and shuffles.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = training().seed)]
     pub seed: u64,
     /// The training options.
     #[command(flatten)]
@@ -228,8 +245,11 @@ pub struct PredictArgs {
     #[arg(short, long)]
     pub out: PathBuf,
     /// Frames per forward pass.
-    #[arg(long, default_value_t = 512)]
+    #[arg(long, default_value_t = training().batch_size)]
     pub batch_size: usize,
+    /// Print a machine-readable summary.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `qbc score`.
@@ -247,25 +267,25 @@ pub struct ScoreArgs {
     #[arg(long)]
     pub q: Option<f64>,
     /// Frames per forward pass.
-    #[arg(long, default_value_t = ScoreOptions::default().batch_size)]
+    #[arg(long, default_value_t = scoring().batch_size)]
     pub batch_size: usize,
     /// A frame is low when the robust z-score of its logp is below −Z.
-    #[arg(long, default_value_t = ScoreOptions::default().flag_z, value_name = "Z")]
+    #[arg(long, default_value_t = scoring().flag_z, value_name = "Z")]
     pub flag_z: f64,
     /// Low frames at most this many frames apart form one segment.
-    #[arg(long, default_value_t = ScoreOptions::default().merge_gap, value_name = "FRAMES")]
+    #[arg(long, default_value_t = scoring().merge_gap, value_name = "FRAMES")]
     pub merge_gap: usize,
     /// Shorter segments are not flagged.
-    #[arg(long, default_value_t = ScoreOptions::default().min_segment, value_name = "FRAMES")]
+    #[arg(long, default_value_t = scoring().min_segment, value_name = "FRAMES")]
     pub min_segment: usize,
     /// An episode is flagged when the robust z-score of its mean weight is below −Z…
-    #[arg(long, default_value_t = ScoreOptions::default().episode_z, value_name = "Z")]
+    #[arg(long, default_value_t = scoring().episode_z, value_name = "Z")]
     pub episode_z: f64,
     /// …or when more than this fraction of its frames is flagged.
-    #[arg(long, default_value_t = ScoreOptions::default().episode_fraction, value_name = "FRACTION")]
+    #[arg(long, default_value_t = scoring().episode_fraction, value_name = "FRACTION")]
     pub episode_fraction: f64,
     /// Thumbnails of the worst moments in the report.
-    #[arg(long, default_value_t = ScoreOptions::default().thumbnails)]
+    #[arg(long, default_value_t = scoring().thumbnails)]
     pub thumbnails: usize,
     /// Print the summary as JSON.
     #[arg(long)]
@@ -306,6 +326,16 @@ pub struct ExportArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Parses a kernel set by its name.
+fn parse_kernels(s: &str) -> Result<Kernels, String> {
+    s.parse()
+}
+
+/// `WIDTHxHEIGHT`.
+fn format_size((w, h): (u32, u32)) -> String {
+    format!("{w}x{h}")
 }
 
 /// Parses `WIDTHxHEIGHT`.

@@ -2,6 +2,8 @@
 //! and prints; exit codes: 0 success, 1 error, 3 some inputs failed while the rest succeeded,
 //! 130 stopped by Ctrl-C (training keeps its last complete epoch).
 
+#![forbid(unsafe_code)]
+
 mod cli;
 mod commands;
 
@@ -14,7 +16,10 @@ fn main() -> ExitCode {
     match commands::dispatch(cli) {
         Ok(commands::Outcome::Success) => ExitCode::SUCCESS,
         Ok(commands::Outcome::Partial) => ExitCode::from(3),
-        Ok(commands::Outcome::Interrupted) => ExitCode::from(130),
+        Err(e) if is_interrupt(&e) => {
+            eprintln!("qbc: {e:#}");
+            ExitCode::from(130)
+        }
         Err(e) => {
             // A closed pipe (`qbc inspect x | head`) is not an error.
             if e.chain().any(|c| {
@@ -27,4 +32,14 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// Whether training was stopped by Ctrl-C (exit 130, as shells report SIGINT).
+fn is_interrupt(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        matches!(
+            c.downcast_ref::<qbc_train::Error>(),
+            Some(qbc_train::Error::Interrupted { .. })
+        )
+    })
 }

@@ -82,21 +82,25 @@ pub struct ExportSummary {
     /// The options.
     pub options: ExportOptions,
     /// Episodes before and after.
-    pub episodes: (u64, u64),
+    pub episodes: Kept,
     /// Frames before and after.
-    pub frames: (u64, u64),
+    pub frames: Kept,
     /// Every range left out.
     pub removed: Vec<Removal>,
 }
 
-/// Exports `dataset` without what `scores` flagged into a new dataset at `out`.
-pub fn export(
-    dataset: &Path,
-    scores: &Path,
-    out: &Path,
-    o: &ExportOptions,
-) -> Result<ExportSummary> {
-    let ds = Dataset::open(dataset)?;
+/// A count before and after the export.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Kept {
+    /// In the scored dataset.
+    pub before: u64,
+    /// In the export.
+    pub after: u64,
+}
+
+/// Exports `ds` without what the scores folder `scores` flagged into a new dataset at `out`.
+pub fn export(ds: &Dataset, scores: &Path, out: &Path, o: &ExportOptions) -> Result<ExportSummary> {
+    let dataset = &ds.root;
     let summary: Summary = read_json(&scores.join(files::SUMMARY))?;
     let samples = curation::read_samples(&scores.join(files::SAMPLES))?;
     if samples.len() as u64 != ds.info.total_frames {
@@ -229,8 +233,14 @@ pub fn export(
         run: summary.run.clone(),
         q: summary.q,
         options: o.clone(),
-        episodes: (ds.info.total_episodes, written.total_episodes),
-        frames: (ds.info.total_frames, frames_out),
+        episodes: Kept {
+            before: ds.info.total_episodes,
+            after: written.total_episodes,
+        },
+        frames: Kept {
+            before: ds.info.total_frames,
+            after: frames_out,
+        },
         removed,
     };
     write_json(&out.join(layout::CURATION), &result)?;

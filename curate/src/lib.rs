@@ -10,12 +10,15 @@
 //!
 //! ```no_run
 //! use qbc_curate::{ScoreOptions, score, write_scores};
-//! let scores = score("dataset".as_ref(), "run".as_ref(), &ScoreOptions::default(), &|_| ())?;
-//! write_scores("scores".as_ref(), &scores)?;
+//! let ds = qbc_schemas::Dataset::open("dataset".as_ref())?;
+//! let run = qbc_train::Run::open("run".as_ref())?;
+//! let scores = score(&ds, &run, &ScoreOptions::default(), &qbc_schemas::Silent)?;
+//! write_scores("scores".as_ref(), &scores, &ds)?;
 //! println!("flagged episodes: {:?}", scores.summary.flagged_episodes);
 //! # Ok::<(), qbc_curate::Error>(())
 //! ```
 #![warn(missing_docs)]
+#![forbid(unsafe_code)]
 
 mod error;
 mod export;
@@ -28,7 +31,7 @@ use qbc_schemas::curation::{self, files};
 use qbc_schemas::{Dataset, write_atomic, write_json};
 
 pub use error::{Error, Result};
-pub use export::{Drop, ExportOptions, ExportSummary, export};
+pub use export::{Drop, ExportOptions, ExportSummary, Kept, export};
 pub use score::{
     ScoreOptions, Scores, Summary, merge_runs, robust_location_scale, score, score_predictions,
 };
@@ -38,15 +41,14 @@ pub const REPORT_MD: &str = "report.md";
 /// `report.html`.
 pub const REPORT_HTML: &str = "report.html";
 
-/// Writes the scores, the summary and the report into `dir`, each file atomically; the
+/// Writes the scores of `ds`, the summary and the report into `dir`, each file atomically; the
 /// tables first, the report (which reads frames of the dataset) last.
-pub fn write_scores(dir: &Path, scores: &Scores) -> Result<()> {
+pub fn write_scores(dir: &Path, scores: &Scores, ds: &Dataset) -> Result<()> {
     curation::write_samples(&dir.join(files::SAMPLES), &scores.samples)?;
     curation::write_segments(&dir.join(files::SEGMENTS), &scores.segments)?;
     curation::write_episode_scores(&dir.join(files::EPISODES), &scores.episodes)?;
     write_json(&dir.join(files::SUMMARY), &scores.summary)?;
-    let ds = Dataset::open(Path::new(&scores.summary.dataset))?;
-    let report = report::build(scores, &ds)?;
+    let report = report::build(scores, ds)?;
     for p in report.pictures() {
         write_atomic(&dir.join(&p.file), &p.png)?;
     }

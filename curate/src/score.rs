@@ -12,7 +12,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use qbc_schemas::curation::{EpisodeScore, SampleScore, Segment};
-use qbc_schemas::{Dataset, Prediction};
+use qbc_schemas::{Dataset, Prediction, Progress};
+use qbc_train::Run;
 
 use crate::error::{Error, Result};
 
@@ -155,22 +156,14 @@ pub fn merge_runs(low: &[bool], gap: usize, min_len: usize) -> Vec<Range<usize>>
     runs
 }
 
-/// Scores `dataset` with the policy of `run`; `on_frames` hears the frames scored so far, an
-/// episode at a time (for a progress bar).
-pub fn score(
-    dataset: &Path,
-    run: &Path,
-    o: &ScoreOptions,
-    on_frames: &dyn Fn(u64),
-) -> Result<Scores> {
-    let ds = Dataset::open(dataset)?;
-    let config = qbc_train::read_run_config(run)?;
-    let q = o.q.unwrap_or(config.options.q);
+/// Scores `ds` with the policy of `run`; `progress` counts the frames scored.
+pub fn score(ds: &Dataset, run: &Run, o: &ScoreOptions, progress: &dyn Progress) -> Result<Scores> {
+    let q = o.q.unwrap_or(run.q());
     if !(q.is_finite() && q > 0.0 && q <= 1.0) {
         return Err(Error::Options(format!("q must be in (0, 1], not {q}")));
     }
-    let predictions = qbc_train::predict(dataset, run, o.batch_size, on_frames)?;
-    Ok(score_predictions(&ds, run, &predictions, q, o))
+    let predictions = qbc_train::predict(ds, run, o.batch_size, progress)?;
+    Ok(score_predictions(ds, &run.dir, &predictions, q, o))
 }
 
 /// The statistics of [`score`] from the policy's predictions (in dataset order).

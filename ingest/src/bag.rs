@@ -7,10 +7,9 @@
 
 use std::collections::HashMap;
 use std::io::Read;
-use std::path::Path;
 
-use crate::error::{Fault, Result};
-use crate::log::{BAG_MAGIC as MAGIC, Scan, Topic, Visit, map_checked};
+use crate::error::{Fault, FaultKind, Result};
+use crate::container::{BAG_MAGIC as MAGIC, Scan, Topic, Visit};
 use crate::msg::Wire;
 
 const OP_MSG_DATA: u8 = 0x02;
@@ -154,20 +153,19 @@ fn time_of(rec: &BagRecord<'_>) -> Option<i64> {
     Some(secs * 1_000_000_000 + nsecs)
 }
 
-/// Reads every message of a bag in file order.
+/// Reads every message of a bag's bytes (from its magic on) in file order.
 pub fn scan(
-    path: &Path,
+    data: &[u8],
     scan: &mut Scan,
     wanted: &dyn Fn(&Topic) -> bool,
     visit: &mut Visit<'_>,
 ) -> Result<()> {
-    let data = map_checked(path, MAGIC, "ROS bag v2.0")?;
     let mut conns = Connections::default();
     let mut message =
         |rec: &BagRecord<'_>, conns: &Connections, scan: &mut Scan, base: u64| -> Result<()> {
             let (Some(id), Some(t)) = (rec.u32("conn"), time_of(rec)) else {
                 scan.faults.push(
-                    Fault::new("bad_record", "message without conn or time")
+                    Fault::new(FaultKind::BadRecord, "message without conn or time")
                         .at(base + rec.offset)
                         .lost(1),
                 );
@@ -178,7 +176,7 @@ pub fn scan(
                 None => {
                     scan.faults.push(
                         Fault::new(
-                            "unknown_channel",
+                            FaultKind::UnknownChannel,
                             format!("message on undeclared connection {id}"),
                         )
                         .at(base + rec.offset)
@@ -188,7 +186,7 @@ pub fn scan(
                 }
             }
         };
-    for rec in records(&data, MAGIC.len()) {
+    for rec in records(data, MAGIC.len()) {
         let rec = match rec {
             Ok(r) => r,
             Err(at) => {
@@ -196,7 +194,7 @@ pub fn scan(
                 let m = format!(
                     "truncated: record at offset {at} runs past the end; {recovered} messages recovered before it"
                 );
-                scan.faults.push(Fault::new("truncated", m).at(at));
+                scan.faults.push(Fault::new(FaultKind::Truncated, m).at(at));
                 break;
             }
         };
@@ -216,7 +214,7 @@ pub fn scan(
                                 let m = format!(
                                     "record at +{at} inside chunk runs past its end; rest of chunk skipped"
                                 );
-                                scan.faults.push(Fault::new("bad_chunk", m).at(rec.offset));
+                                scan.faults.push(Fault::new(FaultKind::BadChunk, m).at(rec.offset));
                                 break;
                             }
                         }
@@ -224,7 +222,7 @@ pub fn scan(
                 }
                 Err(m) => scan
                     .faults
-                    .push(Fault::new("bad_chunk", format!("chunk skipped: {m}")).at(rec.offset)),
+                    .push(Fault::new(FaultKind::BadChunk, format!("chunk skipped: {m}")).at(rec.offset)),
             },
             _ => {}
         }
@@ -235,11 +233,10 @@ pub fn scan(
     Ok(())
 }
 
-/// The topics of a bag: from the connection records of its index section when the header
-/// points at one, else by a scan.
-pub fn topics(path: &Path) -> Result<Vec<Topic>> {
-    let data = map_checked(path, MAGIC, "ROS bag v2.0")?;
-    let index_pos = records(&data, MAGIC.len())
+/// The topics of a bag's bytes: from the connection records of its index section when the
+/// header points at one, else by a scan.
+pub fn topics(data: &[u8]) -> Result<Vec<Topic>> {
+    let index_pos = records(data, MAGIC.len())
         .next()
         .and_then(|r| r.ok())
         .filter(|r| r.op() == Some(OP_BAG_HEADER))
@@ -251,7 +248,7 @@ pub fn topics(path: &Path) -> Result<Vec<Topic>> {
         .filter(|p| *p > MAGIC.len() && *p < data.len());
     if let Some(pos) = index_pos {
         let mut conns = Connections::default();
-        for rec in records(&data, pos).map_while(|r| r.ok()) {
+        for rec in records(data, pos).map_while(|r| r.ok()) {
             if rec.op() == Some(OP_CONNECTION) {
                 conns.learn(&rec);
             }
@@ -263,7 +260,7 @@ pub fn topics(path: &Path) -> Result<Vec<Topic>> {
         }
     }
     let mut s = Scan::default();
-    scan(path, &mut s, &|_| false, &mut |_, _, _| Ok(()))?;
+    scan(data, &mut s, &|_| false, &mut |_, _, _| Ok(()))?;
     Ok(s.topics.into_values().map(|(t, _)| t).collect())
 }
 
@@ -349,11 +346,8 @@ mod tests {
     }
 
     fn scan_bytes(bytes: &[u8]) -> Result<Scan> {
-        let dir = tempfile::tempdir().expect("tmp");
-        let path = dir.path().join("x.bag");
-        std::fs::write(&path, bytes).expect("write");
         let mut s = Scan::default();
-        scan(&path, &mut s, &|_| true, &mut |_, _, _| Ok(()))?;
+        scan(bytes, &mut s, &|_| true, &mut |_, _, _| Ok(()))?;
         Ok(s)
     }
 

@@ -9,9 +9,10 @@ use serde::Serialize;
 use qbc_schemas::{EpisodeBuilder, Source, StagedLog};
 
 use crate::episode::{self, ActionSample, Drops, ImageStamp, Protocol};
-use crate::error::{Error, Fault, Result};
+use crate::error::{Error, Fault, FaultKind, Result};
 use crate::image::{self, Rgb};
-use crate::log::{self, Format, LogFile, Topic};
+use crate::container::{Format, LogFile, Topic};
+use crate::log;
 use crate::msg::{self, ActionMsg, MsgKind, Wire};
 use crate::options::{IngestOptions, Stamp};
 use crate::select::{self, Choice};
@@ -28,10 +29,10 @@ pub struct LogReport {
     pub file: String,
     /// Its storage formats.
     pub formats: Vec<Format>,
-    /// Chosen image topic, type and why.
-    pub image_topic: (String, String, String),
-    /// Chosen action topic, type and why.
-    pub action_topic: (String, String, String),
+    /// The image topic read.
+    pub image_topic: ChosenTopic,
+    /// The action topic read.
+    pub action_topic: ChosenTopic,
     /// Frame rate written (the camera's, or `--fps`).
     pub rate_hz: f64,
     /// Image messages read.
@@ -50,6 +51,27 @@ pub struct LogReport {
     pub faults: Vec<Fault>,
 }
 
+/// A topic a conversion read, and why it was chosen.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct ChosenTopic {
+    /// Topic name.
+    pub name: String,
+    /// Message type as recorded.
+    pub msg_type: String,
+    /// Why it was chosen (named by an option, the preferred name, the only one of its kind).
+    pub reason: String,
+}
+
+impl From<&Choice> for ChosenTopic {
+    fn from(c: &Choice) -> Self {
+        ChosenTopic {
+            name: c.topic.name.clone(),
+            msg_type: c.topic.msg_type.clone(),
+            reason: c.reason.clone(),
+        }
+    }
+}
+
 #[derive(Default)]
 struct Faults {
     counts: BTreeMap<String, u64>,
@@ -58,7 +80,7 @@ struct Faults {
 
 impl Faults {
     fn push(&mut self, f: Fault) {
-        *self.counts.entry(f.kind.to_string()).or_default() += 1;
+        *self.counts.entry(f.kind.name().to_string()).or_default() += 1;
         if self.kept.len() < FAULTS_KEPT {
             self.kept.push(f);
         }
@@ -70,12 +92,12 @@ fn to_action(
     m: &ActionMsg,
     o: &IngestOptions,
     clamped: &mut u64,
-) -> std::result::Result<[f32; 2], &'static str> {
+) -> std::result::Result<[f32; 2], FaultKind> {
     let raw = match m {
         ActionMsg::Joy { axes, .. } => {
             let (Some(f), Some(t)) = (axes.get(o.action_axes[0]), axes.get(o.action_axes[1]))
             else {
-                return Err("short_joy_axes");
+                return Err(FaultKind::ShortJoyAxes);
             };
             [*f as f64, *t as f64]
         }
@@ -86,7 +108,7 @@ fn to_action(
         } => [linear_x / o.max_linear, angular_z / o.max_angular],
     };
     if !raw.iter().all(|v| v.is_finite()) {
-        return Err("non_finite_action");
+        return Err(FaultKind::NonFiniteAction);
     }
     if raw.iter().any(|v| v.abs() > 1.0) {
         *clamped += 1;
@@ -172,7 +194,7 @@ pub fn convert(log: &LogFile, key: &str, o: &IngestOptions) -> Result<(StagedLog
                     ),
                 },
                 Err(e) => faults.push(
-                    Fault::new("decode", format!("action at log time {log_time}: {e}"))
+                    Fault::new(FaultKind::Decode, format!("action at log time {log_time}: {e}"))
                         .topic(&t.name),
                 ),
             }
@@ -188,7 +210,7 @@ pub fn convert(log: &LogFile, key: &str, o: &IngestOptions) -> Result<(StagedLog
                     log_time_ns: log_time,
                 }),
                 Err(e) => faults.push(
-                    Fault::new("decode", format!("image at log time {log_time}: {e}"))
+                    Fault::new(FaultKind::Decode, format!("image at log time {log_time}: {e}"))
                         .topic(&t.name),
                 ),
             }
@@ -247,7 +269,7 @@ pub fn convert(log: &LogFile, key: &str, o: &IngestOptions) -> Result<(StagedLog
                 Err(e) => {
                     first_error.get_or_insert_with(|| e.clone());
                     faults.push(
-                        Fault::new("bad_image", format!("image #{s}: {e}")).topic(&img.topic.name),
+                        Fault::new(FaultKind::BadImage, format!("image #{s}: {e}")).topic(&img.topic.name),
                     );
                 }
             }
@@ -303,16 +325,8 @@ pub fn convert(log: &LogFile, key: &str, o: &IngestOptions) -> Result<(StagedLog
     let report = LogReport {
         file: log.path.display().to_string(),
         formats: log.parts.iter().map(|(_, f)| *f).collect(),
-        image_topic: (
-            img.topic.name.clone(),
-            img.topic.msg_type.clone(),
-            img.reason.clone(),
-        ),
-        action_topic: (
-            act.topic.name.clone(),
-            act.topic.msg_type.clone(),
-            act.reason.clone(),
-        ),
+        image_topic: (&img).into(),
+        action_topic: (&act).into(),
         rate_hz: o.fps.map_or(rate_hz, |f| rate_hz.min(f as f64)),
         image_messages,
         action_messages: actions.len() as u64,

@@ -7,7 +7,7 @@ use std::path::Path;
 use rusqlite::{Connection, OpenFlags};
 
 use crate::error::{Error, Result};
-use crate::log::{Scan, Topic, TopicCount, Visit};
+use crate::container::{Scan, Topic, TopicCount, Visit};
 use crate::msg::Wire;
 
 fn open(path: &Path) -> Result<Connection> {

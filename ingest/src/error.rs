@@ -144,11 +144,61 @@ impl Error {
     }
 }
 
+/// What a soft fault is, for counting and for telling warnings from routine repairs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultKind {
+    /// The file ends early (a recording that crashed): the complete part was read.
+    Truncated,
+    /// A chunk failed its CRC or decompression and was skipped.
+    BadChunk,
+    /// An MCAP without a readable summary, read by a linear scan.
+    NoSummary,
+    /// A record that could not be parsed was skipped.
+    BadRecord,
+    /// A message on a channel or connection never declared.
+    UnknownChannel,
+    /// A message that could not be decoded.
+    Decode,
+    /// An image that could not be decoded or converted.
+    BadImage,
+    /// A Joy message with fewer axes than `--action-axes` names.
+    ShortJoyAxes,
+    /// An action with NaN or infinite values.
+    NonFiniteAction,
+}
+
+impl FaultKind {
+    /// The name used in reports and counts (`truncated`, `bad_chunk`, …).
+    pub fn name(self) -> &'static str {
+        match self {
+            FaultKind::Truncated => "truncated",
+            FaultKind::BadChunk => "bad_chunk",
+            FaultKind::NoSummary => "no_summary",
+            FaultKind::BadRecord => "bad_record",
+            FaultKind::UnknownChannel => "unknown_channel",
+            FaultKind::Decode => "decode",
+            FaultKind::BadImage => "bad_image",
+            FaultKind::ShortJoyAxes => "short_joy_axes",
+            FaultKind::NonFiniteAction => "non_finite_action",
+        }
+    }
+
+    /// Whether the user should hear of each one: the log itself is damaged (lost data), rather
+    /// than single messages being dropped, which the counts already report.
+    pub fn is_warning(self) -> bool {
+        matches!(
+            self,
+            FaultKind::Truncated | FaultKind::BadChunk | FaultKind::NoSummary
+        )
+    }
+}
+
 /// A soft fault: data was skipped or repaired and the conversion went on.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
 pub struct Fault {
-    /// The kind, for counting (`truncated`, `bad_chunk`, `decode`, `non_finite_action`, …).
-    pub kind: &'static str,
+    /// What it is.
+    pub kind: FaultKind,
     /// The topic, where one is concerned.
     pub topic: Option<String>,
     /// Byte offset in the file (or row id in a `.db3`), where known.
@@ -161,7 +211,7 @@ pub struct Fault {
 
 impl Fault {
     /// A fault of `kind` with a message.
-    pub fn new(kind: &'static str, message: impl Into<String>) -> Fault {
+    pub fn new(kind: FaultKind, message: impl Into<String>) -> Fault {
         Fault {
             kind,
             topic: None,

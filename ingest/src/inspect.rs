@@ -5,7 +5,8 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::error::{Fault, Result};
-use crate::log::{self, Format};
+use crate::container::{Format, Topic};
+use crate::log;
 use crate::options::IngestOptions;
 use crate::select;
 
@@ -77,7 +78,7 @@ pub fn inspect(path: &Path, o: &IngestOptions) -> Result<Inspection> {
         .map(|t| t.first_ns)
         .min()
         .zip(counted.map(|t| t.last_ns).max());
-    let plain: Vec<log::Topic> = scan.topics.values().map(|(t, _)| t.clone()).collect();
+    let plain: Vec<Topic> = scan.topics.values().map(|(t, _)| t.clone()).collect();
     let show = |c: crate::error::Result<select::Choice>| {
         c.map(|c| (c.topic.name, c.reason))
             .map_err(|e| e.to_string())

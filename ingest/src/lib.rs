@@ -10,14 +10,15 @@
 //! identified by the hash of its bytes and of the options, so re-running skips what is done.
 //!
 //! ```no_run
-//! use qbc_ingest::{IngestOptions, run, NoProgress};
-//! let report = run(&["logs/".into()], "dataset".as_ref(), &IngestOptions::default(), &NoProgress)?;
+//! use qbc_ingest::{IngestOptions, run};
+//! let report = run(&["logs/".into()], "dataset".as_ref(), &IngestOptions::default(), &qbc_schemas::Silent)?;
 //! println!("{} logs failed", report.failed());
 //! # Ok::<(), qbc_ingest::Error>(())
 //! ```
 #![warn(missing_docs)]
 
 mod bag;
+mod container;
 mod convert;
 mod db3;
 pub mod episode;
@@ -41,12 +42,13 @@ use rayon::prelude::*;
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 
-use qbc_schemas::{DatasetSpec, DatasetWriter, WriteSummary};
+use qbc_schemas::{DatasetSpec, DatasetWriter, Progress, WriteSummary};
 
-pub use convert::LogReport;
-pub use error::{Error, Fault, MsgError, Result};
+pub use convert::{ChosenTopic, LogReport};
+pub use error::{Error, Fault, FaultKind, MsgError, Result};
 pub use inspect::{Inspection, TopicInfo, inspect};
-pub use log::{Format, LogFile, Scan, Topic, TopicCount, Visit, detect, discover, open, scan};
+pub use container::{Format, LogFile, Scan, Topic, TopicCount, Visit, detect};
+pub use log::{discover, open, scan};
 pub use options::{IngestOptions, Stamp};
 pub use write::Ros2McapWriter;
 
@@ -94,19 +96,6 @@ impl IngestReport {
     }
 }
 
-/// Hears about progress; stages never print.
-pub trait Progress: Sync {
-    /// `total` logs were found.
-    fn start(&self, _total: usize) {}
-    /// One log is done.
-    fn done(&self, _outcome: &LogOutcome) {}
-}
-
-/// A [`Progress`] that ignores everything.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct NoProgress;
-impl Progress for NoProgress {}
-
 /// The resume key of a log: sha256 over its bytes and the conversion options.
 pub fn log_key(log: &LogFile, o: &IngestOptions) -> Result<String> {
     let mut h = Sha256::new();
@@ -118,7 +107,8 @@ pub fn log_key(log: &LogFile, o: &IngestOptions) -> Result<String> {
     Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
 }
 
-/// Converts the logs under `inputs` into the dataset at `out` (created or extended).
+/// Converts the logs under `inputs` into the dataset at `out` (created or extended);
+/// `progress` counts logs.
 ///
 /// Errors only when the dataset itself cannot be opened or written; a log that cannot be
 /// converted is a [`LogOutcome::Failed`] and the others go on.
@@ -133,7 +123,7 @@ pub fn run(
         message,
     })?;
     let logs = discover(inputs)?;
-    progress.start(logs.len());
+    progress.start("ingest", logs.len() as u64, "logs");
     let (w, h) = o.size;
     let writer = DatasetWriter::open(
         out,
@@ -169,7 +159,7 @@ pub fn run(
                     },
                 ),
             };
-            progress.done(&result.1);
+            progress.advance(1);
             result
         })
         .collect();
@@ -183,6 +173,7 @@ pub fn run(
         writer.close_unchanged()?;
         None
     };
+    progress.finish("");
     Ok(IngestReport {
         logs: results.into_iter().map(|(_, r)| r).collect(),
         dataset,

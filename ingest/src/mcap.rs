@@ -9,12 +9,11 @@
 use std::borrow::Cow;
 use std::collections::HashMap;
 use std::io::Read;
-use std::path::Path;
 
 use mcap::records::{ChunkHeader, Record, op};
 
-use crate::error::{Fault, Result};
-use crate::log::{MCAP_MAGIC as MAGIC, Scan, Topic, Visit, map_checked};
+use crate::error::{Fault, FaultKind, Result};
+use crate::container::{MCAP_MAGIC as MAGIC, Scan, Topic, Visit};
 use crate::msg::Wire;
 
 /// Largest decompressed chunk accepted (the claimed size is otherwise untrusted).
@@ -193,7 +192,7 @@ impl Walker<'_, '_, '_> {
             Ok(r) => r,
             Err(e) => {
                 self.scan.faults.push(
-                    Fault::new("bad_record", format!("record 0x{:02x}: {e}", f.op)).at(offset),
+                    Fault::new(FaultKind::BadRecord, format!("record 0x{:02x}: {e}", f.op)).at(offset),
                 );
                 return Ok(());
             }
@@ -205,7 +204,7 @@ impl Walker<'_, '_, '_> {
             Record::Message { header, data } => {
                 let Some(topic) = self.channels.topic(header.channel_id).cloned() else {
                     let fault = Fault::new(
-                        "unknown_channel",
+                        FaultKind::UnknownChannel,
                         format!("message on undeclared channel {}", header.channel_id),
                     );
                     self.scan.faults.push(fault.at(offset).lost(1));
@@ -222,7 +221,7 @@ impl Walker<'_, '_, '_> {
                         header.message_start_time, header.message_end_time
                     );
                     self.scan.faults.push(
-                        Fault::new("bad_chunk", format!("chunk skipped ({span}): {message}"))
+                        Fault::new(FaultKind::BadChunk, format!("chunk skipped ({span}): {message}"))
                             .at(offset),
                     );
                     Ok(())
@@ -240,7 +239,7 @@ impl Walker<'_, '_, '_> {
                     let m = format!(
                         "record inside chunk at +{at} claims {claimed} bytes, {present} present; rest of chunk skipped"
                     );
-                    self.scan.faults.push(Fault::new("bad_chunk", m).at(offset));
+                    self.scan.faults.push(Fault::new(FaultKind::BadChunk, m).at(offset));
                     break;
                 }
             }
@@ -257,21 +256,21 @@ fn summary(data: &[u8]) -> Option<mcap::Summary> {
         .filter(|s| !s.chunk_indexes.is_empty())
 }
 
-/// Reads an MCAP file, indexed if it can, linearly if it must.
+/// Reads the bytes of an MCAP file (from its magic on), indexed if it can, linearly if it
+/// must.
 pub fn scan(
-    path: &Path,
+    data: &[u8],
     scan: &mut Scan,
     wanted: &dyn Fn(&Topic) -> bool,
     visit: &mut Visit<'_>,
 ) -> Result<()> {
-    let data = map_checked(path, MAGIC, "MCAP")?;
     let mut w = Walker {
         scan,
         wanted,
         visit,
         channels: Channels::default(),
     };
-    if let Some(summary) = summary(&data) {
+    if let Some(summary) = summary(data) {
         w.channels = Channels::from_summary(&summary);
         for t in w.channels.all() {
             w.scan.declare(&t);
@@ -281,7 +280,7 @@ pub fn scan(
         for index in &chunks {
             let framed = usize::try_from(index.chunk_start_offset)
                 .ok()
-                .and_then(|start| frames(&data, start).next())
+                .and_then(|start| frames(data, start).next())
                 .and_then(|f| f.ok())
                 .filter(|f| f.op == op::CHUNK && f.offset == index.chunk_start_offset);
             match framed {
@@ -293,7 +292,7 @@ pub fn scan(
                     );
                     w.scan
                         .faults
-                        .push(Fault::new("bad_chunk", m).at(index.chunk_start_offset));
+                        .push(Fault::new(FaultKind::BadChunk, m).at(index.chunk_start_offset));
                 }
             }
         }
@@ -301,10 +300,10 @@ pub fn scan(
         return Ok(());
     }
     w.scan.faults.push(Fault::new(
-        "no_summary",
+        FaultKind::NoSummary,
         "no readable summary (recording cut short?); scanning linearly",
     ));
-    for f in frames(&data, MAGIC.len()) {
+    for f in frames(data, MAGIC.len()) {
         match f {
             Ok(f) if f.op == op::FOOTER => return Ok(()),
             Ok(f) => w.record(&f, 0)?,
@@ -313,7 +312,7 @@ pub fn scan(
                 let m = format!(
                     "truncated: record at offset {at} claims {claimed} bytes, {present} present; {recovered} messages recovered before it"
                 );
-                w.scan.faults.push(Fault::new("truncated", m).at(at));
+                w.scan.faults.push(Fault::new(FaultKind::Truncated, m).at(at));
                 return Ok(());
             }
         }
@@ -325,18 +324,17 @@ pub fn scan(
     );
     w.scan
         .faults
-        .push(Fault::new("truncated", m).at(data.len() as u64));
+        .push(Fault::new(FaultKind::Truncated, m).at(data.len() as u64));
     Ok(())
 }
 
-/// The topics of an MCAP file: from the summary, or by a linear scan.
-pub fn topics(path: &Path) -> Result<Vec<Topic>> {
-    let data = map_checked(path, MAGIC, "MCAP")?;
-    if let Some(s) = summary(&data) {
+/// The topics of an MCAP file's bytes: from the summary, or by a linear scan.
+pub fn topics(data: &[u8]) -> Result<Vec<Topic>> {
+    if let Some(s) = summary(data) {
         return Ok(Channels::from_summary(&s).all());
     }
     let mut s = Scan::default();
-    scan(path, &mut s, &|_| false, &mut |_, _, _| Ok(()))?;
+    scan(data, &mut s, &|_| false, &mut |_, _, _| Ok(()))?;
     Ok(s.topics.into_values().map(|(t, _)| t).collect())
 }
 
@@ -354,10 +352,9 @@ mod tests {
         write_example(&path, &[Drive::Clean]).expect("example");
         let good = std::fs::read(&path).expect("read");
         for b in crate::testutil::mutants(&good, 200, MAGIC.len(), 0x2545_f491_4f6c_dd1d) {
-            std::fs::write(&path, &b).expect("write");
             let mut s = Scan::default();
-            let _ = scan(&path, &mut s, &|_| true, &mut |_, _, _| Ok(()));
-            let _ = topics(&path);
+            let _ = scan(&b, &mut s, &|_| true, &mut |_, _, _| Ok(()));
+            let _ = topics(&b);
         }
     }
 }

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::error::{Error, Result};
-use crate::log::{self, Format, LogFile};
+use crate::container::{Format, LogFile, detect};
 
 /// The metadata file of a rosbag2 folder.
 pub const METADATA: &str = "metadata.yaml";
@@ -53,7 +53,7 @@ pub fn open(dir: &Path) -> Result<LogFile> {
         let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
             .map_err(Error::io(dir))?
             .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.is_file() && log::detect(p).is_ok())
+            .filter(|p| p.is_file() && detect(p).is_ok())
             .collect();
         found.sort();
         found
@@ -67,7 +67,7 @@ pub fn open(dir: &Path) -> Result<LogFile> {
     let parts = files
         .into_iter()
         .map(|p| {
-            let f = log::detect(&p)?;
+            let f = detect(&p)?;
             if f == Format::Bag {
                 return Err(Error::Metadata {
                     path: p,

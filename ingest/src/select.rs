@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use crate::error::{Error, Result};
-use crate::log::Topic;
+use crate::container::Topic;
 use crate::msg::MsgKind;
 
 /// Image topics in order of preference: raw before compressed.

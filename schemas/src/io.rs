@@ -32,10 +32,23 @@ pub fn create_parent(path: &Path) -> Result<()> {
 
 /// Writes `bytes` to `path` atomically.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomic_with(path, |tmp| fs::write(tmp, bytes).map_err(Error::io(tmp)))
+}
+
+/// Lets `write` create the file under its temporary name ([`temporary`]), then renames it to
+/// `path`: for writers that want a path (safetensors), with any error type of their stage.
+/// A failed `write` leaves no temporary file behind.
+pub fn write_atomic_with<E: From<Error>>(
+    path: &Path,
+    write: impl FnOnce(&Path) -> std::result::Result<(), E>,
+) -> std::result::Result<(), E> {
     create_parent(path)?;
     let tmp = temporary(path);
-    fs::write(&tmp, bytes).map_err(Error::io(&tmp))?;
-    fs::rename(&tmp, path).map_err(Error::io(path))
+    if let Err(e) = write(&tmp) {
+        let _ = fs::remove_file(&tmp);
+        return Err(e);
+    }
+    fs::rename(&tmp, path).map_err(|e| E::from(Error::io(path)(e)))
 }
 
 /// Writes `value` as pretty JSON to `path` atomically.

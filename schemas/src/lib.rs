@@ -24,6 +24,7 @@
 //! # Ok::<(), qbc_schemas::Error>(())
 //! ```
 #![warn(missing_docs)]
+#![forbid(unsafe_code)]
 
 mod columns;
 pub mod curation;
@@ -33,6 +34,7 @@ mod io;
 pub mod layout;
 mod meta;
 mod predictions;
+mod progress;
 mod reader;
 pub mod stats;
 mod tables;
@@ -40,11 +42,12 @@ mod writer;
 
 pub use episode::{EncodedFrame, Episode, EpisodeBuilder, decode_png, encode_png};
 pub use error::{Error, Result};
-pub use io::{read_json, write_atomic, write_json};
+pub use io::{read_json, write_atomic, write_atomic_with, write_json};
 pub use meta::{
     EpisodeMeta, Feature, Info, Source, SplitReason, features, stats_from_json, stats_to_json,
 };
 pub use predictions::{Prediction, pred, read_predictions, write_predictions};
-pub use reader::Dataset;
+pub use progress::{Progress, Silent};
+pub use reader::{Dataset, DatasetSummary};
 pub use tables::{FrameRow, frame_schema};
 pub use writer::{DatasetSpec, DatasetWriter, StagedLog, WriteSummary};

@@ -1,12 +1,37 @@
 //! Reads a dataset: metadata, episodes, frames and decoded images; validates the layout.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
 use crate::io;
 use crate::layout;
 use crate::meta::{EpisodeMeta, Info, Source};
+use crate::stats::FeatureStats;
 use crate::tables::{self, FrameRow};
+
+/// What `qbc info` shows of a dataset: sizes, tasks, sources and the action statistics.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct DatasetSummary {
+    /// The dataset folder.
+    pub root: String,
+    /// Frames per second.
+    pub fps: u32,
+    /// Episodes.
+    pub episodes: u64,
+    /// Frames.
+    pub frames: u64,
+    /// Stored image size `(height, width)`.
+    pub image_size: Option<(u32, u32)>,
+    /// Task descriptions.
+    pub tasks: Vec<String>,
+    /// Source log -> episodes from it.
+    pub sources: BTreeMap<String, u64>,
+    /// Episode lengths in frames.
+    pub lengths: Vec<u64>,
+    /// Statistics of `action`.
+    pub action: Option<FeatureStats>,
+}
 
 /// An opened dataset: its metadata in memory, frames read on demand.
 #[derive(Debug, Clone)]
@@ -211,8 +236,27 @@ impl Dataset {
         Ok(rows)
     }
 
+    /// Sizes, tasks, sources and action statistics, from the metadata alone.
+    pub fn summary(&self) -> Result<DatasetSummary> {
+        let mut sources = BTreeMap::new();
+        for s in &self.sources {
+            *sources.entry(s.file.clone()).or_default() += 1;
+        }
+        Ok(DatasetSummary {
+            root: self.root.display().to_string(),
+            fps: self.info.fps,
+            episodes: self.info.total_episodes,
+            frames: self.info.total_frames,
+            image_size: self.info.image_size(),
+            tasks: self.tasks.clone(),
+            sources,
+            lengths: self.episodes.iter().map(|e| e.length).collect(),
+            action: self.stats()?.remove(layout::col::ACTION),
+        })
+    }
+
     /// `meta/stats.json`, per feature.
-    pub fn stats(&self) -> Result<std::collections::BTreeMap<String, crate::stats::FeatureStats>> {
+    pub fn stats(&self) -> Result<BTreeMap<String, FeatureStats>> {
         let path = self.root.join(layout::STATS);
         let json: serde_json::Map<String, serde_json::Value> = io::read_json(&path)?;
         json.iter()

@@ -3,7 +3,7 @@
 use std::io::Write;
 
 use crate::cli::{DropArg, ExportArgs, ScoreArgs};
-use crate::commands::{Outcome, print_json};
+use crate::commands::{Bar, Outcome, print_json};
 
 pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
     let o = qbc_curate::ScoreOptions {
@@ -16,10 +16,10 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
         episode_fraction: a.episode_fraction,
         thumbnails: a.thumbnails,
     };
-    let bar = crate::commands::frames_bar(&a.dataset, "scoring", a.json)?;
-    let scores = qbc_curate::score(&a.dataset, &a.model, &o, &|n| bar.inc(n))?;
-    bar.finish_and_clear();
-    qbc_curate::write_scores(&a.out, &scores)?;
+    let ds = qbc_schemas::Dataset::open(&a.dataset)?;
+    let run = qbc_train::Run::open(&a.model)?;
+    let scores = qbc_curate::score(&ds, &run, &o, &Bar::new(a.json))?;
+    qbc_curate::write_scores(&a.out, &scores, &ds)?;
     let s = &scores.summary;
     if a.json {
         return print_json(s).map(|_| Outcome::Success);
@@ -58,7 +58,8 @@ pub fn export(a: &ExportArgs) -> anyhow::Result<Outcome> {
         min_frames: a.min_frames,
         weights: a.weights,
     };
-    let s = qbc_curate::export(&a.dataset, &a.scores, &a.out, &o)?;
+    let ds = qbc_schemas::Dataset::open(&a.dataset)?;
+    let s = qbc_curate::export(&ds, &a.scores, &a.out, &o)?;
     if a.json {
         return print_json(&s).map(|_| Outcome::Success);
     }
@@ -66,10 +67,10 @@ pub fn export(a: &ExportArgs) -> anyhow::Result<Outcome> {
         std::io::stdout(),
         "{}: {} of {} episodes, {} of {} frames kept; {} ranges removed (see meta/qbc/curation.json)",
         a.out.display(),
-        s.episodes.1,
-        s.episodes.0,
-        s.frames.1,
-        s.frames.0,
+        s.episodes.after,
+        s.episodes.before,
+        s.frames.after,
+        s.frames.before,
         s.removed.len()
     )?;
     Ok(Outcome::Success)

@@ -1,56 +1,19 @@
 //! `qbc info DATASET`.
 
-use std::collections::BTreeMap;
 use std::io::Write;
 
 use anyhow::Context;
-use serde::Serialize;
 
-use qbc_schemas::{Dataset, layout::col, stats::FeatureStats};
+use qbc_schemas::{Dataset, layout::col};
 
 use crate::cli::InfoArgs;
 use crate::commands::{Outcome, print_json};
 
-/// What `qbc info` reports.
-#[derive(Serialize)]
-pub struct Summary {
-    pub root: String,
-    pub fps: u32,
-    pub episodes: u64,
-    pub frames: u64,
-    pub image_size: Option<(u32, u32)>,
-    pub tasks: Vec<String>,
-    /// Source file -> episodes from it.
-    pub sources: BTreeMap<String, u64>,
-    /// Episode lengths.
-    pub lengths: Vec<u64>,
-    pub action: Option<FeatureStats>,
-}
-
-/// Opens, validates and summarises a dataset.
-pub fn summarise(root: &std::path::Path) -> anyhow::Result<Summary> {
-    let ds = Dataset::open(root)
-        .with_context(|| format!("{} is not a valid dataset", root.display()))?;
-    ds.validate()?;
-    let mut sources = BTreeMap::new();
-    for s in &ds.sources {
-        *sources.entry(s.file.clone()).or_default() += 1;
-    }
-    Ok(Summary {
-        root: root.display().to_string(),
-        fps: ds.info.fps,
-        episodes: ds.info.total_episodes,
-        frames: ds.info.total_frames,
-        image_size: ds.info.image_size(),
-        tasks: ds.tasks.clone(),
-        sources,
-        lengths: ds.episodes.iter().map(|e| e.length).collect(),
-        action: ds.stats()?.remove(col::ACTION),
-    })
-}
-
 pub fn run(a: &InfoArgs) -> anyhow::Result<Outcome> {
-    let s = summarise(&a.dataset)?;
+    let ds = Dataset::open(&a.dataset)
+        .with_context(|| format!("{} is not a valid dataset", a.dataset.display()))?;
+    ds.validate()?;
+    let s = ds.summary()?;
     if a.json {
         print_json(&s)?;
         return Ok(Outcome::Success);

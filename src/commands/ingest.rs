@@ -3,12 +3,10 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use indicatif::{ProgressBar, ProgressStyle};
-
-use qbc_ingest::{IngestOptions, IngestReport, LogOutcome, Progress, Stamp};
+use qbc_ingest::{IngestOptions, IngestReport, LogOutcome, Stamp};
 
 use crate::cli::{IngestArgs, StampArg};
-use crate::commands::{Outcome, print_json};
+use crate::commands::{Bar, Outcome, print_json};
 
 /// Turns the arguments into ingest options.
 pub fn options(a: &IngestArgs) -> IngestOptions {
@@ -32,35 +30,14 @@ pub fn options(a: &IngestArgs) -> IngestOptions {
     .size(a.size)
 }
 
-struct Bar(ProgressBar);
-
-impl Progress for Bar {
-    fn start(&self, total: usize) {
-        self.0.set_length(total as u64);
-    }
-    fn done(&self, _outcome: &LogOutcome) {
-        self.0.inc(1);
-    }
-}
-
-/// Runs ingest with a progress bar on stderr and prints the report.
+/// Runs ingest with a progress bar on stderr; every failed log is named there.
 pub fn ingest(
     inputs: &[PathBuf],
     out: &Path,
     o: &IngestOptions,
     quiet: bool,
 ) -> anyhow::Result<IngestReport> {
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(0)
-    };
-    bar.set_style(ProgressStyle::with_template(
-        "{spinner} ingest [{bar:30}] {pos}/{len} logs {elapsed_precise} (eta {eta})",
-    )?);
-    bar.enable_steady_tick(std::time::Duration::from_millis(200));
-    let report = qbc_ingest::run(inputs, out, o, &Bar(bar.clone()))?;
-    bar.finish_and_clear();
+    let report = qbc_ingest::run(inputs, out, o, &Bar::new(quiet))?;
     for log in &report.logs {
         if let LogOutcome::Failed { error, .. } = log {
             eprintln!("qbc: {error}");
@@ -82,9 +59,9 @@ pub fn print_report(r: &IngestReport, out: &Path) -> anyhow::Result<()> {
                     c.episodes,
                     c.frames,
                     c.rate_hz,
-                    c.image_topic.0,
-                    c.image_topic.1,
-                    c.action_topic.0
+                    c.image_topic.name,
+                    c.image_topic.msg_type,
+                    c.action_topic.name
                 )?;
                 let d = &c.drops;
                 writeln!(
@@ -95,11 +72,7 @@ pub fn print_report(r: &IngestReport, out: &Path) -> anyhow::Result<()> {
                 for (kind, n) in &c.fault_counts {
                     writeln!(w, "  {kind}: {n}")?;
                 }
-                for f in c
-                    .faults
-                    .iter()
-                    .filter(|f| matches!(f.kind, "truncated" | "bad_chunk" | "no_summary"))
-                {
+                for f in c.faults.iter().filter(|f| f.kind.is_warning()) {
                     writeln!(w, "  warning: {}", f.message)?;
                 }
             }

@@ -8,6 +8,10 @@ mod inspect;
 mod predict;
 mod train;
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use indicatif::{ProgressBar, ProgressStyle};
+
 use crate::cli::{Cli, Command};
 
 /// How a command ended, for the exit code.
@@ -16,8 +20,6 @@ pub enum Outcome {
     Success,
     /// Some inputs failed, the rest were processed.
     Partial,
-    /// Stopped by Ctrl-C after saving what was complete.
-    Interrupted,
 }
 
 /// Runs the command.
@@ -44,23 +46,61 @@ pub fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// A progress bar over the frames of a dataset (hidden with `quiet`, e.g. under `--json`).
-pub fn frames_bar(
-    dataset: &std::path::Path,
-    what: &'static str,
-    quiet: bool,
-) -> anyhow::Result<indicatif::ProgressBar> {
-    let frames = qbc_schemas::Dataset::open(dataset)?.info.total_frames;
-    let bar = if quiet {
-        indicatif::ProgressBar::hidden()
-    } else {
-        indicatif::ProgressBar::new(frames)
-    };
-    bar.set_style(indicatif::ProgressStyle::with_template(
-        "{msg} [{bar:30}] {pos}/{len} frames {elapsed_precise} (eta {eta})",
-    )?);
-    bar.set_message(what);
-    Ok(bar)
+/// The stages' progress as a bar on stderr (hidden with `quiet`, e.g. under `--json`); the
+/// outcome line of a finished piece (an epoch's metrics) is printed above it.
+pub struct Bar(ProgressBar);
+
+impl Bar {
+    /// A bar, hidden when `quiet`.
+    pub fn new(quiet: bool) -> Bar {
+        Bar(match quiet {
+            true => ProgressBar::hidden(),
+            false => ProgressBar::new(0),
+        })
+    }
+}
+
+impl qbc_schemas::Progress for Bar {
+    fn start(&self, what: &str, total: u64, unit: &'static str) {
+        let template =
+            format!("{{msg}} [{{bar:30}}] {{pos}}/{{len}} {unit} {{elapsed_precise}} (eta {{eta}})");
+        if let Ok(style) = ProgressStyle::with_template(&template) {
+            self.0.set_style(style);
+        }
+        self.0.reset();
+        self.0.set_length(total);
+        self.0.set_message(what.to_string());
+    }
+
+    fn advance(&self, n: u64) {
+        self.0.inc(n);
+    }
+
+    fn finish(&self, outcome: &str) {
+        if !outcome.is_empty() {
+            self.0.println(outcome);
+        }
+    }
+}
+
+impl Drop for Bar {
+    fn drop(&mut self) {
+        self.0.finish_and_clear();
+    }
+}
+
+/// Set by Ctrl-C: training stops after the current step and keeps its last complete epoch.
+static STOP: AtomicBool = AtomicBool::new(false);
+
+/// Installs the Ctrl-C handler; a second Ctrl-C exits at once (the checkpoint files are
+/// replaced atomically, so even that loses no complete epoch).
+pub fn stop_on_ctrl_c() -> anyhow::Result<&'static AtomicBool> {
+    ctrlc::set_handler(|| {
+        if STOP.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    })?;
+    Ok(&STOP)
 }
 
 /// Formats log-time nanoseconds as seconds.

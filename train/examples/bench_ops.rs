@@ -7,6 +7,7 @@
 use std::time::Instant;
 
 use candle_core::{D, DType, Device, Tensor, Var};
+use qbc_train::Kernels;
 use qbc_train::conv::Conv2d;
 use qbc_train::norm::InstanceNormRelu;
 
@@ -91,6 +92,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             stride,
             padding,
             input_grad: i > 0,
+            kernels: Kernels::Auto,
         };
         line(
             &format!("{name} forward, fast"),

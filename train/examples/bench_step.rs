@@ -1,14 +1,15 @@
-//! Training-step and inference timings of the paper's network in candle, on candle's own
-//! kernels and on the fast path, for BENCHMARKS.md:
-//! `cargo run --release -p qbc-train --example bench_step -- [WARMUP] [STEPS] [candle|fast|both]
-//! [BATCHES]`, BATCHES the training batch sizes, `512,64` by default.
+//! Training-step and inference timings of the paper's network in candle, on each kernel set
+//! ([`Kernels`]), for BENCHMARKS.md:
+//! `cargo run --release -p qbc-train --example bench_step -- [WARMUP] [STEPS] [SETS] [BATCHES]`,
+//! SETS a comma list of kernel sets (`candle,auto` by default; `all` for every set this CPU
+//! runs), BATCHES the training batch sizes, `512,64` by default.
 //! Compare with `bench/train_torch.py` (same network, same batches, same threads).
 
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use qbc_train::{Adam, AdamConfig, Policy, PolicyConfig, q_loss};
+use qbc_train::{Adam, AdamConfig, Kernels, Policy, PolicyConfig, q_loss};
 
 /// The median and the fastest of the timings: the median is what the benchmark reports; the
 /// fastest helps to compare two builds on a machine shared with other tenants.
@@ -21,41 +22,38 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
     let warmup: usize = args.next().map_or(Ok(3), |s| s.parse())?;
     let steps: usize = args.next().map_or(Ok(5), |s| s.parse())?;
-    let kernels = args.next().unwrap_or_else(|| "both".into());
+    let sets = args.next().unwrap_or_else(|| "candle,auto".into());
+    let sets: Vec<Kernels> = match sets.as_str() {
+        "all" => Kernels::ALL.into_iter().filter(|k| k.available()).collect(),
+        list => list.split(',').map(str::parse).collect::<Result<_, _>>()?,
+    };
     let batches = args.next().unwrap_or_else(|| "512,64".into());
     let batches: Vec<usize> = batches
         .split(',')
         .map(str::parse)
         .collect::<Result<_, _>>()?;
     println!("threads: {}", rayon::current_num_threads());
-    for reference in [true, false] {
-        if kernels == "both" || (kernels == "candle") == reference {
-            bench(reference, warmup, steps, &batches)?;
-        }
+    for kernels in sets {
+        bench(kernels, warmup, steps, &batches)?;
     }
     Ok(())
 }
 
-/// The step, inference and latency timings of one kernel set: candle's own (`reference`) or
-/// the fast path.
+/// The step, inference and latency timings of one kernel set.
 fn bench(
-    reference: bool,
+    kernels: Kernels,
     warmup: usize,
     steps: usize,
     batches: &[usize],
 ) -> Result<(), Box<dyn std::error::Error>> {
-    let label = if reference { "candle" } else { "qbc fast" };
+    let label = format!("kernels {kernels}");
     let dev = Device::Cpu;
     let vm = VarMap::new();
-    let policy = Policy::new(
-        &PolicyConfig::paper(),
-        VarBuilder::from_varmap(&vm, DType::F32, &dev),
-    )?;
-    let policy = if reference {
-        policy.reference()
-    } else {
-        policy
+    let config = PolicyConfig {
+        kernels,
+        ..PolicyConfig::paper()
     };
+    let policy = Policy::new(&config, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
     let vars = vm
         .data()
         .lock()

@@ -1,5 +1,5 @@
-//! What the fast-path ops (`conv.rs`, `norm.rs`, `trunk.rs`) share: access to candle's CPU
-//! storage, and a pool of large buffers.
+//! What the fast-path ops (`conv/`, `norm.rs`, `trunk.rs`) share: access to candle's CPU
+//! storage, a pool of large buffers, and per-thread scratch.
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Tensor};
 
@@ -83,6 +83,32 @@ pub(crate) fn recycle(v: Vec<f32>) {
             pool.swap_remove(i);
         }
     }
+}
+
+thread_local! {
+    /// Per-thread scratch for column matrices and regrouped gradients. rayon's threads live
+    /// as long as the process, so the buffers are allocated (and page-faulted) once rather
+    /// than for every block of every step.
+    static SCRATCH: std::cell::RefCell<(Vec<f32>, Vec<f32>)> =
+        const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// Runs `f` on this thread's scratch buffers of `a` and `b` elements (contents unspecified).
+pub(crate) fn with_scratch<R>(a: usize, b: usize, f: impl FnOnce(&mut [f32], &mut [f32]) -> R) -> R {
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut bufs) => {
+            let (x, y) = &mut *bufs;
+            if x.len() < a {
+                x.resize(a, 0.0);
+            }
+            if y.len() < b {
+                y.resize(b, 0.0);
+            }
+            f(&mut x[..a], &mut y[..b])
+        }
+        // Re-entered on the same thread (a nested rayon task): fresh buffers.
+        Err(_) => f(&mut vec![0.0; a], &mut vec![0.0; b]),
+    })
 }
 
 #[cfg(test)]

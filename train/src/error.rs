@@ -38,6 +38,13 @@ pub enum Error {
     /// A chart could not be drawn.
     #[error("plot: {0}")]
     Plot(String),
+    /// Training was stopped (Ctrl-C) before its last epoch; the run keeps its last complete
+    /// epoch and `--resume` continues it.
+    #[error("{}: interrupted; the run keeps its last complete epoch, continue with --resume", run.display())]
+    Interrupted {
+        /// The run folder.
+        run: PathBuf,
+    },
     /// The options do not fit the dataset.
     #[error("{0}")]
     Options(String),

@@ -8,30 +8,35 @@
 //! - [`train`], the loop: episode split, seeded shuffles, Adam, a checkpoint per epoch;
 //! - [`sweep`], a grid of q × seeds scored by held-out NLL;
 //! - [`predict`], the trained policy on every frame of a dataset;
-//! - [`conv`] and [`norm`], the CPU fast path: convolutions on direct AVX-512 kernels (GEMM
-//!   where those do not apply) and a fused InstanceNorm + ReLU, as candle custom ops with their
-//!   own backward; the policy runs its whole convolutional trunk as one such op (candle's
-//!   kernels stay as the tested reference, [`Policy::reference`]);
+//! - [`Run`], a trained policy opened from its run folder (`checkpoint.rs` owns the folder);
+//! - the CPU fast path: [`conv`] (direct AVX-512 kernels, GEMM where those do not apply) and
+//!   [`norm`] (a fused InstanceNorm + ReLU), as candle custom ops with their own backward; the
+//!   policy runs its whole convolutional trunk as one such op. Which set runs is explicit,
+//!   [`Kernels`] (candle's own kernels stay as the tested reference, [`Kernels::Candle`]);
 //! - [`plot`], the PNG charts (learning curves, the q sweep, the curation report's).
 //!
 //! ```no_run
-//! use qbc_train::{TrainOptions, train, Silent};
+//! use qbc_schemas::{Dataset, Silent};
+//! use qbc_train::{TrainOptions, train};
 //! let stop = std::sync::atomic::AtomicBool::new(false);
 //! let o = TrainOptions { q: 0.8, epochs: 5, ..TrainOptions::default() };
-//! let report = train("dataset".as_ref(), "run".as_ref(), &o, false, 8 << 30, &Silent, &stop)?;
+//! let ds = Dataset::open("dataset".as_ref())?;
+//! let report = train(&ds, "run".as_ref(), &o, &Silent, &stop)?;
 //! println!("test NLL {:?}", report.metrics.last().and_then(|m| m.test_nll));
 //! # Ok::<(), qbc_train::Error>(())
 //! ```
 #![warn(missing_docs)]
 
 mod adam;
+mod checkpoint;
 pub mod conv;
 mod cpu;
 mod data;
-#[cfg(target_arch = "x86_64")]
-mod direct;
 mod error;
+mod kernels;
+mod metrics;
 pub mod norm;
+mod options;
 pub mod plot;
 mod policy;
 mod predict;
@@ -41,13 +46,15 @@ mod trainer;
 mod trunk;
 
 pub use adam::{Adam, AdamConfig};
+pub use checkpoint::{CONFIG, LEARNING_CURVE, METRICS, MODEL, Run, RunConfig};
+pub use conv::ConvSpec;
 pub use data::Frames;
 pub use error::{Error, Result};
-pub use policy::{ConvSpec, Gaussian, Policy, PolicyConfig};
+pub use kernels::{DIRECT_MIN_PIXELS, Kernels, has_avx512};
+pub use metrics::{EpochMetrics, learning_curve, metrics_csv};
+pub use policy::{Gaussian, Policy, PolicyConfig};
 pub use predict::predict;
 pub use q_log::{q_log, q_log_scalar, q_loss, rho, rho_scalar};
 pub use sweep::{QScore, SweepOptions, SweepRun, SweepSummary, sweep};
-pub use trainer::{
-    CONFIG, EpochMetrics, LEARNING_CURVE, METRICS, MODEL, RunConfig, Silent, TrainOptions,
-    TrainProgress, TrainReport, learning_curve, load_run, read_run_config, split, train,
-};
+pub use options::{Provenance, TrainOptions};
+pub use trainer::{TrainReport, split, train};

@@ -9,8 +9,8 @@
 //! - backward with `g = ∂L/∂y · [y > 0]`: `∂β = Σ g`, `∂γ = Σ g·x̂`, and
 //!   `∂x = γ/σ · (g − mean(g) − x̂·mean(g·x̂))`.
 //!
-//! `μ` and `σ` are recomputed in the backward rather than stored: one cheap pass over a plane
-//! that is in cache anyway.
+//! The trunk passes the forward's per-plane `μ` and `1/σ` to the backward; the single-layer op
+//! recomputes them there (one cheap pass over a plane that is in cache anyway).
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;

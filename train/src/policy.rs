@@ -7,28 +7,18 @@
 //!         → [fc → LayerNorm → ReLU] × 2 → fc3 → mean = out[0:2], log_std = clamp(out[2:4], -5, 2)
 //! ```
 //! The convolutions with their norms run as one op of our own kernels ([`crate::trunk`]); the
-//! reference ([`Policy::reference`]) runs them on candle's `conv2d` with the norms written from
+//! reference ([`Kernels::Candle`]) runs them on candle's `conv2d` with the norms written from
 //! tensor ops (candle has no InstanceNorm). The LayerNorms are tensor ops in both:
 //! `candle_nn::LayerNorm` has no backward on contiguous input (its gradients silently stop).
 
 use candle_core::{D, Module, Result, Tensor};
 use candle_nn::{Init, Linear, VarBuilder};
 
-use crate::trunk::Trunk;
 use serde::{Deserialize, Serialize};
 
-/// One convolution: output channels, kernel, stride, padding.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct ConvSpec {
-    /// Output channels.
-    pub out: usize,
-    /// Square kernel size.
-    pub kernel: usize,
-    /// Stride.
-    pub stride: usize,
-    /// Zero padding.
-    pub padding: usize,
-}
+use crate::conv::ConvSpec;
+use crate::kernels::Kernels;
+use crate::trunk::Trunk;
 
 /// The architecture; [`PolicyConfig::paper`] is the paper's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -45,6 +35,10 @@ pub struct PolicyConfig {
     pub log_std_range: (f64, f64),
     /// Epsilon of every norm.
     pub eps: f64,
+    /// Which kernels run the convolutional trunk: how the network is computed, not what it is,
+    /// so not saved in `config.json` (a run trained on one set loads on any other).
+    #[serde(skip)]
+    pub kernels: Kernels,
 }
 
 impl PolicyConfig {
@@ -69,6 +63,15 @@ impl PolicyConfig {
             action_dim: 2,
             log_std_range: (-5.0, 2.0),
             eps: 1e-5,
+            kernels: Kernels::Auto,
+        }
+    }
+
+    /// The same network on the same kernels as any other: for comparing architectures.
+    pub fn without_kernels(&self) -> Self {
+        PolicyConfig {
+            kernels: Kernels::Auto,
+            ..self.clone()
         }
     }
 
@@ -227,13 +230,14 @@ pub struct Policy {
     fcs: Vec<Linear>,
     fc_norms: Vec<LayerNorm>,
     config: PolicyConfig,
-    reference: bool,
 }
 
 impl Policy {
-    /// Builds the network; each layer's `VarBuilder` path is its PyTorch name.
+    /// Builds the network; each layer's `VarBuilder` path is its PyTorch name. An error for a
+    /// kernel set this CPU does not run.
     pub fn new(config: &PolicyConfig, vb: VarBuilder) -> Result<Self> {
         config.feature_sizes().map_err(candle_core::Error::msg)?;
+        config.kernels.conv_path()?;
         let mut convs = Vec::new();
         let mut conv_norms = Vec::new();
         let mut channels = 3;
@@ -275,16 +279,7 @@ impl Policy {
             fcs,
             fc_norms,
             config: config.clone(),
-            // A switch for checking a result against candle's own kernels without a rebuild.
-            reference: std::env::var_os("QBC_REFERENCE_KERNELS").is_some_and(|v| v == "1"),
         })
-    }
-
-    /// The same network on candle's own convolution kernels: the reference the fast path is
-    /// tested and benchmarked against (also chosen by `QBC_REFERENCE_KERNELS=1`).
-    pub fn reference(mut self) -> Self {
-        self.reference = true;
-        self
     }
 
     /// The architecture.
@@ -294,10 +289,9 @@ impl Policy {
 
     /// The policy for a batch of images, `[batch, 3, h, w]` floats in [0, 1].
     pub fn forward(&self, images: &Tensor) -> Result<Gaussian> {
-        let features = if self.reference {
-            self.trunk_reference(images)?
-        } else {
-            self.trunk(images)?
+        let features = match self.config.kernels {
+            Kernels::Candle => self.trunk_reference(images)?,
+            _ => self.trunk(images)?,
         };
         let mut x = self.flat_norm.forward(&features)?.relu()?;
         for (fc, norm) in self.fcs.iter().zip(&self.fc_norms) {
@@ -331,7 +325,8 @@ impl Policy {
             .map(|n| (n.0.weight.clone(), n.0.bias.clone()))
             .collect();
         let params = Tensor::cat(&Trunk::order(&convs, &norms), 0)?;
-        let op = Trunk::new(self.config.convs.clone(), self.config.eps);
+        let path = self.config.kernels.conv_path()?;
+        let op = Trunk::new(self.config.convs.clone(), self.config.eps, path);
         images.contiguous()?.apply_op2(&params, op)
     }
 
@@ -355,29 +350,39 @@ mod tests {
     use candle_core::{DType, Device};
     use candle_nn::VarMap;
 
-    /// The fast trunk gives the reference network's outputs and gradients, for a small batch
-    /// and for one that the kernels split into several blocks.
+    /// Every kernel set of ours gives the reference network's outputs and gradients, for a
+    /// small batch and for one that the kernels split into several blocks (`Gemm` runs the
+    /// GEMM path on the policy's own layer shapes, `Avx512` the direct kernels on all of them,
+    /// `Auto` a mix).
     ///
     /// Seeded weights and inputs, so the comparison is repeatable. With fresh random draws, now
     /// and then a pre-activation lies within rounding of a ReLU's kink, falls on different sides
     /// in the two kernel sets, and moves a kernel gradient by up to 2 % (about one run in six at
     /// batch 37).
     #[test]
-    fn fast_path_matches_candle_kernels() -> Result<()> {
-        for (batch, seed) in [(6, 1), (37, 2)] {
-            matches_candle_kernels(batch, seed)?;
+    fn every_kernel_set_matches_candle_kernels() -> Result<()> {
+        let sets = [Kernels::Auto, Kernels::Avx512, Kernels::Gemm];
+        for kernels in crate::kernels::sets_for_test("policy::every_kernel_set_matches", &sets) {
+            for (batch, seed) in [(6, 1), (37, 2)] {
+                matches_candle_kernels(kernels, batch, seed)?;
+            }
         }
         Ok(())
     }
 
-    fn matches_candle_kernels(batch: usize, seed: u64) -> Result<()> {
+    fn matches_candle_kernels(kernels: Kernels, batch: usize, seed: u64) -> Result<()> {
         use rand::{Rng, SeedableRng};
         let dev = Device::Cpu;
         let vm = VarMap::new();
-        let cfg = PolicyConfig::paper();
-        let fast = Policy::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
-        let reference =
-            Policy::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &dev))?.reference();
+        let on = |kernels| PolicyConfig {
+            kernels,
+            ..PolicyConfig::paper()
+        };
+        let fast = Policy::new(&on(kernels), VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+        let reference = Policy::new(
+            &on(Kernels::Candle),
+            VarBuilder::from_varmap(&vm, DType::F32, &dev),
+        )?;
         crate::trainer::init_weights(&vm, seed).map_err(candle_core::Error::wrap)?;
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let mut draw = |n: usize, lo: f32, hi: f32| -> Vec<f32> {
@@ -392,7 +397,7 @@ mod tests {
         let loss = |p: &Policy| p.forward(&x)?.log_prob(&a)?.mean_all();
         let (lf, lr) = (loss(&fast)?, loss(&reference)?);
         let (vf, vr) = (lf.to_scalar::<f32>()?, lr.to_scalar::<f32>()?);
-        assert!((vf - vr).abs() <= 1e-4 * vr.abs().max(1.0), "{vf} vs {vr}");
+        assert!((vf - vr).abs() <= 1e-4 * vr.abs().max(1.0), "{kernels}: {vf} vs {vr}");
         let (gf, gr) = (lf.backward()?, lr.backward()?);
         let data = vm.data().lock().expect("lock");
         for (name, var) in data.iter() {
@@ -410,7 +415,7 @@ mod tests {
             } else {
                 assert!(
                     diff <= 1e-4 * scale + 1e-6,
-                    "{name} at batch {batch}: {diff} of {scale}"
+                    "{kernels}: {name} at batch {batch}: {diff} of {scale}"
                 );
             }
         }

@@ -1,29 +1,29 @@
 //! Per-frame policy outputs over a dataset (`qbc predict`), one episode in memory at a time.
 
-use std::path::Path;
-
 use candle_core::{DType, Device};
 
-use qbc_schemas::{Dataset, Prediction};
+use qbc_schemas::{Dataset, Prediction, Progress};
 
+use crate::checkpoint::Run;
 use crate::data::Frames;
 use crate::error::Result;
-use crate::trainer::load_run;
 
-/// The policy of `run` on every frame of `dataset`: mean, log-std and `log π` of the recorded
-/// action, in dataset order. `on_frames` hears the frame count of each finished episode.
+/// The policy of `run` on every frame of `ds`: mean, log-std and `log π` of the recorded
+/// action, in dataset order. `progress` counts frames.
 pub fn predict(
-    dataset: &Path,
-    run: &Path,
+    ds: &Dataset,
+    run: &Run,
     batch_size: usize,
-    on_frames: &dyn Fn(u64),
+    progress: &dyn Progress,
 ) -> Result<Vec<Prediction>> {
-    let ds = Dataset::open(dataset)?;
     let dev = Device::Cpu;
-    let (_, policy) = load_run(run, &dev)?;
-    let mut out = Vec::with_capacity(ds.info.total_frames as usize);
+    let policy = &run.policy;
+    progress.start("predicting", ds.info.total_frames, "frames");
+    // Capacity from the episodes actually read, not from a count in info.json.
+    let mut out = Vec::new();
     for e in &ds.episodes {
-        let frames = Frames::load_episodes(&ds, std::slice::from_ref(e))?;
+        let frames = Frames::load_episodes(ds, std::slice::from_ref(e))?;
+        out.reserve(frames.len());
         let idx: Vec<usize> = (0..frames.len()).collect();
         for chunk in idx.chunks(batch_size.max(1)) {
             let (x, a) = frames.batch(chunk, &dev)?;
@@ -43,7 +43,8 @@ pub fn predict(
                 });
             }
         }
-        on_frames(e.length);
+        progress.advance(e.length);
     }
+    progress.finish("");
     Ok(out)
 }

@@ -6,9 +6,12 @@ use std::sync::atomic::AtomicBool;
 
 use serde::Serialize;
 
+use qbc_schemas::{Dataset, Progress, write_atomic};
+
 use crate::error::{Error, Result};
 use crate::plot;
-use crate::trainer::{TrainOptions, TrainProgress, train, write_atomic};
+use crate::options::TrainOptions;
+use crate::trainer::train;
 
 /// What to sweep.
 #[derive(Debug, Clone, PartialEq)]
@@ -17,7 +20,8 @@ pub struct SweepOptions {
     pub qs: Vec<f64>,
     /// The seeds of each q.
     pub seeds: Vec<u64>,
-    /// Everything else (its `q` and `seed` are replaced per run).
+    /// Everything else (its `q` and `seed` are replaced per run; with `resume`, finished runs
+    /// are kept and unfinished ones continued).
     pub base: TrainOptions,
 }
 
@@ -104,15 +108,13 @@ impl SweepSummary {
 }
 
 /// Runs the sweep into `out/q<q>-seed<s>/`, writing `out/sweep.csv`, `out/sweep.md` and
-/// `out/sweep.png`.
-/// With `resume`, finished runs are kept and unfinished ones continued.
+/// `out/sweep.png`. `stop` ends it as it ends [`train`]: with [`Error::Interrupted`] naming
+/// the run that was stopped.
 pub fn sweep(
-    dataset: &Path,
+    ds: &Dataset,
     out: &Path,
     o: &SweepOptions,
-    resume: bool,
-    max_memory: u64,
-    progress: &dyn TrainProgress,
+    progress: &dyn Progress,
     stop: &AtomicBool,
 ) -> Result<SweepSummary> {
     if o.qs.is_empty() || o.seeds.is_empty() {
@@ -129,19 +131,13 @@ pub fn sweep(
                 seed,
                 ..o.base.clone()
             };
-            let report = train(dataset, &run, &opts, resume, max_memory, progress, stop)?;
+            let report = train(ds, &run, &opts, progress, stop)?;
             runs.push(SweepRun {
                 q,
                 seed,
                 test_nll: report.metrics.last().and_then(|m| m.test_nll),
                 run: run.display().to_string(),
             });
-            if report.interrupted {
-                return Err(Error::Options(format!(
-                    "interrupted during {}",
-                    run.display()
-                )));
-            }
         }
     }
     let scores: Vec<QScore> = o
@@ -185,16 +181,8 @@ pub fn sweep(
             r.run
         ));
     }
-    write_atomic(&out.join("sweep.csv"), |p| {
-        std::fs::write(p, csv).map_err(Error::io(p))
-    })?;
-    let md = summary.markdown();
-    write_atomic(&out.join("sweep.md"), |p| {
-        std::fs::write(p, md).map_err(Error::io(p))
-    })?;
-    let png = summary.plot()?;
-    write_atomic(&out.join("sweep.png"), |p| {
-        std::fs::write(p, png).map_err(Error::io(p))
-    })?;
+    write_atomic(&out.join("sweep.csv"), csv.as_bytes())?;
+    write_atomic(&out.join("sweep.md"), summary.markdown().as_bytes())?;
+    write_atomic(&out.join("sweep.png"), &summary.plot()?)?;
     Ok(summary)
 }

@@ -1,7 +1,7 @@
 //! The convolutional trunk of the policy as one candle op, the fast path of training and
 //! inference:
 //! `[conv → InstanceNorm → ReLU] × 4 → conv5`, forward and backward in the kernels of
-//! [`crate::conv`] and [`crate::norm`].
+//! [`crate::conv`] and [`crate::norm`], on the convolution path of the policy's [`crate::Kernels`].
 //!
 //! Why one op: candle's autograd adds every gradient into a freshly zeroed tensor and allocates
 //! each layer's result anew, which for the trunk's large activations cost as much memory traffic
@@ -16,10 +16,10 @@ use std::sync::{Arc, Mutex};
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 
-use crate::conv::{self, Geometry};
+use crate::conv::{self, ConvSpec, Geometry};
 use crate::cpu::contiguous;
+use crate::kernels::ConvPath;
 use crate::norm;
-use crate::policy::ConvSpec;
 
 /// Where a layer's parameters start in the flat parameter tensor.
 #[derive(Debug, Clone, Copy)]
@@ -34,6 +34,8 @@ struct Offsets {
 pub(crate) struct Trunk {
     layers: Vec<ConvSpec>,
     eps: f64,
+    /// Which kernels compute the convolutions.
+    path: ConvPath,
     /// What the forward kept for the backward: per layer but the last, the convolution's output
     /// and the norm's.
     saved: Mutex<Option<Arc<Saved>>>,
@@ -56,11 +58,13 @@ impl Drop for Saved {
 }
 
 impl Trunk {
-    /// The trunk of `layers`, each but the last followed by InstanceNorm (epsilon `eps`) + ReLU.
-    pub(crate) fn new(layers: Vec<ConvSpec>, eps: f64) -> Self {
+    /// The trunk of `layers`, each but the last followed by InstanceNorm (epsilon `eps`) + ReLU,
+    /// with convolutions on `path`.
+    pub(crate) fn new(layers: Vec<ConvSpec>, eps: f64, path: ConvPath) -> Self {
         Trunk {
             layers,
             eps,
+            path,
             saved: Mutex::new(None),
         }
     }
@@ -115,7 +119,7 @@ impl Trunk {
         for (i, (g, o)) in geometries.iter().zip(&offsets).enumerate() {
             let [_, oc, oh, ow] = g.output();
             let input: &[f32] = if i == 0 { x } else { &norm_out[i - 1] };
-            let z = conv::forward(g, input, &params[o.weight..o.bias], &params[o.bias..][..oc]);
+            let z = conv::forward(self.path, g, input, &params[o.weight..o.bias], &params[o.bias..][..oc]);
             match o.norm {
                 Some((gamma, beta)) => {
                     let (gamma, beta) = (&params[gamma..][..oc], &params[beta..][..oc]);
@@ -178,7 +182,7 @@ impl CustomOp2 for Trunk {
             .clone()
             .ok_or_else(|| candle_core::Error::msg("trunk backward before its forward"))?;
         let op = Backward {
-            trunk: Trunk::new(self.layers.clone(), self.eps),
+            trunk: Trunk::new(self.layers.clone(), self.eps, self.path),
             saved,
         };
         // The images are not parameters: no gradient for them.
@@ -233,12 +237,12 @@ impl Backward {
                 candle_core::bail!("trunk gradient of {} for layer {}", grad.len(), i + 1)
             }
             let input: &[f32] = if i == 0 { x } else { &self.saved.norm[i - 1] };
-            let both = conv::kernel_grad(g, input, &grad);
+            let both = conv::kernel_grad(self.trunk.path, g, input, &grad);
             out[o.weight..o.weight + both.len()].copy_from_slice(&both);
             if i == 0 {
                 break;
             }
-            let into_norm = conv::input_grad(g, &grad, &params[o.weight..o.bias]);
+            let into_norm = conv::input_grad(self.trunk.path, g, &grad, &params[o.weight..o.bias]);
             let before = &offsets[i - 1];
             let Some((gamma, beta)) = before.norm else {
                 candle_core::bail!("layer {} has no norm", i)

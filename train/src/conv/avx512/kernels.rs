@@ -1,17 +1,23 @@
-//! Direct AVX-512 kernels for the convolution's kernel gradient: no column matrix.
+//! The direct AVX-512 kernels of the convolutions: no column matrix, sums in registers.
+//! No crate offers these (the `gemm` crate multiplies matrices it is given), and each is a
+//! few dozen lines.
 //!
-//! Why: through im2col the kernel gradient writes the column matrix (four times the input for
-//! conv1), the `gemm` crate packs it once more, and only then multiplies, for a product whose
-//! result (`oc × c·k·k`) is tiny. That was the slowest part of the step (BENCHMARKS.md). Here
-//! the sums are kept in registers and read straight from the zero-padded input:
+//! - [`kernel_grad`]: `gWᵀ[(row, kj)][o] = Σ_p x[offset(p) + row + kj] · g[p][o]`, where `p`
+//!   runs over the output pixels of a block of images, `offset(p)` is the corner of its patch,
+//!   and `row` is the offset of kernel row `(c, ki)` inside a patch. A tile holds `T` kernel
+//!   rows × `K` taps × `V` vectors of 16 output channels in registers; each pixel loads `V`
+//!   gradient vectors and broadcasts `T·K` input values. Why: through im2col the kernel
+//!   gradient writes the column matrix (four times the input for conv1), `gemm` packs it once
+//!   more, and only then multiplies, for a product whose result (`oc × c·k·k`) is tiny; that
+//!   was the slowest part of the step (BENCHMARKS.md).
+//! - [`correlate`]: `out[p][j] = Σ_t src[offset(p) + tap(t)] · m[t][j]`, a register tile of
+//!   pixels × 16-lane channel vectors, taps in passes that keep the kernel slice in L1: the
+//!   forward (read straight from the zero-padded input) and the phase-wise input gradient.
+//! - [`transpose`]: AVX-512 gathers between the `[channel][pixel]` planes of candle's tensors
+//!   and the `[pixel][channel]` rows of the kernels above, with a shift (the bias) added.
 //!
-//! `gWᵀ[(row, kj)][o] = Σ_p x[offset(p) + row + kj] · g[p][o]`
-//!
-//! where `p` runs over the output pixels of a block of images, `offset(p)` is the corner of its
-//! patch, and `row` is the offset of kernel row `(c, ki)` inside a patch. A tile holds `T`
-//! kernel rows × `K` taps × `V` vectors of 16 output channels in registers; each pixel loads
-//! `V` gradient vectors and broadcasts `T·K` input values. No crate offers this (the `gemm`
-//! crate multiplies matrices it is given), and the kernel is a few dozen lines.
+//! Each is checked against AVX-512F at run time; the unsafe blocks are bounded by asserts that
+//! are checked once per call.
 
 use std::arch::x86_64::{__m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_set1_ps};
 use std::arch::x86_64::{_mm512_add_ps, _mm512_i32gather_ps, _mm512_mullo_epi32};
@@ -325,13 +331,19 @@ unsafe fn transpose_gathered(
 mod tests {
     use super::*;
 
+    /// Whether this CPU lacks the kernels (the test then says so instead of passing silently).
+    fn skipped(test: &str) -> bool {
+        crate::kernels::sets_for_test(test, &[crate::Kernels::Avx512]).is_empty()
+    }
+
     /// Against the definition, on a tiny block with a partial tile of rows.
     #[test]
     fn sums_match_the_definition() {
-        if !supports(3, 16) {
+        if skipped("avx512::kernel_grad") {
             return;
         }
         let (k, oc) = (3, 16);
+        assert!(supports(k, oc));
         let x: Vec<f32> = (0..200).map(|i| ((i * 37) % 11) as f32 - 5.0).collect();
         let offsets = [0, 7, 19, 33, 50];
         let rows = [0, 10, 20, 60, 80];
@@ -367,10 +379,11 @@ mod tests {
     /// Against the definition, with a partial tile of pixels and every tile shape.
     #[test]
     fn correlation_matches_the_definition() {
+        if skipped("avx512::correlate") {
+            return;
+        }
         for n in [16, 32, 64] {
-            if !correlates(n) {
-                return;
-            }
+            assert!(correlates(n));
             let src: Vec<f32> = (0..300).map(|i| ((i * 37) % 11) as f32 - 5.0).collect();
             let offsets: Vec<usize> = (0..15).map(|i| (i * 17) % 200).collect();
             let taps = [0, 1, 2, 30, 31, 77, 99];
@@ -395,7 +408,7 @@ mod tests {
     /// Against the plain transpose, with a partial run of 16 and a shift.
     #[test]
     fn transpose_matches_the_definition() {
-        if !std::arch::is_x86_feature_detected!("avx512f") {
+        if skipped("avx512::transpose") {
             return;
         }
         for (rows, cols) in [(37, 5), (16, 16), (3, 40), (576, 16)] {

@@ -1,0 +1,184 @@
+//! The run folder: what a training run writes after every epoch, how a resumed run takes it
+//! back, and [`Run`], a trained policy opened for the later stages.
+//!
+//! ```text
+//! RUN/config.json          options, dataset, episode split, code version (RunConfig)
+//! RUN/model.safetensors    the weights, PyTorch state_dict names
+//! RUN/optimizer.safetensors, RUN/state.json   what --resume needs (state.json last: it says the epoch is complete)
+//! RUN/metrics.csv, RUN/learning_curve.png     derived from state.json, rewritten whole
+//! ```
+//! Every file is replaced atomically (`qbc_schemas::write_atomic`), so a run killed at any
+//! moment keeps its last complete epoch.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device};
+use candle_nn::{VarBuilder, VarMap};
+use serde::{Deserialize, Serialize};
+
+use qbc_schemas::{Dataset, read_json, write_atomic, write_atomic_with, write_json};
+
+use crate::adam::Adam;
+use crate::error::{Error, Result};
+use crate::metrics::{EpochMetrics, learning_curve, metrics_csv};
+use crate::policy::Policy;
+use crate::options::{Provenance, TrainOptions};
+
+/// `model.safetensors`: the weights, PyTorch `state_dict` names.
+pub const MODEL: &str = "model.safetensors";
+/// `config.json`: architecture and training options.
+pub const CONFIG: &str = "config.json";
+/// `metrics.csv`: one row per epoch.
+pub const METRICS: &str = "metrics.csv";
+/// `learning_curve.png`: the metrics plotted, redrawn after every epoch.
+pub const LEARNING_CURVE: &str = "learning_curve.png";
+const OPTIMIZER: &str = "optimizer.safetensors";
+const STATE: &str = "state.json";
+
+/// What `config.json` holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunConfig {
+    /// The options trained with.
+    pub options: TrainOptions,
+    /// The dataset folder.
+    pub dataset: String,
+    /// Frames of the dataset.
+    pub dataset_frames: u64,
+    /// Episodes of the dataset.
+    pub dataset_episodes: u64,
+    /// Names of the action components.
+    pub action_names: Vec<String>,
+    /// Episodes trained on.
+    pub train_episodes: Vec<u64>,
+    /// Episodes held out.
+    pub test_episodes: Vec<u64>,
+    /// The code that wrote the run.
+    #[serde(flatten)]
+    pub provenance: Provenance,
+}
+
+impl RunConfig {
+    /// The configuration of a run of `o` on `ds` with the given split.
+    pub(crate) fn new(ds: &Dataset, o: &TrainOptions, train: &[u64], test: &[u64]) -> Self {
+        RunConfig {
+            options: o.clone(),
+            dataset: ds.root.display().to_string(),
+            dataset_frames: ds.info.total_frames,
+            dataset_episodes: ds.info.total_episodes,
+            action_names: qbc_schemas::layout::col::ACTION_NAMES
+                .iter()
+                .map(|s| s.to_string())
+                .collect(),
+            train_episodes: train.to_vec(),
+            test_episodes: test.to_vec(),
+            provenance: o.provenance.clone(),
+        }
+    }
+
+    /// The `config.json` of the run folder `dir`.
+    pub fn read(dir: &Path) -> Result<RunConfig> {
+        Ok(read_json(&dir.join(CONFIG))?)
+    }
+
+    fn write(&self, dir: &Path) -> Result<()> {
+        Ok(write_json(&dir.join(CONFIG), self)?)
+    }
+}
+
+/// A trained policy with its configuration, opened from a run folder.
+pub struct Run {
+    /// The run folder.
+    pub dir: PathBuf,
+    /// Its `config.json`.
+    pub config: RunConfig,
+    /// The policy with the checkpoint's weights.
+    pub policy: Policy,
+}
+
+impl Run {
+    /// Opens the run folder `dir`: its configuration and its last checkpoint.
+    pub fn open(dir: &Path) -> Result<Run> {
+        let config = RunConfig::read(dir)?;
+        let mut vm = VarMap::new();
+        let policy = Policy::new(
+            &config.options.policy,
+            VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu),
+        )?;
+        vm.load(dir.join(MODEL))?;
+        Ok(Run {
+            dir: dir.into(),
+            config,
+            policy,
+        })
+    }
+
+    /// The Tsallis q the policy was trained with.
+    pub fn q(&self) -> f64 {
+        self.config.options.q
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+struct State {
+    metrics: Vec<EpochMetrics>,
+}
+
+/// Whether `dir` holds a run with at least one complete epoch.
+pub(crate) fn has_epochs(dir: &Path) -> bool {
+    dir.join(STATE).exists()
+}
+
+/// Starts a fresh run in `dir`: writes its configuration.
+pub(crate) fn start(dir: &Path, config: &RunConfig) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(Error::io(dir))?;
+    config.write(dir)
+}
+
+/// Takes back the run in `dir` for `config` (same options but for the epoch count, which a
+/// resume may extend; same dataset): loads the weights into `vm` and the optimiser state into
+/// `adam`, and returns the metrics of the complete epochs.
+pub(crate) fn resume(
+    dir: &Path,
+    config: &RunConfig,
+    vm: &VarMap,
+    adam: &mut Adam,
+) -> Result<Vec<EpochMetrics>> {
+    let saved = RunConfig::read(dir)?;
+    if !config.options.same_run(&saved.options) || saved.dataset_frames != config.dataset_frames {
+        return Err(Error::Run {
+            path: dir.join(CONFIG),
+            message: "the run was started with other options or another dataset; resume needs \
+                      the same (only --epochs may change)"
+                .into(),
+        });
+    }
+    config.write(dir)?;
+    vm.clone().load(dir.join(MODEL))?;
+    adam.load(&dir.join(OPTIMIZER))?;
+    let state: State = read_json(&dir.join(STATE))?;
+    Ok(state.metrics)
+}
+
+/// Saves a complete epoch: weights and optimiser first, then the state that says the epoch is
+/// done, then the files derived from it (`metrics.csv`, and with `plot` the learning curve).
+pub(crate) fn save_epoch(
+    dir: &Path,
+    vm: &VarMap,
+    adam: &Adam,
+    metrics: &[EpochMetrics],
+    plot: bool,
+) -> Result<()> {
+    write_atomic_with(&dir.join(MODEL), |p| vm.save(p).map_err(Error::from))?;
+    write_atomic_with(&dir.join(OPTIMIZER), |p| adam.save(p).map_err(Error::from))?;
+    write_json(
+        &dir.join(STATE),
+        &State {
+            metrics: metrics.to_vec(),
+        },
+    )?;
+    write_atomic(&dir.join(METRICS), metrics_csv(metrics).as_bytes())?;
+    if plot {
+        write_atomic(&dir.join(LEARNING_CURVE), &learning_curve(metrics)?)?;
+    }
+    Ok(())
+}
