@@ -21,17 +21,17 @@ mod bag;
 mod container;
 mod convert;
 mod db3;
-pub mod episode;
+mod episode;
 mod error;
 pub mod example;
-pub mod image;
+mod image;
 mod inspect;
 mod log;
 mod mcap;
 pub mod msg;
 mod options;
 mod rosbag2;
-pub mod select;
+mod select;
 #[cfg(test)]
 mod testutil;
 mod write;
@@ -45,6 +45,7 @@ use sha2::{Digest, Sha256};
 use qbc_schemas::{DatasetSpec, DatasetWriter, Progress, WriteSummary};
 
 pub use convert::{ChosenTopic, LogReport};
+pub use episode::Drops;
 pub use error::{Error, Fault, FaultKind, MsgError, Result};
 pub use inspect::{Inspection, TopicInfo, inspect};
 pub use container::{Format, LogFile, Scan, Topic, TopicCount, Visit, detect};

@@ -138,12 +138,17 @@ unsafe fn tile<const K: usize, const T: usize, const V: usize>(
 ) -> [[[__m512; V]; K]; T] {
     let mut acc = [[[_mm512_setzero_ps(); V]; K]; T];
     for (p, &off) in offsets.iter().enumerate() {
-        // SAFETY (whole loop): the caller's bounds, see `kernel_grad`.
+        // SAFETY: pixel p < offsets.len() and channels o0 + 16·V ≤ oc lie inside the gradient
+        // `[pixel][oc]` (`kernel_grad` asserts its size).
         let gp = unsafe { g.add(p * oc + o0) };
+        // SAFETY: the 16·V floats from gp, inside the gradient as above.
         let gv: [__m512; V] = std::array::from_fn(|v| unsafe { _mm512_loadu_ps(gp.add(16 * v)) });
         for (t, sums) in acc.iter_mut().enumerate() {
+            // SAFETY: offset + row + K ≤ the padded input's length (`kernel_grad` asserts the
+            // farthest patch element is inside it).
             let xr = unsafe { x.add(off + rows[t]) };
             for (j, lanes) in sums.iter_mut().enumerate() {
+                // SAFETY: j < K, inside the patch row as above.
                 let xv = _mm512_set1_ps(unsafe { *xr.add(j) });
                 for (s, gv) in lanes.iter_mut().zip(&gv) {
                     *s = _mm512_fmadd_ps(xv, *gv, *s);
@@ -197,7 +202,9 @@ pub(crate) fn correlate(
         // stores inside `out` (sizes asserted). Pixels past the end re-read pixel 0 and are
         // not stored.
         (6, 4) => unsafe { pixel_tiles::<6, 4>(src, offsets, taps, m, n, out) },
+        // SAFETY: as above.
         (12, 2) => unsafe { pixel_tiles::<12, 2>(src, offsets, taps, m, n, out) },
+        // SAFETY: as above.
         (12, 1) => unsafe { pixel_tiles::<12, 1>(src, offsets, taps, m, n, out) },
         _ => unreachable!("pixel_tile and this table agree"),
     }
@@ -266,13 +273,18 @@ unsafe fn pixel_tile_sums<const P: usize, const V: usize>(
     j0: usize,
     acc: &mut [[__m512; V]; P],
 ) {
-    // SAFETY (whole function): the caller's bounds, see `correlate`.
+    // SAFETY: each at[i] is one of the offsets, and offset + tap < src.len() (asserted by
+    // `correlate`), so the pointers and the reads below stay inside `src`.
     let pixels: [*const f32; P] = std::array::from_fn(|i| unsafe { src.add(at[i]) });
     let mut sums = *acc;
     for (t, &tap) in taps.iter().enumerate() {
+        // SAFETY: t < taps.len() and j0 + 16·V ≤ n, inside the kernel (m.len() = taps·n,
+        // asserted by `correlate`).
         let mp = unsafe { m.add(t * n + j0) };
+        // SAFETY: the 16·V floats from mp, inside the kernel as above.
         let mv: [__m512; V] = std::array::from_fn(|v| unsafe { _mm512_loadu_ps(mp.add(16 * v)) });
         for (lanes, px) in sums.iter_mut().zip(&pixels) {
+            // SAFETY: offset + tap < src.len(), as above.
             let xv = _mm512_set1_ps(unsafe { *px.add(tap) });
             for (s, mv) in lanes.iter_mut().zip(&mv) {
                 *s = _mm512_fmadd_ps(xv, *mv, *s);
@@ -319,6 +331,7 @@ unsafe fn transpose_gathered(
             // SAFETY: as in `transpose`.
             let v = unsafe { _mm512_i32gather_ps::<4>(down, src.as_ptr().add(a0 * cols + b)) };
             let v = _mm512_add_ps(v, _mm512_set1_ps(add));
+            // SAFETY: a0 + 16 ≤ whole ≤ rows = line.len().
             unsafe { _mm512_storeu_ps(line.as_mut_ptr().add(a0), v) };
         }
         for (a, d) in line.iter_mut().enumerate().skip(whole) {
