@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use qbc_curate::{ExportOptions, ScoreOptions};
 use qbc_ingest::IngestOptions;
-use qbc_train::{Kernels, TrainOptions};
+use qbc_train::{Kernels, SweepOptions, TrainOptions};
 
 /// The defaults of the stages' options: the CLI shows them and never copies them.
 fn ingest() -> IngestOptions {
@@ -16,6 +16,9 @@ fn training() -> TrainOptions {
 }
 fn scoring() -> ScoreOptions {
     ScoreOptions::default()
+}
+fn sweeping() -> SweepOptions {
+    SweepOptions::default()
 }
 
 /// qbc: turn a wheelchair driver's ROS logs into a noise-robust (Tsallis q-BC) driving policy.
@@ -99,6 +102,24 @@ pub enum StampArg {
     Header,
 }
 
+impl From<qbc_ingest::Stamp> for StampArg {
+    fn from(s: qbc_ingest::Stamp) -> Self {
+        match s {
+            qbc_ingest::Stamp::Log => StampArg::Log,
+            qbc_ingest::Stamp::Header => StampArg::Header,
+        }
+    }
+}
+
+impl From<StampArg> for qbc_ingest::Stamp {
+    fn from(s: StampArg) -> Self {
+        match s {
+            StampArg::Log => qbc_ingest::Stamp::Log,
+            StampArg::Header => qbc_ingest::Stamp::Header,
+        }
+    }
+}
+
 /// `qbc ingest`.
 #[derive(Debug, Args)]
 pub struct IngestArgs {
@@ -121,7 +142,7 @@ pub struct IngestArgs {
     #[arg(long, default_value_t = ingest().max_angular)]
     pub max_angular: f64,
     /// Clock for pairing and splitting.
-    #[arg(long, value_enum, default_value_t = StampArg::Log)]
+    #[arg(long, value_enum, default_value_t = ingest().stamp.into())]
     pub stamp: StampArg,
     /// Subsample every log's camera to this rate (frames per second).
     #[arg(long)]
@@ -188,7 +209,7 @@ pub struct TrainingArgs {
     pub max_memory_gb: f64,
     /// Kernel set of the convolutions, for debugging: auto, avx512, gemm or candle (the
     /// reference, 10-30x slower).
-    #[arg(long, hide = true, default_value_t = Kernels::Auto, value_parser = parse_kernels)]
+    #[arg(long, hide = true, default_value_t = training().policy.kernels, value_parser = parse_kernels)]
     pub kernels: Kernels,
     /// Print a machine-readable summary.
     #[arg(long)]
@@ -223,10 +244,10 @@ pub struct SweepArgs {
     #[arg(short, long)]
     pub out: PathBuf,
     /// The q values (the paper: 1.0 down to 0.1 by 0.1).
-    #[arg(long, value_delimiter = ',', default_values_t = [1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1])]
+    #[arg(long, value_delimiter = ',', default_values_t = sweeping().qs)]
     pub q: Vec<f64>,
     /// Seeds per q: 0..N.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = sweeping().seeds.len() as u64)]
     pub seeds: u64,
     /// The training options of every run.
     #[command(flatten)]
@@ -303,6 +324,26 @@ pub enum DropArg {
     Nothing,
 }
 
+impl From<qbc_curate::Drop> for DropArg {
+    fn from(d: qbc_curate::Drop) -> Self {
+        match d {
+            qbc_curate::Drop::Segments => DropArg::Segments,
+            qbc_curate::Drop::Episodes => DropArg::Episodes,
+            qbc_curate::Drop::Nothing => DropArg::Nothing,
+        }
+    }
+}
+
+impl From<DropArg> for qbc_curate::Drop {
+    fn from(d: DropArg) -> Self {
+        match d {
+            DropArg::Segments => qbc_curate::Drop::Segments,
+            DropArg::Episodes => qbc_curate::Drop::Episodes,
+            DropArg::Nothing => qbc_curate::Drop::Nothing,
+        }
+    }
+}
+
 /// `qbc export`.
 #[derive(Debug, Args)]
 pub struct ExportArgs {
@@ -315,7 +356,7 @@ pub struct ExportArgs {
     #[arg(short, long)]
     pub out: PathBuf,
     /// What to leave out.
-    #[arg(long, value_enum, default_value = "segments")]
+    #[arg(long, value_enum, default_value_t = ExportOptions::default().drop.into())]
     pub drop: DropArg,
     /// Pieces of an episode left shorter than this by a cut are left out too.
     #[arg(long, default_value_t = ExportOptions::default().min_frames, value_name = "FRAMES")]

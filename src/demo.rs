@@ -61,6 +61,7 @@ fn training(quick: bool) -> qbc_train::TrainOptions {
         batch_size: 32,
         epochs: if quick { 3 } else { 8 },
         test_fraction: 0.0,
+        max_memory: 8 << 30,
         provenance: crate::provenance(),
         ..qbc_train::TrainOptions::default()
     }
@@ -75,8 +76,13 @@ fn fresh(path: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Runs the demo into `o.out`. `stop` interrupts the training (as `qbc train`'s Ctrl-C does).
-pub fn run(o: &DemoOptions, progress: &dyn Progress, stop: &AtomicBool) -> anyhow::Result<DemoReport> {
+/// Runs the demo into `o.out`. `stop` interrupts it: before training (a set flag is seen once
+/// the ingest is done) or during training (as `qbc train`'s Ctrl-C).
+pub fn run(
+    o: &DemoOptions,
+    progress: &dyn Progress,
+    stop: &AtomicBool,
+) -> anyhow::Result<DemoReport> {
     std::fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
     let drives: &[Drive] = if o.quick {
         &[Drive::Clean, Drive::Zigzag, Drive::Clean]
@@ -85,7 +91,11 @@ pub fn run(o: &DemoOptions, progress: &dyn Progress, stop: &AtomicBool) -> anyho
     };
     let log = o.out.join("example.mcap");
     let example = write_example(&log, drives)?;
-    let (dataset, run, scores_dir) = (o.out.join("dataset"), o.out.join("run"), o.out.join("scores"));
+    let (dataset, run, scores_dir) = (
+        o.out.join("dataset"),
+        o.out.join("run"),
+        o.out.join("scores"),
+    );
     for path in [&dataset, &run, &scores_dir] {
         fresh(path)?;
     }
@@ -100,6 +110,9 @@ pub fn run(o: &DemoOptions, progress: &dyn Progress, stop: &AtomicBool) -> anyho
     }
     let ds = Dataset::open(&dataset)?;
     ds.validate()?;
+    if stop.load(std::sync::atomic::Ordering::Relaxed) {
+        return Err(qbc_train::Error::Interrupted { run }.into());
+    }
     let train = qbc_train::train(&ds, &run, &training(o.quick), progress, stop)?;
     let policy = qbc_train::Run::open(&run)?;
     let scores = qbc_curate::score(&ds, &policy, &qbc_curate::ScoreOptions::default(), progress)?;

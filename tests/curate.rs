@@ -134,7 +134,10 @@ fn injected_bad_drives_rank_lowest_and_their_segments_cover_the_wrong_parts() {
     kept.validate().expect("export passes the layout checks");
     let flagged_frames = samples.iter().filter(|s| s.flagged).count() as u64;
     assert!(kept.info.total_frames <= dataset.info.total_frames - flagged_frames);
-    assert_eq!(export["frames"]["after"].as_u64(), Some(kept.info.total_frames));
+    assert_eq!(
+        export["frames"]["after"].as_u64(),
+        Some(kept.info.total_frames)
+    );
     let curation: serde_json::Value = json(
         &std::fs::read_to_string(clean.join("meta/qbc/curation.json")).expect("curation.json"),
     );

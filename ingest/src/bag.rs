@@ -8,8 +8,8 @@
 use std::collections::HashMap;
 use std::io::Read;
 
-use crate::error::{Fault, FaultKind, Result};
 use crate::container::{BAG_MAGIC as MAGIC, Scan, Topic, Visit};
+use crate::error::{Fault, FaultKind, Result};
 use crate::msg::Wire;
 
 const OP_MSG_DATA: u8 = 0x02;
@@ -214,15 +214,16 @@ pub fn scan(
                                 let m = format!(
                                     "record at +{at} inside chunk runs past its end; rest of chunk skipped"
                                 );
-                                scan.faults.push(Fault::new(FaultKind::BadChunk, m).at(rec.offset));
+                                scan.faults
+                                    .push(Fault::new(FaultKind::BadChunk, m).at(rec.offset));
                                 break;
                             }
                         }
                     }
                 }
-                Err(m) => scan
-                    .faults
-                    .push(Fault::new(FaultKind::BadChunk, format!("chunk skipped: {m}")).at(rec.offset)),
+                Err(m) => scan.faults.push(
+                    Fault::new(FaultKind::BadChunk, format!("chunk skipped: {m}")).at(rec.offset),
+                ),
             },
             _ => {}
         }

@@ -1,6 +1,8 @@
-//! What the container readers and the driver share: formats and their magic numbers, topics,
-//! the scan they fill, and a log's files. A leaf: it imports no sibling module, so the readers
-//! (`mcap.rs`, `bag.rs`, `db3.rs`) and the driver (`log.rs`) depend on it and not on each other.
+//! What the container readers and the driver share: formats and their magic numbers (with
+//! `detect`, which reads a file's first bytes), topics, the scan they fill, and a log's files.
+//! It imports only the error and message-kind types, no reader and not the driver, so the
+//! readers (`mcap.rs`, `bag.rs`, `db3.rs`) and the driver (`log.rs`, `rosbag2.rs`) depend on
+//! it and not on each other.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -152,4 +154,3 @@ pub fn detect(path: &Path) -> Result<Format> {
         })
     }
 }
-

@@ -8,10 +8,10 @@ use serde::Serialize;
 
 use qbc_schemas::{EpisodeBuilder, Source, StagedLog};
 
+use crate::container::{Format, LogFile, Topic};
 use crate::episode::{self, ActionSample, Drops, ImageStamp, Protocol};
 use crate::error::{Error, Fault, FaultKind, Result};
 use crate::image::{self, Rgb};
-use crate::container::{Format, LogFile, Topic};
 use crate::log;
 use crate::msg::{self, ActionMsg, MsgKind, Wire};
 use crate::options::{IngestOptions, Stamp};
@@ -194,8 +194,11 @@ pub fn convert(log: &LogFile, key: &str, o: &IngestOptions) -> Result<(StagedLog
                     ),
                 },
                 Err(e) => faults.push(
-                    Fault::new(FaultKind::Decode, format!("action at log time {log_time}: {e}"))
-                        .topic(&t.name),
+                    Fault::new(
+                        FaultKind::Decode,
+                        format!("action at log time {log_time}: {e}"),
+                    )
+                    .topic(&t.name),
                 ),
             }
         } else {
@@ -210,8 +213,11 @@ pub fn convert(log: &LogFile, key: &str, o: &IngestOptions) -> Result<(StagedLog
                     log_time_ns: log_time,
                 }),
                 Err(e) => faults.push(
-                    Fault::new(FaultKind::Decode, format!("image at log time {log_time}: {e}"))
-                        .topic(&t.name),
+                    Fault::new(
+                        FaultKind::Decode,
+                        format!("image at log time {log_time}: {e}"),
+                    )
+                    .topic(&t.name),
                 ),
             }
             seq += 1;
@@ -269,7 +275,8 @@ pub fn convert(log: &LogFile, key: &str, o: &IngestOptions) -> Result<(StagedLog
                 Err(e) => {
                     first_error.get_or_insert_with(|| e.clone());
                     faults.push(
-                        Fault::new(FaultKind::BadImage, format!("image #{s}: {e}")).topic(&img.topic.name),
+                        Fault::new(FaultKind::BadImage, format!("image #{s}: {e}"))
+                            .topic(&img.topic.name),
                     );
                 }
             }

@@ -6,8 +6,8 @@ use std::path::Path;
 
 use rusqlite::{Connection, OpenFlags};
 
-use crate::error::{Error, Result};
 use crate::container::{Scan, Topic, TopicCount, Visit};
+use crate::error::{Error, Result};
 use crate::msg::Wire;
 
 fn open(path: &Path) -> Result<Connection> {

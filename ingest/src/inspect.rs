@@ -4,8 +4,8 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::error::{Fault, Result};
 use crate::container::{Format, Topic};
+use crate::error::{Fault, Result};
 use crate::log;
 use crate::options::IngestOptions;
 use crate::select;

@@ -44,11 +44,11 @@ use sha2::{Digest, Sha256};
 
 use qbc_schemas::{DatasetSpec, DatasetWriter, Progress, WriteSummary};
 
+pub use container::{Format, LogFile, Scan, Topic, TopicCount, Visit, detect};
 pub use convert::{ChosenTopic, LogReport};
 pub use episode::Drops;
 pub use error::{Error, Fault, FaultKind, MsgError, Result};
 pub use inspect::{Inspection, TopicInfo, inspect};
-pub use container::{Format, LogFile, Scan, Topic, TopicCount, Visit, detect};
 pub use log::{discover, open, scan};
 pub use options::{IngestOptions, Stamp};
 pub use write::Ros2McapWriter;

@@ -12,8 +12,8 @@ use std::io::Read;
 
 use mcap::records::{ChunkHeader, Record, op};
 
-use crate::error::{Fault, FaultKind, Result};
 use crate::container::{MCAP_MAGIC as MAGIC, Scan, Topic, Visit};
+use crate::error::{Fault, FaultKind, Result};
 use crate::msg::Wire;
 
 /// Largest decompressed chunk accepted (the claimed size is otherwise untrusted).
@@ -192,7 +192,8 @@ impl Walker<'_, '_, '_> {
             Ok(r) => r,
             Err(e) => {
                 self.scan.faults.push(
-                    Fault::new(FaultKind::BadRecord, format!("record 0x{:02x}: {e}", f.op)).at(offset),
+                    Fault::new(FaultKind::BadRecord, format!("record 0x{:02x}: {e}", f.op))
+                        .at(offset),
                 );
                 return Ok(());
             }
@@ -221,8 +222,11 @@ impl Walker<'_, '_, '_> {
                         header.message_start_time, header.message_end_time
                     );
                     self.scan.faults.push(
-                        Fault::new(FaultKind::BadChunk, format!("chunk skipped ({span}): {message}"))
-                            .at(offset),
+                        Fault::new(
+                            FaultKind::BadChunk,
+                            format!("chunk skipped ({span}): {message}"),
+                        )
+                        .at(offset),
                     );
                     Ok(())
                 }
@@ -239,7 +243,9 @@ impl Walker<'_, '_, '_> {
                     let m = format!(
                         "record inside chunk at +{at} claims {claimed} bytes, {present} present; rest of chunk skipped"
                     );
-                    self.scan.faults.push(Fault::new(FaultKind::BadChunk, m).at(offset));
+                    self.scan
+                        .faults
+                        .push(Fault::new(FaultKind::BadChunk, m).at(offset));
                     break;
                 }
             }
@@ -312,7 +318,9 @@ pub fn scan(
                 let m = format!(
                     "truncated: record at offset {at} claims {claimed} bytes, {present} present; {recovered} messages recovered before it"
                 );
-                w.scan.faults.push(Fault::new(FaultKind::Truncated, m).at(at));
+                w.scan
+                    .faults
+                    .push(Fault::new(FaultKind::Truncated, m).at(at));
                 return Ok(());
             }
         }

@@ -4,8 +4,8 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::error::{Error, Result};
 use crate::container::{Format, LogFile, detect};
+use crate::error::{Error, Result};
 
 /// The metadata file of a rosbag2 folder.
 pub const METADATA: &str = "metadata.yaml";

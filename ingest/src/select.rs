@@ -3,8 +3,8 @@
 
 use std::path::Path;
 
-use crate::error::{Error, Result};
 use crate::container::Topic;
+use crate::error::{Error, Result};
 use crate::msg::MsgKind;
 
 /// Image topics in order of preference: raw before compressed.

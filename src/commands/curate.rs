@@ -2,8 +2,8 @@
 
 use std::io::Write;
 
-use crate::cli::{DropArg, ExportArgs, ScoreArgs};
-use crate::commands::{Bar, Outcome, print_json};
+use crate::cli::{ExportArgs, ScoreArgs};
+use crate::commands::output::{Bar, Outcome, print_json};
 
 pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
     let o = qbc_curate::ScoreOptions {
@@ -50,11 +50,7 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
 
 pub fn export(a: &ExportArgs) -> anyhow::Result<Outcome> {
     let o = qbc_curate::ExportOptions {
-        drop: match a.drop {
-            DropArg::Segments => qbc_curate::Drop::Segments,
-            DropArg::Episodes => qbc_curate::Drop::Episodes,
-            DropArg::Nothing => qbc_curate::Drop::Nothing,
-        },
+        drop: a.drop.into(),
         min_frames: a.min_frames,
         weights: a.weights,
     };

@@ -5,7 +5,8 @@ use std::io::Write;
 use qbc::demo::{DemoOptions, run as demo};
 
 use crate::cli::DemoArgs;
-use crate::commands::{Bar, Outcome, ingest, print_json, stop_on_ctrl_c};
+use crate::commands::ingest;
+use crate::commands::output::{Bar, Outcome, print_json, stop_on_ctrl_c};
 
 pub fn run(a: &DemoArgs) -> anyhow::Result<Outcome> {
     let o = DemoOptions {

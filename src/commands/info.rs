@@ -7,7 +7,7 @@ use anyhow::Context;
 use qbc_schemas::{Dataset, layout::col};
 
 use crate::cli::InfoArgs;
-use crate::commands::{Outcome, print_json};
+use crate::commands::output::{Outcome, print_json};
 
 pub fn run(a: &InfoArgs) -> anyhow::Result<Outcome> {
     let ds = Dataset::open(&a.dataset)

@@ -3,10 +3,10 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use qbc_ingest::{IngestOptions, IngestReport, LogOutcome, Stamp};
+use qbc_ingest::{IngestOptions, IngestReport, LogOutcome};
 
-use crate::cli::{IngestArgs, StampArg};
-use crate::commands::{Bar, Outcome, print_json};
+use crate::cli::IngestArgs;
+use crate::commands::output::{Bar, Outcome, print_json};
 
 /// Turns the arguments into ingest options.
 pub fn options(a: &IngestArgs) -> IngestOptions {
@@ -21,10 +21,7 @@ pub fn options(a: &IngestArgs) -> IngestOptions {
     .image_topic(a.topics.image_topic.clone())
     .action_topic(a.topics.action_topic.clone())
     .twist_scale(a.max_linear, a.max_angular)
-    .stamp(match a.stamp {
-        StampArg::Log => Stamp::Log,
-        StampArg::Header => Stamp::Header,
-    })
+    .stamp(a.stamp.into())
     .fps(a.fps)
     .split(!a.no_split)
     .size(a.size)

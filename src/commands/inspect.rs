@@ -5,7 +5,7 @@ use std::io::Write;
 use anyhow::Context;
 
 use crate::cli::InspectArgs;
-use crate::commands::{Outcome, print_json, secs};
+use crate::commands::output::{Outcome, print_json, secs};
 
 pub fn run(a: &InspectArgs) -> anyhow::Result<Outcome> {
     let o = qbc_ingest::IngestOptions::default()

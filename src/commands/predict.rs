@@ -5,7 +5,7 @@ use std::io::Write;
 use serde::Serialize;
 
 use crate::cli::PredictArgs;
-use crate::commands::{Bar, Outcome, print_json};
+use crate::commands::output::{Bar, Outcome, print_json};
 
 /// What `qbc predict --json` prints.
 #[derive(Serialize)]

@@ -6,7 +6,7 @@ use qbc_schemas::Dataset;
 use qbc_train::{PolicyConfig, SweepOptions, TrainOptions};
 
 use crate::cli::{SweepArgs, TrainArgs, TrainingArgs};
-use crate::commands::{Bar, Outcome, print_json, stop_on_ctrl_c};
+use crate::commands::output::{Bar, Outcome, print_json, stop_on_ctrl_c};
 
 fn options(t: &TrainingArgs, q: f64, seed: u64) -> TrainOptions {
     TrainOptions {

@@ -21,8 +21,8 @@ use qbc_schemas::{Dataset, read_json, write_atomic, write_atomic_with, write_jso
 use crate::adam::Adam;
 use crate::error::{Error, Result};
 use crate::metrics::{EpochMetrics, learning_curve, metrics_csv};
-use crate::policy::Policy;
 use crate::options::{Provenance, TrainOptions};
+use crate::policy::Policy;
 
 /// `model.safetensors`: the weights, PyTorch `state_dict` names.
 pub const MODEL: &str = "model.safetensors";
@@ -104,7 +104,8 @@ impl Run {
             &config.options.policy,
             VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu),
         )?;
-        vm.load(dir.join(MODEL))?;
+        let model = dir.join(MODEL);
+        vm.load(&model).map_err(in_file(&model))?;
         Ok(Run {
             dir: dir.into(),
             config,
@@ -115,6 +116,14 @@ impl Run {
     /// The Tsallis q the policy was trained with.
     pub fn q(&self) -> f64 {
         self.config.options.q
+    }
+}
+
+/// A candle error on a checkpoint file, naming the file.
+fn in_file(path: &Path) -> impl FnOnce(candle_core::Error) -> Error + '_ {
+    move |e| Error::Run {
+        path: path.into(),
+        message: e.to_string(),
     }
 }
 
@@ -153,23 +162,24 @@ pub(crate) fn resume(
         });
     }
     config.write(dir)?;
-    vm.clone().load(dir.join(MODEL))?;
-    adam.load(&dir.join(OPTIMIZER))?;
+    let (model, optimizer) = (dir.join(MODEL), dir.join(OPTIMIZER));
+    vm.clone().load(&model).map_err(in_file(&model))?;
+    adam.load(&optimizer).map_err(in_file(&optimizer))?;
     let state: State = read_json(&dir.join(STATE))?;
     Ok(state.metrics)
 }
 
 /// Saves a complete epoch: weights and optimiser first, then the state that says the epoch is
-/// done, then the files derived from it (`metrics.csv`, and with `plot` the learning curve).
+/// done, then the files derived from it (`metrics.csv` and the learning curve, which takes
+/// about 4 ms to draw).
 pub(crate) fn save_epoch(
     dir: &Path,
     vm: &VarMap,
     adam: &Adam,
     metrics: &[EpochMetrics],
-    plot: bool,
 ) -> Result<()> {
-    write_atomic_with(&dir.join(MODEL), |p| vm.save(p).map_err(Error::from))?;
-    write_atomic_with(&dir.join(OPTIMIZER), |p| adam.save(p).map_err(Error::from))?;
+    write_atomic_with(&dir.join(MODEL), |p| vm.save(p).map_err(in_file(p)))?;
+    write_atomic_with(&dir.join(OPTIMIZER), |p| adam.save(p).map_err(in_file(p)))?;
     write_json(
         &dir.join(STATE),
         &State {
@@ -177,8 +187,6 @@ pub(crate) fn save_epoch(
         },
     )?;
     write_atomic(&dir.join(METRICS), metrics_csv(metrics).as_bytes())?;
-    if plot {
-        write_atomic(&dir.join(LEARNING_CURVE), &learning_curve(metrics)?)?;
-    }
+    write_atomic(&dir.join(LEARNING_CURVE), &learning_curve(metrics)?)?;
     Ok(())
 }

@@ -94,7 +94,11 @@ thread_local! {
 }
 
 /// Runs `f` on this thread's scratch buffers of `a` and `b` elements (contents unspecified).
-pub(crate) fn with_scratch<R>(a: usize, b: usize, f: impl FnOnce(&mut [f32], &mut [f32]) -> R) -> R {
+pub(crate) fn with_scratch<R>(
+    a: usize,
+    b: usize,
+    f: impl FnOnce(&mut [f32], &mut [f32]) -> R,
+) -> R {
     SCRATCH.with(|cell| match cell.try_borrow_mut() {
         Ok(mut bufs) => {
             let (x, y) = &mut *bufs;

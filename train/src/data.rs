@@ -111,18 +111,15 @@ impl Frames {
         self.episodes.is_empty()
     }
 
-    /// Images as `[b, 3, h, w]` floats in [0, 1] and actions `[b, 2]` for the frames `idx`.
+    /// Images as `[b, 3, h, w]` bytes (the policy scales them) and actions `[b, 2]` for the
+    /// frames `idx`.
     pub fn batch(&self, idx: &[usize], device: &Device) -> Result<(Tensor, Tensor)> {
         let (h, w) = self.size;
         let px = 3 * h * w;
         let mut images = Vec::with_capacity(idx.len() * px);
         let mut actions = Vec::with_capacity(idx.len() * 2);
         for &i in idx {
-            images.extend(
-                self.images[i * px..(i + 1) * px]
-                    .iter()
-                    .map(|v| *v as f32 / 255.0),
-            );
+            images.extend_from_slice(&self.images[i * px..(i + 1) * px]);
             actions.extend_from_slice(&self.actions[i * 2..i * 2 + 2]);
         }
         let images = Tensor::from_vec(images, (idx.len(), 3, h, w), device)?;

@@ -28,7 +28,9 @@ pub enum Error {
         message: String,
     },
     /// The decoded frames would not fit in the memory allowed.
-    #[error("the decoded frames need {need} bytes, more than the {limit} allowed (--max-memory)")]
+    #[error(
+        "the decoded frames need {need} bytes, more than the {limit} allowed (--max-memory-gb)"
+    )]
     TooLarge {
         /// Bytes needed.
         need: u64,

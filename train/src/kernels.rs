@@ -8,9 +8,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Kernels {
-    /// The fastest this CPU has: [`Kernels::Avx512`] with AVX-512F (each call of at least
-    /// [`DIRECT_MIN_PIXELS`] output pixels; smaller ones are quicker on GEMM), else
-    /// [`Kernels::Gemm`].
+    /// The fastest this CPU has: [`Kernels::Avx512`] with AVX-512F (its forward and input
+    /// gradient for calls of at least 256 output pixels; smaller ones are quicker on GEMM),
+    /// else [`Kernels::Gemm`].
     #[default]
     Auto,
     /// Our direct AVX-512 convolution kernels wherever they cover the shape, GEMM elsewhere.
@@ -25,7 +25,8 @@ pub enum Kernels {
 /// Below this many output pixels in one call (a frame or two through the late layers) the
 /// direct forward, which streams its whole kernel once per pixel tile and transposes it
 /// first, is slower than GEMM (measured on the policy's layers, BENCHMARKS.md).
-pub const DIRECT_MIN_PIXELS: usize = 256;
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+pub(crate) const DIRECT_MIN_PIXELS: usize = 256;
 
 /// How a convolution call is computed, once the kernel set is resolved for this CPU.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -42,7 +43,12 @@ pub(crate) enum ConvPath {
 
 impl Kernels {
     /// Every set, in the order a report lists them.
-    pub const ALL: [Kernels; 4] = [Kernels::Auto, Kernels::Avx512, Kernels::Gemm, Kernels::Candle];
+    pub const ALL: [Kernels; 4] = [
+        Kernels::Auto,
+        Kernels::Avx512,
+        Kernels::Gemm,
+        Kernels::Candle,
+    ];
 
     /// Whether this CPU runs the set.
     pub fn available(self) -> bool {
@@ -98,7 +104,7 @@ impl std::fmt::Display for Kernels {
 
 /// Whether the CPU has AVX-512F, which the direct kernels need (checked at run time: the
 /// binary also runs on CPUs without it).
-pub fn has_avx512() -> bool {
+pub(crate) fn has_avx512() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         std::arch::is_x86_feature_detected!("avx512f")
@@ -122,7 +128,10 @@ pub(crate) fn sets_for_test(test: &str, sets: &[Kernels]) -> Vec<Kernels> {
         false => format!("{test}: kernels {} ran", names(&ran)),
     };
     if !skipped.is_empty() {
-        line.push_str(&format!("; SKIPPED {} (this CPU lacks them)", names(&skipped)));
+        line.push_str(&format!(
+            "; SKIPPED {} (this CPU lacks them)",
+            names(&skipped)
+        ));
     }
     let _ = writeln!(std::io::stderr(), "{line}");
     ran

@@ -35,7 +35,7 @@ impl std::fmt::Display for EpochMetrics {
 }
 
 /// `metrics.csv`: a header and one row per epoch (the test NLL empty when nothing is held out).
-pub fn metrics_csv(metrics: &[EpochMetrics]) -> String {
+pub(crate) fn metrics_csv(metrics: &[EpochMetrics]) -> String {
     let mut csv = String::from("epoch,train_loss,train_nll,test_nll,mean_rho,seconds\n");
     for m in metrics {
         let test = m.test_nll.map_or(String::new(), |t| format!("{t:.6}"));

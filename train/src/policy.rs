@@ -12,7 +12,9 @@
 //! `candle_nn::LayerNorm` has no backward on contiguous input (its gradients silently stop).
 
 use candle_core::{D, Module, Result, Tensor};
-use candle_nn::{Init, Linear, VarBuilder};
+use candle_nn::{Init, Linear, VarBuilder, VarMap};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
 
 use serde::{Deserialize, Serialize};
 
@@ -68,7 +70,7 @@ impl PolicyConfig {
     }
 
     /// The same network on the same kernels as any other: for comparing architectures.
-    pub fn without_kernels(&self) -> Self {
+    pub(crate) fn without_kernels(&self) -> Self {
         PolicyConfig {
             kernels: Kernels::Auto,
             ..self.clone()
@@ -287,7 +289,8 @@ impl Policy {
         &self.config
     }
 
-    /// The policy for a batch of images, `[batch, 3, h, w]` floats in [0, 1].
+    /// The policy for a batch of images, `[batch, 3, h, w]`: the camera's bytes (`u8`, scaled
+    /// by 1/255 inside, as the paper's input), or floats in [0, 1].
     pub fn forward(&self, images: &Tensor) -> Result<Gaussian> {
         let features = match self.config.kernels {
             Kernels::Candle => self.trunk_reference(images)?,
@@ -332,7 +335,10 @@ impl Policy {
 
     /// [`Policy::trunk`] layer by layer on candle's kernels and tensor ops.
     fn trunk_reference(&self, images: &Tensor) -> Result<Tensor> {
-        let mut x = images.clone();
+        let mut x = match images.dtype() {
+            candle_core::DType::U8 => (images.to_dtype(candle_core::DType::F32)? / 255.0)?,
+            _ => images.clone(),
+        };
         for (conv, norm) in self.convs.iter().zip(&self.conv_norms) {
             x = norm.forward(&conv.forward(&x)?)?.relu()?;
         }
@@ -342,6 +348,37 @@ impl Policy {
             .ok_or_else(|| candle_core::Error::msg("no convolution"))?;
         last.forward(&x)?.flatten_from(1)
     }
+}
+
+/// PyTorch's default initialisation from `seed`: conv and linear weights and biases uniform in
+/// ±1/√fan_in, norm scales 1 and shifts 0. (candle's CPU initialisers cannot be seeded.)
+pub(crate) fn init_weights(vm: &VarMap, seed: u64) -> crate::Result<()> {
+    let data = vm
+        .data()
+        .lock()
+        .map_err(|_| crate::Error::Options("variable map poisoned".into()))?;
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    let mut rng = StdRng::seed_from_u64(seed ^ 0x5eed_1417);
+    for name in names {
+        let var = &data[name];
+        let layer = name.rsplit_once('.').map_or(name.as_str(), |(l, _)| l);
+        let is_norm = layer.contains("norm");
+        let values: Vec<f32> = if is_norm {
+            vec![if name.ends_with(".weight") { 1.0 } else { 0.0 }; var.elem_count()]
+        } else {
+            let weight = data
+                .get(&format!("{layer}.weight"))
+                .ok_or_else(|| crate::Error::Options(format!("{name} without weight")))?;
+            let fan_in: usize = weight.dims().iter().skip(1).product();
+            let bound = 1.0 / (fan_in.max(1) as f32).sqrt();
+            (0..var.elem_count())
+                .map(|_| rng.random_range(-bound..bound))
+                .collect()
+        };
+        var.set(&Tensor::from_vec(values, var.shape(), var.device())?)?;
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -383,7 +420,7 @@ mod tests {
             &on(Kernels::Candle),
             VarBuilder::from_varmap(&vm, DType::F32, &dev),
         )?;
-        crate::trainer::init_weights(&vm, seed).map_err(candle_core::Error::wrap)?;
+        init_weights(&vm, seed).map_err(candle_core::Error::wrap)?;
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let mut draw = |n: usize, lo: f32, hi: f32| -> Vec<f32> {
             (0..n).map(|_| rng.random_range(lo..hi)).collect()
@@ -397,7 +434,10 @@ mod tests {
         let loss = |p: &Policy| p.forward(&x)?.log_prob(&a)?.mean_all();
         let (lf, lr) = (loss(&fast)?, loss(&reference)?);
         let (vf, vr) = (lf.to_scalar::<f32>()?, lr.to_scalar::<f32>()?);
-        assert!((vf - vr).abs() <= 1e-4 * vr.abs().max(1.0), "{kernels}: {vf} vs {vr}");
+        assert!(
+            (vf - vr).abs() <= 1e-4 * vr.abs().max(1.0),
+            "{kernels}: {vf} vs {vr}"
+        );
         let (gf, gr) = (lf.backward()?, lr.backward()?);
         let data = vm.data().lock().expect("lock");
         for (name, var) in data.iter() {
@@ -418,6 +458,54 @@ mod tests {
                     "{kernels}: {name} at batch {batch}: {diff} of {scale}"
                 );
             }
+        }
+        Ok(())
+    }
+
+    /// Camera bytes give the policy (and its gradients) of the floats `byte / 255`, in every
+    /// kernel set: the trunk scales them itself, and its backward reads the scaled images.
+    #[test]
+    fn bytes_and_unit_floats_give_the_same_policy() -> Result<()> {
+        use rand::{Rng, SeedableRng};
+        let dev = Device::Cpu;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let bytes: Vec<u8> = (0..4 * 3 * 96 * 96).map(|_| rng.random()).collect();
+        let floats: Vec<f32> = bytes.iter().map(|b| *b as f32 / 255.0).collect();
+        let xb = Tensor::from_vec(bytes, (4, 3, 96, 96), &dev)?;
+        let xf = Tensor::from_vec(floats, (4, 3, 96, 96), &dev)?;
+        let a = Tensor::from_vec(
+            vec![0.3f32, -0.2, 0.0, 0.5, -0.7, 0.1, 0.9, 0.0],
+            (4, 2),
+            &dev,
+        )?;
+        let sets = [Kernels::Auto, Kernels::Gemm, Kernels::Candle];
+        for kernels in crate::kernels::sets_for_test("policy::bytes_and_unit_floats", &sets) {
+            let vm = VarMap::new();
+            let config = PolicyConfig {
+                kernels,
+                ..PolicyConfig::paper()
+            };
+            let policy = Policy::new(&config, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+            init_weights(&vm, 3).map_err(candle_core::Error::wrap)?;
+            let loss = |x: &Tensor| policy.forward(x)?.log_prob(&a)?.mean_all();
+            let (lb, lf) = (loss(&xb)?, loss(&xf)?);
+            let (vb, vf) = (lb.to_scalar::<f32>()?, lf.to_scalar::<f32>()?);
+            assert!(
+                (vb - vf).abs() <= 1e-5 * vf.abs().max(1.0),
+                "{kernels}: {vb} vs {vf}"
+            );
+            let (gb, gf) = (lb.backward()?, lf.backward()?);
+            let data = vm.data().lock().expect("lock");
+            let w = &data["conv1.weight"];
+            let (Some(b), Some(f)) = (gb.get(w), gf.get(w)) else {
+                panic!("{kernels}: conv1 gradient missing")
+            };
+            let diff = (b - f)?.abs()?.max_all()?.to_scalar::<f32>()?;
+            let scale = f.abs()?.max_all()?.to_scalar::<f32>()?;
+            assert!(
+                diff <= 1e-4 * scale + 1e-7,
+                "{kernels}: conv1 gradient {diff} of {scale}"
+            );
         }
         Ok(())
     }

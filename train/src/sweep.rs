@@ -9,11 +9,12 @@ use serde::Serialize;
 use qbc_schemas::{Dataset, Progress, write_atomic};
 
 use crate::error::{Error, Result};
-use crate::plot;
 use crate::options::TrainOptions;
+use crate::plot;
 use crate::trainer::train;
 
-/// What to sweep.
+/// What to sweep; [`SweepOptions::default`] is the paper's grid (q = 1.0 down to 0.1 by 0.1,
+/// 3 seeds each, the paper's training).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SweepOptions {
     /// The q values.
@@ -23,6 +24,16 @@ pub struct SweepOptions {
     /// Everything else (its `q` and `seed` are replaced per run; with `resume`, finished runs
     /// are kept and unfinished ones continued).
     pub base: TrainOptions,
+}
+
+impl Default for SweepOptions {
+    fn default() -> Self {
+        SweepOptions {
+            qs: (1..=10).rev().map(|i| i as f64 / 10.0).collect(),
+            seeds: vec![0, 1, 2],
+            base: TrainOptions::default(),
+        }
+    }
 }
 
 /// One run of the sweep.

@@ -4,13 +4,13 @@
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
+use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
-use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
 use qbc_schemas::{Dataset, Progress};
@@ -21,7 +21,7 @@ use crate::data::Frames;
 use crate::error::{Error, Result};
 use crate::metrics::EpochMetrics;
 use crate::options::TrainOptions;
-use crate::policy::Policy;
+use crate::policy::{Policy, init_weights};
 use crate::q_log::{q_loss, rho};
 
 /// What [`train`] did.
@@ -68,37 +68,6 @@ pub fn split(episodes: u64, o: &TrainOptions) -> Result<(Vec<u64>, Vec<u64>)> {
     Ok((train, test))
 }
 
-/// PyTorch's default initialisation from `seed`: conv and linear weights and biases uniform in
-/// ±1/√fan_in, norm scales 1 and shifts 0. (candle's CPU initialisers cannot be seeded.)
-pub(crate) fn init_weights(vm: &VarMap, seed: u64) -> Result<()> {
-    let data = vm
-        .data()
-        .lock()
-        .map_err(|_| Error::Options("variable map poisoned".into()))?;
-    let mut names: Vec<&String> = data.keys().collect();
-    names.sort();
-    let mut rng = StdRng::seed_from_u64(seed ^ 0x5eed_1417);
-    for name in names {
-        let var = &data[name];
-        let layer = name.rsplit_once('.').map_or(name.as_str(), |(l, _)| l);
-        let is_norm = layer.contains("norm");
-        let values: Vec<f32> = if is_norm {
-            vec![if name.ends_with(".weight") { 1.0 } else { 0.0 }; var.elem_count()]
-        } else {
-            let weight = data
-                .get(&format!("{layer}.weight"))
-                .ok_or_else(|| Error::Options(format!("{name} without weight")))?;
-            let fan_in: usize = weight.dims().iter().skip(1).product();
-            let bound = 1.0 / (fan_in.max(1) as f32).sqrt();
-            (0..var.elem_count())
-                .map(|_| rng.random_range(-bound..bound))
-                .collect()
-        };
-        var.set(&Tensor::from_vec(values, var.shape(), var.device())?)?;
-    }
-    Ok(())
-}
-
 /// The policy being trained, its variables and their optimiser.
 struct Learner {
     vm: VarMap,
@@ -109,7 +78,10 @@ struct Learner {
 impl Learner {
     fn new(o: &TrainOptions) -> Result<Learner> {
         let vm = VarMap::new();
-        let policy = Policy::new(&o.policy, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu))?;
+        let policy = Policy::new(
+            &o.policy,
+            VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu),
+        )?;
         let mut vars: Vec<(String, Var)> = vm
             .data()
             .lock()
@@ -134,7 +106,10 @@ struct Sums {
 
 /// The sum of a tensor's elements as f64.
 fn total(t: &Tensor) -> Result<f64> {
-    Ok(t.detach().to_dtype(DType::F64)?.sum_all()?.to_scalar::<f64>()?)
+    Ok(t.detach()
+        .to_dtype(DType::F64)?
+        .sum_all()?
+        .to_scalar::<f64>()?)
 }
 
 /// `−mean logp` over `idx`, in batches.
@@ -146,7 +121,6 @@ fn nll(policy: &Policy, frames: &Frames, idx: &[usize], batch: usize, dev: &Devi
     }
     Ok(sum / idx.len().max(1) as f64)
 }
-
 
 /// One pass over the training frames `order` in batches: an Adam step on `L_q` each. The next
 /// batch is assembled on another thread while the current step runs. `stop` ends the epoch
@@ -191,10 +165,6 @@ fn epoch(
     .map(|done| done.map(|()| sums))
 }
 
-/// The learning curve is redrawn after an epoch at most this often (and after the last one):
-/// drawing it costs about as much as a few steps of a small dataset.
-const PLOT_EVERY: Duration = Duration::from_secs(10);
-
 /// Trains a policy on `ds` into the run folder `dir`: a fresh run, or with
 /// [`TrainOptions::resume`] the continuation of the run in `dir` from its last complete epoch
 /// (same options required). `stop` ends training after the current step with
@@ -234,7 +204,6 @@ pub fn train(
         true => test_nll(&learner.policy)?,
         false => None,
     };
-    let mut plotted = Instant::now();
     for n in metrics.len() + 1..=o.epochs {
         let start = Instant::now();
         let mut order = train_idx.clone();
@@ -260,11 +229,7 @@ pub fn train(
             seconds: start.elapsed().as_secs_f64(),
         };
         metrics.push(m);
-        let plot = n == o.epochs || plotted.elapsed() >= PLOT_EVERY;
-        checkpoint::save_epoch(dir, &learner.vm, &learner.adam, &metrics, plot)?;
-        if plot {
-            plotted = Instant::now();
-        }
+        checkpoint::save_epoch(dir, &learner.vm, &learner.adam, &metrics)?;
         progress.finish(&m.to_string());
     }
     Ok(TrainReport {

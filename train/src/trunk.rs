@@ -43,6 +43,9 @@ pub(crate) struct Trunk {
 
 /// The activations of one forward.
 struct Saved {
+    /// The images as floats in [0, 1], when they came in as bytes (the first layer's kernel
+    /// gradient reads them).
+    images: Option<Vec<f32>>,
     conv: Vec<Vec<f32>>,
     norm: Vec<Vec<f32>>,
     /// Each norm's per-plane mean and `1/σ`.
@@ -51,7 +54,8 @@ struct Saved {
 
 impl Drop for Saved {
     fn drop(&mut self) {
-        for v in self.conv.drain(..).chain(self.norm.drain(..)) {
+        let images = self.images.take();
+        for v in self.conv.drain(..).chain(self.norm.drain(..)).chain(images) {
             crate::cpu::recycle(v);
         }
     }
@@ -111,15 +115,26 @@ impl Trunk {
         Ok((geometries, offsets))
     }
 
-    /// The forward, keeping the activations for the backward.
-    fn forward(&self, x: &[f32], dims: &[usize], params: &[f32]) -> Result<(CpuStorage, Shape)> {
+    /// The forward, keeping the activations for the backward (and the images, when they came
+    /// as bytes, converted).
+    fn forward(&self, x: Images, dims: &[usize], params: &[f32]) -> Result<(CpuStorage, Shape)> {
+        let converted = x.bytes().map(to_unit_floats);
+        let Some(x) = converted.as_deref().or(x.floats()) else {
+            candle_core::bail!("the trunk takes f32 or u8 images")
+        };
         let (geometries, offsets) = self.plan(dims, params.len())?;
         let (mut conv_out, mut norm_out): (Vec<Vec<f32>>, Vec<Vec<f32>>) = (Vec::new(), Vec::new());
         let (mut last, mut stats) = (Vec::new(), Vec::new());
         for (i, (g, o)) in geometries.iter().zip(&offsets).enumerate() {
             let [_, oc, oh, ow] = g.output();
             let input: &[f32] = if i == 0 { x } else { &norm_out[i - 1] };
-            let z = conv::forward(self.path, g, input, &params[o.weight..o.bias], &params[o.bias..][..oc]);
+            let z = conv::forward(
+                self.path,
+                g,
+                input,
+                &params[o.weight..o.bias],
+                &params[o.bias..][..oc],
+            );
             match o.norm {
                 Some((gamma, beta)) => {
                     let (gamma, beta) = (&params[gamma..][..oc], &params[beta..][..oc]);
@@ -132,6 +147,7 @@ impl Trunk {
             }
         }
         let saved = Saved {
+            images: converted,
             conv: conv_out,
             norm: norm_out,
             stats,
@@ -146,6 +162,57 @@ impl Trunk {
     }
 }
 
+/// The images a trunk call takes: floats in [0, 1], or the camera's bytes (0..=255), which the
+/// trunk scales itself. Bytes are a quarter of the memory: a batch of 512 frames is 14 MB
+/// instead of 57 MB, which the allocator reuses rather than mapping (and page-faulting) anew
+/// for every batch, and the scaling runs on both cores inside the step.
+enum Images<'a> {
+    Floats(&'a [f32]),
+    Bytes(&'a [u8]),
+}
+
+impl<'a> Images<'a> {
+    fn of(s: &'a CpuStorage, l: &Layout) -> Result<Self> {
+        let range = l
+            .contiguous_offsets()
+            .ok_or_else(|| candle_core::Error::msg("the trunk takes contiguous images"))?;
+        match s {
+            CpuStorage::F32(v) => Ok(Images::Floats(&v[range.0..range.1])),
+            CpuStorage::U8(v) => Ok(Images::Bytes(&v[range.0..range.1])),
+            _ => candle_core::bail!("the trunk takes f32 or u8 images"),
+        }
+    }
+
+    fn floats(&self) -> Option<&'a [f32]> {
+        match self {
+            Images::Floats(v) => Some(v),
+            Images::Bytes(_) => None,
+        }
+    }
+
+    fn bytes(&self) -> Option<&'a [u8]> {
+        match self {
+            Images::Bytes(v) => Some(v),
+            Images::Floats(_) => None,
+        }
+    }
+}
+
+/// `v / 255` for every byte, in parallel, into a pooled buffer: the network's input scaling
+/// (the same division as `x / 255.` in PyTorch).
+fn to_unit_floats(bytes: &[u8]) -> Vec<f32> {
+    use rayon::prelude::*;
+    let mut out = crate::cpu::reused(bytes.len());
+    out.par_chunks_mut(1 << 16)
+        .zip(bytes.par_chunks(1 << 16))
+        .for_each(|(d, s)| {
+            for (d, s) in d.iter_mut().zip(s) {
+                *d = *s as f32 / 255.0;
+            }
+        });
+    out
+}
+
 impl CustomOp2 for Trunk {
     fn name(&self) -> &'static str {
         "qbc-trunk"
@@ -158,10 +225,7 @@ impl CustomOp2 for Trunk {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (x, params) = (
-            contiguous(s1, l1, "images")?,
-            contiguous(s2, l2, "parameters")?,
-        );
+        let (x, params) = (Images::of(s1, l1)?, contiguous(s2, l2, "parameters")?);
         // On a rayon worker: the layers' parallel loops then start inside the pool instead of
         // each handing over from the calling thread (two context switches each, most of the
         // latency of one frame).
@@ -212,7 +276,11 @@ impl CustomOp3 for Backward {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let x = contiguous(s1, l1, "images")?;
+        // The images as the forward read them: its converted floats when they came as bytes.
+        let x = match &self.saved.images {
+            Some(floats) => floats.as_slice(),
+            None => contiguous(s1, l1, "images")?,
+        };
         let params = contiguous(s2, l2, "parameters")?;
         let grad = contiguous(s3, l3, "gradient")?;
         // On a rayon worker, as the forward.

@@ -37,7 +37,7 @@ impl Geometry {
             .collect()
     }
 
-    /// Whether the phase-wise input gradient ([`direct_input_grad`]) does at most twice the
+    /// Whether the phase-wise input gradient ([`input_grad`]) does at most twice the
     /// products it needs: every input pixel of a phase takes every tap of the phase, including
     /// those that fall outside the output (a 1×1 output, as conv5's, wastes 8 in 9).
     pub(crate) fn phases_pay(&self) -> bool {

@@ -9,10 +9,18 @@ use crate::kernels::ConvPath;
 
 /// The convolution of `x` `[n, c, h, w]` with `w` `[oc, c, k, k]` plus `bias`, `[n, oc, oh,
 /// ow]`: the direct kernel where `path` allows it and it covers the shape, else im2col + GEMM.
-pub(crate) fn forward(path: ConvPath, g: &Geometry, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> {
+pub(crate) fn forward(
+    path: ConvPath,
+    g: &Geometry,
+    x: &[f32],
+    w: &[f32],
+    bias: &[f32],
+) -> Vec<f32> {
     match path {
         #[cfg(target_arch = "x86_64")]
-        ConvPath::Direct { min_pixels } if avx512::correlates(g.oc) && g.n * g.ohw() >= min_pixels => {
+        ConvPath::Direct { min_pixels }
+            if avx512::correlates(g.oc) && g.n * g.ohw() >= min_pixels =>
+        {
             avx512::forward(g, x, w, bias)
         }
         _ => gemm::forward(g, x, w, bias),

@@ -1,9 +1,9 @@
 //! The fast path of the convolutions, forward and both gradients, by job:
-//! - [`geometry`]: the shape of a call ([`ConvSpec`], `Geometry`), im2col and col2im;
-//! - [`gemm`]: im2col + one large GEMM per block of images, for every shape and CPU;
+//! - `geometry`: the shape of a call ([`ConvSpec`], `Geometry`), im2col and col2im;
+//! - `gemm`: im2col + one large GEMM per block of images, for every shape and CPU;
 //! - `avx512` (x86-64 only): the direct AVX-512 kernels, where they cover the shape;
-//! - [`op`]: one layer as a candle custom op ([`Conv2d`]); the policy's trunk (`trunk.rs`)
-//!   calls the functions below directly;
+//! - `op`: one layer as a candle custom op ([`Conv2d`]); the policy's trunk (`trunk.rs`)
+//!   calls the dispatch functions directly;
 //! - `dispatch`: which of the two computes a call, from the resolved [`crate::Kernels`].
 //!
 //! Why our own kernels: candle 0.11's CPU backward of `conv2d` takes the input gradient through
@@ -18,9 +18,9 @@
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 mod dispatch;
-pub mod gemm;
-pub mod geometry;
-pub mod op;
+mod gemm;
+mod geometry;
+mod op;
 #[cfg(test)]
 mod tests;
 

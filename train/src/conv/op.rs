@@ -18,7 +18,7 @@ pub struct Conv2d {
     pub padding: usize,
     /// Whether the backward returns a gradient for the input (false for the first layer).
     pub input_grad: bool,
-    /// Which of our kernels compute it (`Candle` computes it as `Auto` does).
+    /// Which of our kernels compute it (`Candle`, which names no kernels of ours, runs GEMM).
     pub kernels: Kernels,
 }
 

@@ -1,0 +1,89 @@
+//! What every command shares: the outcome, JSON output, the progress bar, Ctrl-C, time
+//! formatting.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// How a command ended, for the exit code.
+pub enum Outcome {
+    /// Everything worked.
+    Success,
+    /// Some inputs failed, the rest were processed.
+    Partial,
+}
+
+/// Prints `value` as pretty JSON on stdout.
+pub fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    serde_json::to_writer_pretty(&mut out, value)?;
+    writeln!(out)?;
+    Ok(())
+}
+
+/// The stages' progress as a bar on stderr (hidden with `quiet`, e.g. under `--json`); the
+/// outcome line of a finished piece (an epoch's metrics) is printed above it.
+pub struct Bar(ProgressBar);
+
+impl Bar {
+    /// A bar, hidden when `quiet`.
+    pub fn new(quiet: bool) -> Bar {
+        let bar = match quiet {
+            true => ProgressBar::hidden(),
+            false => ProgressBar::new(0),
+        };
+        // Elapsed time moves on while a long piece (one big log) has not advanced.
+        bar.enable_steady_tick(std::time::Duration::from_millis(200));
+        Bar(bar)
+    }
+}
+
+impl qbc_schemas::Progress for Bar {
+    fn start(&self, what: &str, total: u64, unit: &'static str) {
+        let template = format!(
+            "{{spinner}} {{msg}} [{{bar:30}}] {{pos}}/{{len}} {unit} {{elapsed_precise}} (eta {{eta}})"
+        );
+        if let Ok(style) = ProgressStyle::with_template(&template) {
+            self.0.set_style(style);
+        }
+        self.0.reset();
+        self.0.set_length(total);
+        self.0.set_message(what.to_string());
+    }
+
+    fn advance(&self, n: u64) {
+        self.0.inc(n);
+    }
+
+    fn finish(&self, outcome: &str) {
+        if !outcome.is_empty() {
+            self.0.println(outcome);
+        }
+    }
+}
+
+impl Drop for Bar {
+    fn drop(&mut self) {
+        self.0.finish_and_clear();
+    }
+}
+
+/// Set by Ctrl-C: training stops after the current step and keeps its last complete epoch.
+static STOP: AtomicBool = AtomicBool::new(false);
+
+/// Installs the Ctrl-C handler; a second Ctrl-C exits at once (the checkpoint files are
+/// replaced atomically, so even that loses no complete epoch).
+pub fn stop_on_ctrl_c() -> anyhow::Result<&'static AtomicBool> {
+    ctrlc::set_handler(|| {
+        if STOP.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    })?;
+    Ok(&STOP)
+}
+
+/// Formats log-time nanoseconds as seconds.
+pub fn secs(ns: i64) -> String {
+    format!("{:.3}", ns as f64 / 1e9)
+}
