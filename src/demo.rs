@@ -53,11 +53,15 @@ pub struct DemoReport {
 }
 
 /// The demo's training: short, at a learning rate that learns this small set quickly, on every
-/// episode (curation scores the data the policy learned from).
+/// episode (curation scores the data the policy learned from). 1e-4: at 3e-4 the q = 0.8
+/// training diverged on the GEMM kernels of an AMD EPYC (train NLL 0.6 → 287 in 8 epochs, the
+/// zigzag drive then ranked highest); at 1e-4 both seeds tried rank the two bad drives lowest
+/// and flag exactly them (here on the GEMM kernels; the session before found the same for
+/// 1e-4 on the AVX-512 kernels).
 fn training(quick: bool) -> qbc_train::TrainOptions {
     qbc_train::TrainOptions {
         q: 0.8,
-        lr: 3e-4,
+        lr: 1e-4,
         batch_size: 32,
         epochs: if quick { 3 } else { 8 },
         test_fraction: 0.0,
