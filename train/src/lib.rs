@@ -53,7 +53,7 @@ pub use error::{Error, Result};
 pub use kernels::Kernels;
 pub use metrics::{EpochMetrics, learning_curve};
 pub use options::{Provenance, TrainOptions};
-pub use policy::{Gaussian, Policy, PolicyConfig};
+pub use policy::{Activations, Gaussian, Policy, PolicyConfig};
 pub use predict::predict;
 pub use q_log::{q_log, q_log_scalar, q_loss, rho, rho_scalar};
 pub use sweep::{QScore, SweepOptions, SweepRun, SweepSummary, sweep};

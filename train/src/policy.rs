@@ -224,6 +224,18 @@ impl Gaussian {
     }
 }
 
+/// The post-ReLU activations of a batch (see [`Policy::activations`]).
+#[derive(Debug)]
+pub struct Activations {
+    /// Each convolution but the last, after its InstanceNorm and ReLU: `[batch, c, h, w]`.
+    pub maps: Vec<Tensor>,
+    /// The last convolution (1×1 output) after its LayerNorm and ReLU, `[batch, 128]`: the
+    /// paper's 128 neurons.
+    pub neurons: Tensor,
+    /// Each hidden fully connected layer after its LayerNorm and ReLU, `[batch, width]`.
+    pub hidden: Vec<Tensor>,
+}
+
 /// The policy network.
 pub struct Policy {
     convs: Vec<Conv>,
@@ -292,19 +304,16 @@ impl Policy {
     /// The policy for a batch of images, `[batch, 3, h, w]`: the camera's bytes (`u8`, scaled
     /// by 1/255 inside, as the paper's input), or floats in [0, 1].
     pub fn forward(&self, images: &Tensor) -> Result<Gaussian> {
-        let features = match self.config.kernels {
-            Kernels::Candle => self.trunk_reference(images)?,
-            _ => self.trunk(images)?,
-        };
-        let mut x = self.flat_norm.forward(&features)?.relu()?;
-        for (fc, norm) in self.fcs.iter().zip(&self.fc_norms) {
-            x = norm.forward(&fc.forward(&x)?)?.relu()?;
-        }
+        let features = self.trunk(images, None)?;
+        let layers = self.fully_connected(&features)?;
+        let x = layers
+            .last()
+            .ok_or_else(|| candle_core::Error::msg("no fully connected layer"))?;
         let head = self
             .fcs
             .last()
             .ok_or_else(|| candle_core::Error::msg("no output layer"))?;
-        let out = head.forward(&x)?;
+        let out = head.forward(x)?;
         let a = self.config.action_dim;
         let (lo, hi) = self.config.log_std_range;
         Ok(Gaussian {
@@ -312,11 +321,51 @@ impl Policy {
             log_std: out.narrow(1, a, a)?.clamp(lo, hi)?,
         })
     }
-}
 
-impl Policy {
-    /// The convolutions with their norms, `[batch, features]`, as one fast-path op.
-    fn trunk(&self, images: &Tensor) -> Result<Tensor> {
+    /// The post-ReLU activations of a batch, computed by the same kernels as
+    /// [`Policy::forward`]: what VisualBackProp reads.
+    pub fn activations(&self, images: &Tensor) -> Result<Activations> {
+        let mut maps = Vec::new();
+        let features = self.trunk(images, Some(&mut maps))?;
+        let mut layers = self.fully_connected(&features)?.into_iter();
+        let neurons = layers
+            .next()
+            .ok_or_else(|| candle_core::Error::msg("no fully connected layer"))?;
+        Ok(Activations {
+            maps,
+            neurons,
+            hidden: layers.collect(),
+        })
+    }
+
+    /// The kernels of the convolutions, `[out, in, k, k]`, first layer first.
+    pub fn conv_weights(&self) -> Vec<&Tensor> {
+        self.convs.iter().map(|c| &c.weight).collect()
+    }
+
+    /// The weights of the fully connected layers, `[out, in]`, the output layer last.
+    pub fn fc_weights(&self) -> Vec<&Tensor> {
+        self.fcs.iter().map(|l| l.weight()).collect()
+    }
+
+    /// `relu(LayerNorm(features))`, then each hidden layer's `relu(LayerNorm(fc(·)))`: every
+    /// fully connected activation below the output layer, in order.
+    fn fully_connected(&self, features: &Tensor) -> Result<Vec<Tensor>> {
+        let mut x = self.flat_norm.forward(features)?.relu()?;
+        let mut layers = vec![x.clone()];
+        for (fc, norm) in self.fcs.iter().zip(&self.fc_norms) {
+            x = norm.forward(&fc.forward(&x)?)?.relu()?;
+            layers.push(x.clone());
+        }
+        Ok(layers)
+    }
+
+    /// The convolutions with their norms, `[batch, features]`; with `maps`, also each normed
+    /// layer's output. Our kernels run the trunk as one op; `Kernels::Candle` layer by layer.
+    fn trunk(&self, images: &Tensor, maps: Option<&mut Vec<Tensor>>) -> Result<Tensor> {
+        if self.config.kernels == Kernels::Candle {
+            return self.trunk_reference(images, maps);
+        }
         let convs = self
             .convs
             .iter()
@@ -330,17 +379,41 @@ impl Policy {
         let params = Tensor::cat(&Trunk::order(&convs, &norms), 0)?;
         let path = self.config.kernels.conv_path()?;
         let op = Trunk::new(self.config.convs.clone(), self.config.eps, path);
-        images.contiguous()?.apply_op2(&params, op)
+        let kept = op.kept();
+        let features = images.contiguous()?.apply_op2(&params, op)?;
+        if let Some(maps) = maps {
+            let n = images.dim(0)?;
+            let sizes = self
+                .config
+                .feature_sizes()
+                .map_err(candle_core::Error::msg)?;
+            for ((values, c), s) in kept
+                .norm_outputs()?
+                .into_iter()
+                .zip(&self.config.convs)
+                .zip(sizes)
+            {
+                maps.push(Tensor::from_vec(values, (n, c.out, s, s), images.device())?);
+            }
+        }
+        Ok(features)
     }
 
     /// [`Policy::trunk`] layer by layer on candle's kernels and tensor ops.
-    fn trunk_reference(&self, images: &Tensor) -> Result<Tensor> {
+    fn trunk_reference(
+        &self,
+        images: &Tensor,
+        mut maps: Option<&mut Vec<Tensor>>,
+    ) -> Result<Tensor> {
         let mut x = match images.dtype() {
             candle_core::DType::U8 => (images.to_dtype(candle_core::DType::F32)? / 255.0)?,
             _ => images.clone(),
         };
         for (conv, norm) in self.convs.iter().zip(&self.conv_norms) {
             x = norm.forward(&conv.forward(&x)?)?.relu()?;
+            if let Some(maps) = maps.as_mut() {
+                maps.push(x.clone());
+            }
         }
         let last = self
             .convs
@@ -506,6 +579,57 @@ mod tests {
                 diff <= 1e-4 * scale + 1e-7,
                 "{kernels}: conv1 gradient {diff} of {scale}"
             );
+        }
+        Ok(())
+    }
+
+    /// `Policy::activations` reports the same post-ReLU activations in every kernel set, with
+    /// the shapes VisualBackProp reads, and its last hidden layer gives `forward`'s output.
+    #[test]
+    fn activations_agree_across_kernel_sets() -> Result<()> {
+        use rand::{Rng, SeedableRng};
+        let dev = Device::Cpu;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        let bytes: Vec<u8> = (0..3 * 3 * 96 * 96).map(|_| rng.random()).collect();
+        let x = Tensor::from_vec(bytes, (3, 3, 96, 96), &dev)?;
+        let vm = VarMap::new();
+        let on = |kernels| PolicyConfig {
+            kernels,
+            ..PolicyConfig::paper()
+        };
+        let reference = Policy::new(
+            &on(Kernels::Candle),
+            VarBuilder::from_varmap(&vm, DType::F32, &dev),
+        )?;
+        init_weights(&vm, 5).map_err(candle_core::Error::wrap)?;
+        let want = reference.activations(&x)?;
+        let dims: Vec<Vec<usize>> = want.maps.iter().map(|t| t.dims().to_vec()).collect();
+        assert_eq!(
+            dims,
+            [
+                [3, 16, 24, 24],
+                [3, 32, 12, 12],
+                [3, 64, 6, 6],
+                [3, 128, 3, 3]
+            ]
+        );
+        assert_eq!((want.neurons.dims(), want.hidden.len()), (&[3, 128][..], 2));
+        let close = |a: &Tensor, b: &Tensor| -> Result<bool> {
+            let diff = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+            let scale = b.abs()?.max_all()?.to_scalar::<f32>()?;
+            Ok(diff <= 1e-4 * scale.max(1.0))
+        };
+        let sets = [Kernels::Auto, Kernels::Avx512, Kernels::Gemm];
+        for kernels in crate::kernels::sets_for_test("policy::activations", &sets) {
+            let fast = Policy::new(&on(kernels), VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+            let got = fast.activations(&x)?;
+            for (g, w) in got.maps.iter().zip(&want.maps) {
+                assert!(close(g, w)?, "{kernels}: a conv activation differs");
+            }
+            assert!(close(&got.neurons, &want.neurons)?, "{kernels}: neurons");
+            for (g, w) in got.hidden.iter().zip(&want.hidden) {
+                assert!(close(g, w)?, "{kernels}: a hidden layer differs");
+            }
         }
         Ok(())
     }

@@ -38,7 +38,26 @@ pub(crate) struct Trunk {
     path: ConvPath,
     /// What the forward kept for the backward: per layer but the last, the convolution's output
     /// and the norm's.
-    saved: Mutex<Option<Arc<Saved>>>,
+    saved: Arc<Mutex<Option<Arc<Saved>>>>,
+}
+
+/// What a trunk op's forward keeps, readable after the op was handed to candle: the
+/// activations [`crate::Policy::activations`] reports.
+pub(crate) struct Kept(Arc<Mutex<Option<Arc<Saved>>>>);
+
+impl Kept {
+    /// The output of every layer with a norm (after its InstanceNorm and ReLU), in layer order,
+    /// each `[n, c, h, w]` values; an error before the op's forward ran.
+    pub(crate) fn norm_outputs(&self) -> Result<Vec<Vec<f32>>> {
+        let saved = self
+            .0
+            .lock()
+            .map_err(|_| candle_core::Error::msg("trunk cache poisoned"))?;
+        match saved.as_ref() {
+            Some(s) => Ok(s.norm.clone()),
+            None => candle_core::bail!("trunk activations read before its forward"),
+        }
+    }
 }
 
 /// The activations of one forward.
@@ -69,8 +88,13 @@ impl Trunk {
             layers,
             eps,
             path,
-            saved: Mutex::new(None),
+            saved: Arc::new(Mutex::new(None)),
         }
+    }
+
+    /// A handle on the activations this op's forward will keep.
+    pub(crate) fn kept(&self) -> Kept {
+        Kept(Arc::clone(&self.saved))
     }
 
     /// The order of the parameters in the flat tensor: per layer its kernel, its bias, then the
