@@ -52,6 +52,9 @@ pub enum Command {
     Score(ScoreArgs),
     /// Write a curated dataset without what `qbc score` flagged.
     Export(ExportArgs),
+    /// Show a dataset on Rerun timelines: frames, actions, the policy's output, q-weights,
+    /// flags and attention maps (VisualBackProp).
+    Viz(VizArgs),
 }
 
 /// `qbc demo`.
@@ -367,6 +370,59 @@ pub struct ExportArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Which attention maps `qbc viz` computes.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum AttentionArg {
+    /// None.
+    None,
+    /// Bojarski et al.'s VisualBackProp.
+    Original,
+    /// The paper's modified VisualBackProp.
+    Modified,
+    /// All four variants of the paper's Fig. 10.
+    All,
+}
+
+/// `qbc viz`.
+#[derive(Debug, Args)]
+#[command(group(clap::ArgGroup::new("sink").required(true).args(["save", "connect", "spawn"])))]
+pub struct VizArgs {
+    /// The dataset folder.
+    pub dataset: PathBuf,
+    /// A run folder: adds the policy's output and its attention maps.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// The output folder of `qbc score`: adds ρ, the weights and the flagged segments.
+    #[arg(long)]
+    pub scores: Option<PathBuf>,
+    /// Episodes to show (comma-separated; default all).
+    #[arg(long, value_delimiter = ',')]
+    pub episodes: Option<Vec<u64>>,
+    /// Attention maps to compute (with --model).
+    #[arg(long, value_enum, default_value_t = AttentionArg::All)]
+    pub attention: AttentionArg,
+    /// Write the recordings to this .rrd file.
+    #[arg(long)]
+    pub save: Option<PathBuf>,
+    /// Send them to a running viewer (default URL: the viewer's own).
+    #[arg(long, num_args = 0..=1, default_missing_value = rerun_url())]
+    pub connect: Option<String>,
+    /// Start a viewer for them (`rerun` on PATH; `pip install rerun-sdk==0.36.3`).
+    #[arg(long)]
+    pub spawn: bool,
+    /// Frames per forward pass of the policy.
+    #[arg(long, default_value_t = qbc_viz::timeline::VizOptions::default().batch_size)]
+    pub batch_size: usize,
+    /// Print a machine-readable summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The gRPC URL of a viewer started with its defaults.
+fn rerun_url() -> String {
+    qbc_viz::timeline::DEFAULT_CONNECT_URL.to_string()
 }
 
 /// Parses a kernel set by its name.

@@ -8,3 +8,4 @@ mod dataset;
 mod fixtures;
 mod python;
 mod train;
+mod viz;

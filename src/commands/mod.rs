@@ -8,6 +8,7 @@ mod inspect;
 mod output;
 mod predict;
 mod train;
+mod viz;
 
 pub use output::Outcome;
 
@@ -25,5 +26,6 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Predict(a) => predict::run(&a),
         Command::Score(a) => curate::score(&a),
         Command::Export(a) => curate::export(&a),
+        Command::Viz(a) => viz::run(&a),
     }
 }

@@ -364,11 +364,7 @@ mod tests {
             values: vec![1.0; 4],
         };
         let up = deconvolve_ones(&all, &spec(3, 2, 1), 4, 4);
-        assert_eq!(
-            up.values[5],
-            4.0,
-            "the centre is under all four patches"
-        );
+        assert_eq!(up.values[5], 4.0, "the centre is under all four patches");
         assert_eq!(
             up.values[3 * 4 + 3],
             1.0,

@@ -1,12 +1,16 @@
 //! # qbc-viz: what the policy saw
 //!
-//! In: a trained [`qbc_train::Policy`] and frames. Out: attention maps.
+//! In: a dataset, and optionally a trained run and its scores. Out: attention maps, and Rerun
+//! recordings (an `.rrd` file, a running viewer, or one started for them). The only crate that
+//! depends on `rerun`.
 //! - [`attention`]: VisualBackProp (Bojarski et al.) and the paper's modified form, the four
 //!   variants of its Fig. 10, as pure functions over a frame's activations
 //!   ([`attention::visual_back_prop`]), and the share of a map's mass inside a mask
 //!   ([`attention::attention_mass`], e.g. on the stop sign);
 //! - [`attention_maps`]: the maps of a batch of frames, from the policy's own activations
-//!   ([`qbc_train::Policy::activations`], the kernels it trains with).
+//!   ([`qbc_train::Policy::activations`], the kernels it trains with);
+//! - [`timeline`]: the Rerun timelines of a dataset ([`timeline::log_dataset`]): frames,
+//!   actions recorded and predicted, ρ, weights and flags, attention overlays, a blueprint.
 //!
 //! ```no_run
 //! use qbc_viz::{attention::Variant, attention_maps};
@@ -20,8 +24,12 @@
 #![forbid(unsafe_code)]
 
 pub mod attention;
+mod error;
+pub mod timeline;
 
-use candle_core::{Result, Tensor};
+pub use error::{Error, Result};
+
+use candle_core::Tensor;
 use qbc_train::Policy;
 
 use attention::{Backprojection, FrameActivations, Map, Sparse, Variant};
@@ -34,7 +42,7 @@ impl Backprojection {
     /// sparse connections of the last convolution and the fully connected layers. An error
     /// unless the last convolution sees exactly its kernel's size without padding (then it is
     /// a fully connected layer, as in the paper's network).
-    pub fn of(policy: &Policy) -> Result<Backprojection> {
+    pub fn of(policy: &Policy) -> candle_core::Result<Backprojection> {
         let config = policy.config();
         let sizes = config.feature_sizes().map_err(candle_core::Error::msg)?;
         let last = config
@@ -53,7 +61,7 @@ impl Backprojection {
                 p = last.padding
             )
         }
-        let sparse = |w: &Tensor| -> Result<Sparse> {
+        let sparse = |w: &Tensor| -> candle_core::Result<Sparse> {
             let outputs = w.dim(0)?;
             let values: Vec<f32> = w.flatten_all()?.to_vec1()?;
             let inputs = values.len() / outputs.max(1);
@@ -71,7 +79,7 @@ impl Backprojection {
                 .fc_weights()
                 .into_iter()
                 .map(sparse)
-                .collect::<Result<_>>()?,
+                .collect::<candle_core::Result<_>>()?,
             means: config.action_dim,
         })
     }
@@ -189,7 +197,7 @@ mod tests {
 
     /// `Backprojection::of` refuses a network whose last convolution is not fully connected.
     #[test]
-    fn a_last_convolution_with_padding_is_refused() -> Result<()> {
+    fn a_last_convolution_with_padding_is_refused() -> candle_core::Result<()> {
         let mut config = PolicyConfig::paper();
         if let Some(last) = config.convs.last_mut() {
             (last.kernel, last.padding) = (5, 1);

@@ -1,0 +1,398 @@
+//! Rerun timelines of a dataset (DESIGN §9): the frames, the recorded actions, the policy's
+//! output, the q-weights and flags of curation and the attention maps, on the timelines
+//! `frame_index`, `timestamp` (seconds in the episode) and `log_time` (the source log's clock),
+//! with a blueprint that lays them out on one screen.
+//!
+//! One recording per episode, as LeRobot's own viewer does: an episode's `frame_index` and
+//! `timestamp` restart at 0, so episodes in one recording would overwrite each other. `--save`
+//! writes every recording of the run into one `.rrd` (the viewer lists them side by side).
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device};
+use serde::Serialize;
+
+use qbc_schemas::curation::{SampleScore, Segment, files, read_samples, read_segments};
+use qbc_schemas::layout::col;
+use qbc_schemas::{Dataset, EpisodeMeta, Progress, write_atomic};
+use qbc_train::{Frames, Run};
+
+use crate::attention::{Map, Variant};
+use crate::error::{Error, Result};
+
+/// The application id of every recording.
+pub const APPLICATION: &str = "qbc";
+
+/// The gRPC URL of a viewer started with its defaults (`rerun`).
+pub const DEFAULT_CONNECT_URL: &str = rerun::DEFAULT_CONNECT_URL;
+
+/// Entity paths, named after the dataset's feature keys as LeRobot's viewer names them.
+pub mod entity {
+    /// The camera frame (an encoded PNG).
+    pub const IMAGE: &str = "observation.image";
+    /// The recorded action, series `forward` and `turn`.
+    pub const ACTION: &str = "action";
+    /// The policy's mean action.
+    pub const POLICY_MEAN: &str = "policy/mean";
+    /// The policy's standard deviation.
+    pub const POLICY_STD: &str = "policy/std";
+    /// The q-weight ρ of each frame.
+    pub const RHO: &str = "curation/rho";
+    /// ρ / mean ρ.
+    pub const WEIGHT: &str = "curation/weight";
+    /// 1 inside a flagged segment, else 0.
+    pub const FLAGGED: &str = "curation/flagged";
+    /// A text line at the start of each flagged segment, with why it was flagged.
+    pub const SEGMENTS: &str = "curation/segments";
+
+    /// The attention overlay of a VisualBackProp variant, under the camera entity.
+    pub fn attention(variant: crate::attention::Variant) -> String {
+        format!("{IMAGE}/attention/{}", variant.name())
+    }
+}
+
+/// Where the recordings go.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Sink {
+    /// An `.rrd` file, written under a temporary name and renamed when complete.
+    Save(PathBuf),
+    /// A running viewer, at this gRPC URL.
+    Connect(String),
+    /// A viewer started for them (the `rerun` binary on `PATH`).
+    Spawn,
+}
+
+/// What to show.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VizOptions {
+    /// Episodes to show (all when `None`).
+    pub episodes: Option<Vec<u64>>,
+    /// Attention variants to compute (needs a model).
+    pub attention: Vec<Variant>,
+    /// Frames per forward pass of the policy.
+    pub batch_size: usize,
+}
+
+impl Default for VizOptions {
+    fn default() -> Self {
+        VizOptions {
+            episodes: None,
+            attention: vec![Variant::Original, Variant::Modified],
+            batch_size: 64,
+        }
+    }
+}
+
+/// What was logged.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct VizSummary {
+    /// Recordings (episodes) logged.
+    pub recordings: usize,
+    /// Frames logged.
+    pub frames: u64,
+    /// Attention maps logged.
+    pub attention_maps: u64,
+    /// The `.rrd` written, with its size in bytes.
+    pub saved: Option<(String, u64)>,
+}
+
+/// The per-frame curation of a scores folder (`qbc score`).
+#[derive(Debug, Clone)]
+pub struct Curation {
+    /// Per frame, in dataset order.
+    pub samples: Vec<SampleScore>,
+    /// Flagged segments.
+    pub segments: Vec<Segment>,
+}
+
+impl Curation {
+    /// Reads `samples.parquet` and `segments.parquet` of a scores folder, checked against `ds`.
+    pub fn read(dir: &Path, ds: &Dataset) -> Result<Curation> {
+        let samples = read_samples(&dir.join(files::SAMPLES))?;
+        if samples.len() as u64 != ds.info.total_frames {
+            return Err(Error::Options(format!(
+                "{} scores {} frames, {} has {}: score this dataset first",
+                dir.display(),
+                samples.len(),
+                ds.root.display(),
+                ds.info.total_frames
+            )));
+        }
+        let segments = read_segments(&dir.join(files::SEGMENTS))?;
+        Ok(Curation { samples, segments })
+    }
+}
+
+/// The blueprint: the frame with each attention overlay beside it, the recorded against the
+/// policy's actions, and ρ and the weight with the flags, on one screen.
+fn blueprint(attention: &[Variant]) -> rerun::blueprint::Blueprint {
+    use rerun::blueprint::{
+        Blueprint, ContainerLike, Horizontal, Spatial2DView, TextLogView, TimeSeriesView, Vertical,
+    };
+    let image = format!("/{}", entity::IMAGE);
+    let mut frames: Vec<ContainerLike> = vec![
+        Spatial2DView::new("frame")
+            .with_origin(image.as_str())
+            .with_contents([image.clone()])
+            .into(),
+    ];
+    for v in attention {
+        let overlay = format!("/{}", entity::attention(*v));
+        frames.push(
+            Spatial2DView::new(format!("attention: {}", v.name()))
+                .with_origin(image.as_str())
+                .with_contents([image.clone(), overlay])
+                .into(),
+        );
+    }
+    let series = |name: &str, paths: &[&str]| -> ContainerLike {
+        TimeSeriesView::new(name)
+            .with_origin("/")
+            .with_contents(paths.iter().map(|p| format!("/{p}")))
+            .into()
+    };
+    Blueprint::new(Horizontal::new([
+        Vertical::new(frames).into(),
+        Vertical::new([
+            series(
+                "actions: recorded and policy",
+                &[entity::ACTION, entity::POLICY_MEAN],
+            ),
+            series("policy std", &[entity::POLICY_STD]),
+            series("q-weight", &[entity::RHO, entity::WEIGHT, entity::FLAGGED]),
+            TextLogView::new("flagged segments")
+                .with_origin(format!("/{}", entity::SEGMENTS))
+                .into(),
+        ])
+        .into(),
+    ]))
+    .with_auto_views(false)
+}
+
+/// A `[0, 1]` map as a coloured overlay: black-red-yellow-white with the value as opacity, so
+/// that the frame shows through where the policy does not look.
+fn overlay(m: &Map) -> Vec<u8> {
+    let byte = |x: f32| (x.clamp(0.0, 1.0) * 255.0).round() as u8;
+    m.values
+        .iter()
+        .flat_map(|&v| {
+            [
+                byte(3.0 * v),
+                byte(3.0 * v - 1.0),
+                byte(3.0 * v - 2.0),
+                byte(v.sqrt()),
+            ]
+        })
+        .collect()
+}
+
+/// Logs the static parts of a recording: the blueprint and the series styles.
+fn start(rec: &rerun::RecordingStream, attention: &[Variant]) -> Result<()> {
+    blueprint(attention).send(rec, rerun::blueprint::BlueprintActivation::default())?;
+    let lines = |names: [&str; 2]| rerun::SeriesLines::new().with_names(names);
+    rec.log_static(entity::ACTION, &lines(col::ACTION_NAMES))?;
+    rec.log_static(
+        entity::POLICY_MEAN,
+        &lines(["policy forward", "policy turn"]),
+    )?;
+    rec.log_static(entity::POLICY_STD, &lines(["std forward", "std turn"]))?;
+    rec.log_static(entity::RHO, &rerun::SeriesLines::new().with_names(["rho"]))?;
+    rec.log_static(
+        entity::WEIGHT,
+        &rerun::SeriesLines::new().with_names(["weight"]),
+    )?;
+    rec.log_static(
+        entity::FLAGGED,
+        &rerun::SeriesLines::new().with_names(["flagged"]),
+    )?;
+    Ok(())
+}
+
+/// The policy's outputs and attention maps for the frames of one episode.
+struct PolicyFrames {
+    mean: Vec<[f32; 2]>,
+    std: Vec<[f32; 2]>,
+    maps: Vec<Vec<Map>>,
+}
+
+fn run_policy(ds: &Dataset, e: &EpisodeMeta, run: &Run, o: &VizOptions) -> Result<PolicyFrames> {
+    let frames = Frames::load_episodes(ds, std::slice::from_ref(e))?;
+    let idx: Vec<usize> = (0..frames.len()).collect();
+    let mut out = PolicyFrames {
+        mean: Vec::new(),
+        std: Vec::new(),
+        maps: Vec::new(),
+    };
+    for chunk in idx.chunks(o.batch_size.max(1)) {
+        let (x, _) = frames.batch(chunk, &Device::Cpu)?;
+        let g = run.policy.forward(&x)?;
+        let mean: Vec<Vec<f32>> = g.mean.to_dtype(DType::F32)?.to_vec2()?;
+        let std: Vec<Vec<f32>> = g.log_std.exp()?.to_vec2()?;
+        out.mean.extend(mean.iter().map(|m| [m[0], m[1]]));
+        out.std.extend(std.iter().map(|s| [s[0], s[1]]));
+        if !o.attention.is_empty() {
+            out.maps
+                .extend(crate::attention_maps(&run.policy, &x, &o.attention)?);
+        }
+    }
+    Ok(out)
+}
+
+/// Logs one episode into `rec`; returns the frames and attention maps logged.
+fn log_episode(
+    rec: &rerun::RecordingStream,
+    ds: &Dataset,
+    e: &EpisodeMeta,
+    run: Option<&Run>,
+    curation: Option<&Curation>,
+    o: &VizOptions,
+) -> Result<(u64, u64)> {
+    let rows = ds.frames(e.episode_index)?;
+    let policy = run.map(|r| run_policy(ds, e, r, o)).transpose()?;
+    let scores = curation.map(|c| {
+        let range = e.dataset_from_index as usize..e.dataset_to_index as usize;
+        c.samples.get(range).unwrap_or_default()
+    });
+    let mut maps = 0;
+    for (k, row) in rows.iter().enumerate() {
+        rec.set_time_sequence("frame_index", row.frame_index);
+        rec.set_duration_secs("timestamp", row.timestamp as f64);
+        rec.set_timestamp_nanos_since_epoch("log_time", row.log_time_ns);
+        rec.log(
+            entity::IMAGE,
+            &rerun::EncodedImage::from_file_contents(row.png.clone())
+                .with_media_type(rerun::MediaType::PNG)
+                .with_draw_order(0.0),
+        )?;
+        rec.log(
+            entity::ACTION,
+            &rerun::Scalars::new(row.action.map(f64::from)),
+        )?;
+        if let Some(p) = &policy {
+            rec.log(
+                entity::POLICY_MEAN,
+                &rerun::Scalars::new(p.mean[k].map(f64::from)),
+            )?;
+            rec.log(
+                entity::POLICY_STD,
+                &rerun::Scalars::new(p.std[k].map(f64::from)),
+            )?;
+            for (map, variant) in p.maps.get(k).into_iter().flatten().zip(&o.attention) {
+                let size = [map.width as u32, map.height as u32];
+                rec.log(
+                    entity::attention(*variant),
+                    &rerun::Image::from_rgba32(overlay(map), size)
+                        .with_opacity(0.7)
+                        .with_draw_order(1.0),
+                )?;
+                maps += 1;
+            }
+        }
+        if let Some(s) = scores.and_then(|s| s.get(k)) {
+            rec.log(entity::RHO, &rerun::Scalars::single(s.rho as f64))?;
+            rec.log(entity::WEIGHT, &rerun::Scalars::single(s.weight as f64))?;
+            rec.log(
+                entity::FLAGGED,
+                &rerun::Scalars::single(f64::from(u8::from(s.flagged))),
+            )?;
+        }
+    }
+    for s in curation
+        .iter()
+        .flat_map(|c| &c.segments)
+        .filter(|s| s.episode_index as u64 == e.episode_index)
+    {
+        let fps = ds.info.fps.max(1) as f64;
+        rec.set_time_sequence("frame_index", s.start_frame);
+        rec.set_duration_secs("timestamp", s.start_frame as f64 / fps);
+        rec.set_timestamp_nanos_since_epoch("log_time", s.start_log_time_ns);
+        let text = format!(
+            "segment {}: frames {}..{} ({:.1}-{:.1} s of {}), mean weight {:.3}, mean logp {:.2} \
+             (min {:.2}): the policy finds these actions unlikely",
+            s.segment_index,
+            s.start_frame,
+            s.end_frame,
+            s.start_frame as f64 / fps,
+            s.end_frame as f64 / fps,
+            s.source_file,
+            s.mean_weight,
+            s.mean_logp,
+            s.min_logp
+        );
+        rec.log(
+            entity::SEGMENTS,
+            &rerun::TextLog::new(text).with_level(rerun::TextLogLevel::WARN),
+        )?;
+    }
+    Ok((rows.len() as u64, maps))
+}
+
+/// Logs the episodes of `ds` (with the policy's outputs and attention maps when `run` is given,
+/// and the q-weights and flags when `curation` is) to `sink`. `progress` counts frames.
+pub fn log_dataset(
+    ds: &Dataset,
+    run: Option<&Run>,
+    curation: Option<&Curation>,
+    o: &VizOptions,
+    sink: &Sink,
+    progress: &dyn Progress,
+) -> Result<VizSummary> {
+    let attention = match run {
+        Some(_) => o.attention.clone(),
+        None => Vec::new(),
+    };
+    let o = VizOptions {
+        attention,
+        ..o.clone()
+    };
+    let episodes: Vec<&EpisodeMeta> = match &o.episodes {
+        None => ds.episodes.iter().collect(),
+        Some(wanted) => wanted
+            .iter()
+            .map(|i| {
+                ds.episodes.get(*i as usize).ok_or_else(|| {
+                    Error::Options(format!(
+                        "--episodes names episode {i}, the dataset has {}",
+                        ds.episodes.len()
+                    ))
+                })
+            })
+            .collect::<Result<_>>()?,
+    };
+    progress.start("logging", episodes.iter().map(|e| e.length).sum(), "frames");
+    let mut memory = Vec::new();
+    let mut summary = VizSummary {
+        recordings: episodes.len(),
+        frames: 0,
+        attention_maps: 0,
+        saved: None,
+    };
+    for e in &episodes {
+        let builder = rerun::RecordingStreamBuilder::new(APPLICATION)
+            .recording_name(format!("episode {}", e.episode_index));
+        let rec = match sink {
+            Sink::Save(_) => {
+                let (rec, storage) = builder.memory()?;
+                memory.push(storage);
+                rec
+            }
+            Sink::Connect(url) => builder.connect_grpc_opts(url.clone())?,
+            Sink::Spawn => builder.spawn()?,
+        };
+        start(&rec, &o.attention)?;
+        let (frames, maps) = log_episode(&rec, ds, e, run, curation, &o)?;
+        rec.flush_blocking()?;
+        summary.frames += frames;
+        summary.attention_maps += maps;
+        progress.advance(frames);
+    }
+    if let Sink::Save(path) = sink {
+        let sinks: Vec<&rerun::sink::MemorySinkStorage> = memory.iter().collect();
+        let bytes = rerun::sink::MemorySinkStorage::concat_memory_sinks_as_bytes(&sinks)
+            .map_err(|e| Error::Rerun(format!("{}: {e}", path.display())))?;
+        write_atomic(path, &bytes)?;
+        summary.saved = Some((path.display().to_string(), bytes.len() as u64));
+    }
+    progress.finish("");
+    Ok(summary)
+}
