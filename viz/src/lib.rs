@@ -112,7 +112,10 @@ pub fn attention_maps(
         .collect::<Result<_>>()?;
     let neurons = per_frame(&a.neurons)?;
     let hidden: Vec<(Vec<f32>, usize)> = a.hidden.iter().map(per_frame).collect::<Result<_>>()?;
+    // Frames are independent: one per rayon task.
+    use rayon::prelude::*;
     Ok((0..n)
+        .into_par_iter()
         .map(|i| {
             let frame_maps: Vec<(&[f32], usize, usize, usize)> = maps
                 .iter()
