@@ -82,6 +82,17 @@ pub struct Map {
     pub values: Vec<f32>,
 }
 
+impl Map {
+    /// Row and column of the largest value (the first of equal ones); `None` when empty.
+    pub fn peak(&self) -> Option<(usize, usize)> {
+        self.values
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0)))
+            .map(|(i, _)| (i / self.width.max(1), i % self.width.max(1)))
+    }
+}
+
 /// The activations of one frame, as VisualBackProp reads them.
 #[derive(Debug, Clone, Copy)]
 pub struct FrameActivations<'a> {
@@ -373,6 +384,16 @@ mod tests {
     }
 
     #[test]
+    fn peak_is_the_first_largest_value() {
+        let m = Map {
+            height: 2,
+            width: 3,
+            values: vec![0.0, 2.0, 1.0, 2.0, 0.0, 0.0],
+        };
+        assert_eq!(m.peak(), Some((0, 1)));
+    }
+
+    #[test]
     fn normalisation_and_its_constant_case() {
         let mut v = vec![1.0, 3.0, 2.0];
         normalise(&mut v);
@@ -482,13 +503,7 @@ mod tests {
             let m = visual_back_prop(&net, &frame, v);
             assert_eq!((m.height, m.width), (21, 21), "{v:?}");
             assert!(m.values.iter().all(|x| (0.0..=1.0).contains(x)), "{v:?}");
-            let peak = m
-                .values
-                .iter()
-                .enumerate()
-                .max_by(|a, b| a.1.total_cmp(b.1))
-                .map(|(i, _)| (i / 21, i % 21));
-            let Some((y, x)) = peak else {
+            let Some((y, x)) = m.peak() else {
                 panic!("{v:?}: empty map")
             };
             assert!(

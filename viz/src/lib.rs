@@ -182,13 +182,7 @@ mod tests {
         let square = attention::box_mask(96, 96, (8, 32, 40, 64));
         for (v, m) in Variant::ALL.iter().zip(&maps[0]) {
             assert_eq!((m.height, m.width), (96, 96));
-            let peak = m
-                .values
-                .iter()
-                .enumerate()
-                .max_by(|a, b| a.1.total_cmp(b.1))
-                .map(|(i, _)| (i / 96, i % 96));
-            let Some((y, x)) = peak else {
+            let Some((y, x)) = m.peak() else {
                 panic!("{v:?}: empty map")
             };
             assert!(square[y * 96 + x], "{v:?} peaks at row {y}, column {x}");
