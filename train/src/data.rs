@@ -4,7 +4,7 @@
 use candle_core::{Device, Tensor};
 use rayon::prelude::*;
 
-use qbc_schemas::{Dataset, decode_png};
+use qbc_schemas::{Dataset, FrameRow, decode_png};
 
 use crate::error::{Error, Result};
 
@@ -50,38 +50,7 @@ impl Frames {
         let (h, w) = (h as usize, w as usize);
         let per_episode: Vec<Frames> = episodes
             .par_iter()
-            .map(|e| {
-                let rows = ds.frames(e.episode_index)?;
-                let mut images = vec![0u8; rows.len() * 3 * h * w];
-                let mut actions = Vec::with_capacity(rows.len() * 2);
-                for (k, row) in rows.iter().enumerate() {
-                    let (rgb, dims) = decode_png(&row.png)?;
-                    if dims != (w as u32, h as u32) {
-                        return Err(Error::Dataset(qbc_schemas::Error::layout(
-                            ds.data_path(e),
-                            format!(
-                                "frame {k} of episode {} is {dims:?}, expected {w}x{h}",
-                                e.episode_index
-                            ),
-                        )));
-                    }
-                    // HWC to CHW, the layout convolutions take.
-                    let chw = &mut images[k * 3 * h * w..(k + 1) * 3 * h * w];
-                    for (p, px) in rgb.chunks_exact(3).enumerate() {
-                        for c in 0..3 {
-                            chw[c * h * w + p] = px[c];
-                        }
-                    }
-                    actions.extend(row.action);
-                }
-                Ok(Frames {
-                    images,
-                    actions,
-                    episodes: vec![e.episode_index; rows.len()],
-                    log_time_ns: rows.iter().map(|r| r.log_time_ns).collect(),
-                    size: (h, w),
-                })
-            })
+            .map(|e| Self::from_rows(ds, e, &ds.frames(e.episode_index)?))
             .collect::<Result<_>>()?;
         let mut out = Frames {
             images: Vec::with_capacity(
@@ -99,6 +68,48 @@ impl Frames {
             out.log_time_ns.extend(f.log_time_ns);
         }
         Ok(out)
+    }
+
+    /// Decodes the rows of one episode (as `Dataset::frames` reads them), for a caller that
+    /// also needs the rows themselves (their PNG bytes) and so reads them once.
+    pub fn from_rows(
+        ds: &Dataset,
+        e: &qbc_schemas::EpisodeMeta,
+        rows: &[FrameRow],
+    ) -> Result<Frames> {
+        let (h, w) = ds.info.image_size().ok_or_else(|| {
+            Error::Dataset(qbc_schemas::Error::layout(&ds.root, "no image feature"))
+        })?;
+        let (h, w) = (h as usize, w as usize);
+        let mut images = vec![0u8; rows.len() * 3 * h * w];
+        let mut actions = Vec::with_capacity(rows.len() * 2);
+        for (k, row) in rows.iter().enumerate() {
+            let (rgb, dims) = decode_png(&row.png)?;
+            if dims != (w as u32, h as u32) {
+                return Err(Error::Dataset(qbc_schemas::Error::layout(
+                    ds.data_path(e),
+                    format!(
+                        "frame {k} of episode {} is {dims:?}, expected {w}x{h}",
+                        e.episode_index
+                    ),
+                )));
+            }
+            // HWC to CHW, the layout convolutions take.
+            let chw = &mut images[k * 3 * h * w..(k + 1) * 3 * h * w];
+            for (p, px) in rgb.chunks_exact(3).enumerate() {
+                for c in 0..3 {
+                    chw[c * h * w + p] = px[c];
+                }
+            }
+            actions.extend(row.action);
+        }
+        Ok(Frames {
+            images,
+            actions,
+            episodes: vec![e.episode_index; rows.len()],
+            log_time_ns: rows.iter().map(|r| r.log_time_ns).collect(),
+            size: (h, w),
+        })
     }
 
     /// Frames.

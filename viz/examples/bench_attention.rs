@@ -7,7 +7,7 @@ use std::time::Instant;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use qbc_train::{Policy, PolicyConfig};
-use qbc_viz::attention::Variant;
+use qbc_viz::attention::{Backprojection, Variant};
 use qbc_viz::attention_maps;
 
 /// The median of the timings.
@@ -26,6 +26,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         &PolicyConfig::paper(),
         VarBuilder::from_varmap(&vm, DType::F32, &dev),
     )?;
+    let net = Backprojection::of(&policy)?;
     let bytes: Vec<u8> = (0..batch * 3 * 96 * 96)
         .map(|i| (i * 7919 % 251) as u8)
         .collect();
@@ -51,13 +52,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("forward alone: {forward:.1} frames/s");
     for v in Variant::ALL {
         let rate = time(&|| {
-            attention_maps(&policy, &x, &[v])?;
+            attention_maps(&policy, &net, &x, &[v])?;
             Ok(())
         })?;
         println!("{}: {rate:.1} frames/s (forward and map)", v.name());
     }
     let all = time(&|| {
-        attention_maps(&policy, &x, &Variant::ALL)?;
+        attention_maps(&policy, &net, &x, &Variant::ALL)?;
         Ok(())
     })?;
     println!("all four in one pass: {all:.1} frames/s");

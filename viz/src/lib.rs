@@ -13,10 +13,11 @@
 //!   actions recorded and predicted, ρ, weights and flags, attention overlays, a blueprint.
 //!
 //! ```no_run
-//! use qbc_viz::{attention::Variant, attention_maps};
+//! use qbc_viz::{attention::{Backprojection, Variant}, attention_maps};
 //! let run = qbc_train::Run::open("run".as_ref())?;
 //! let frames = candle_core::Tensor::zeros((2, 3, 96, 96), candle_core::DType::U8, &candle_core::Device::Cpu)?;
-//! let maps = attention_maps(&run.policy, &frames, &Variant::ALL)?;
+//! let net = Backprojection::of(&run.policy)?;
+//! let maps = attention_maps(&run.policy, &net, &frames, &Variant::ALL)?;
 //! println!("{}x{}", maps[0][0].height, maps[0][0].width);
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
@@ -87,13 +88,14 @@ impl Backprojection {
 
 /// The attention maps of a batch of frames (`[n, 3, h, w]`, bytes or floats as
 /// [`Policy::forward`] takes them): per frame, one map per variant of `variants`, each of the
-/// input's size in [0, 1].
+/// input's size in [0, 1]. `net` is `Backprojection::of(policy)`, made once for all batches
+/// (its sparse matrices sort every weight of their layers).
 pub fn attention_maps(
     policy: &Policy,
+    net: &Backprojection,
     images: &Tensor,
     variants: &[Variant],
 ) -> Result<Vec<Vec<Map>>> {
-    let net = Backprojection::of(policy)?;
     let a = policy.activations(images)?;
     let n = images.dim(0)?;
     let per_frame = |t: &Tensor| -> Result<(Vec<f32>, usize)> {
@@ -132,7 +134,7 @@ pub fn attention_maps(
             };
             variants
                 .iter()
-                .map(|&v| attention::visual_back_prop(&net, &frame, v))
+                .map(|&v| attention::visual_back_prop(net, &frame, v))
                 .collect()
         })
         .collect())
@@ -178,7 +180,8 @@ mod tests {
             }
         }
         let frames = Tensor::from_vec(image, (1, 3, 96, 96), &dev)?;
-        let maps = attention_maps(&policy, &frames, &Variant::ALL)?;
+        let net = Backprojection::of(&policy)?;
+        let maps = attention_maps(&policy, &net, &frames, &Variant::ALL)?;
         let square = attention::box_mask(96, 96, (8, 32, 40, 64));
         for (v, m) in Variant::ALL.iter().zip(&maps[0]) {
             assert_eq!((m.height, m.width), (96, 96));

@@ -14,10 +14,10 @@ use serde::Serialize;
 
 use qbc_schemas::curation::{SampleScore, Segment, files, read_samples, read_segments};
 use qbc_schemas::layout::col;
-use qbc_schemas::{Dataset, EpisodeMeta, Progress, write_atomic};
+use qbc_schemas::{Dataset, EpisodeMeta, FrameRow, Progress, write_atomic};
 use qbc_train::{Frames, Run};
 
-use crate::attention::{Map, Variant};
+use crate::attention::{Backprojection, Map, Variant};
 use crate::error::{Error, Result};
 
 /// The application id of every recording.
@@ -215,8 +215,21 @@ struct PolicyFrames {
     maps: Vec<Vec<Map>>,
 }
 
-fn run_policy(ds: &Dataset, e: &EpisodeMeta, run: &Run, o: &VizOptions) -> Result<PolicyFrames> {
-    let frames = Frames::load_episodes(ds, std::slice::from_ref(e))?;
+/// A trained policy with what VisualBackProp reads of its weights, made once per run.
+struct Model<'a> {
+    run: &'a Run,
+    net: Backprojection,
+}
+
+fn run_policy(
+    ds: &Dataset,
+    e: &EpisodeMeta,
+    rows: &[FrameRow],
+    model: &Model,
+    o: &VizOptions,
+) -> Result<PolicyFrames> {
+    let run = model.run;
+    let frames = Frames::from_rows(ds, e, rows)?;
     let idx: Vec<usize> = (0..frames.len()).collect();
     let mut out = PolicyFrames {
         mean: Vec::new(),
@@ -231,8 +244,12 @@ fn run_policy(ds: &Dataset, e: &EpisodeMeta, run: &Run, o: &VizOptions) -> Resul
         out.mean.extend(mean.iter().map(|m| [m[0], m[1]]));
         out.std.extend(std.iter().map(|s| [s[0], s[1]]));
         if !o.attention.is_empty() {
-            out.maps
-                .extend(crate::attention_maps(&run.policy, &x, &o.attention)?);
+            out.maps.extend(crate::attention_maps(
+                &run.policy,
+                &model.net,
+                &x,
+                &o.attention,
+            )?);
         }
     }
     Ok(out)
@@ -243,12 +260,12 @@ fn log_episode(
     rec: &rerun::RecordingStream,
     ds: &Dataset,
     e: &EpisodeMeta,
-    run: Option<&Run>,
+    model: Option<&Model>,
     curation: Option<&Curation>,
     o: &VizOptions,
 ) -> Result<(u64, u64)> {
     let rows = ds.frames(e.episode_index)?;
-    let policy = run.map(|r| run_policy(ds, e, r, o)).transpose()?;
+    let policy = model.map(|m| run_policy(ds, e, &rows, m, o)).transpose()?;
     let scores = curation.map(|c| {
         let range = e.dataset_from_index as usize..e.dataset_to_index as usize;
         c.samples.get(range).unwrap_or_default()
@@ -337,6 +354,12 @@ pub fn log_dataset(
     sink: &Sink,
     progress: &dyn Progress,
 ) -> Result<VizSummary> {
+    let model = run
+        .map(|run| -> Result<Model> {
+            let net = Backprojection::of(&run.policy)?;
+            Ok(Model { run, net })
+        })
+        .transpose()?;
     let attention = match run {
         Some(_) => o.attention.clone(),
         None => Vec::new(),
@@ -380,7 +403,7 @@ pub fn log_dataset(
             Sink::Spawn => builder.spawn()?,
         };
         start(&rec, &o.attention)?;
-        let (frames, maps) = log_episode(&rec, ds, e, run, curation, &o)?;
+        let (frames, maps) = log_episode(&rec, ds, e, model.as_ref(), curation, &o)?;
         rec.flush_blocking()?;
         summary.frames += frames;
         summary.attention_maps += maps;
