@@ -236,6 +236,12 @@ pub struct TrainArgs {
     /// The training options.
     #[command(flatten)]
     pub training: TrainingArgs,
+    /// Stream the learning curves to Rerun (with --save, --connect or --spawn).
+    #[arg(long, requires = "sink")]
+    pub rerun: bool,
+    /// Where the learning curves go (with --rerun).
+    #[command(flatten)]
+    pub sink: SinkArgs,
 }
 
 /// `qbc sweep`.
@@ -385,9 +391,36 @@ pub enum AttentionArg {
     All,
 }
 
+/// Where Rerun recordings go: a file, a running viewer, or one started for them.
+#[derive(Debug, Args)]
+#[group(id = "sink", multiple = false)]
+pub struct SinkArgs {
+    /// Write the recording to this .rrd file.
+    #[arg(long)]
+    pub save: Option<PathBuf>,
+    /// Send it to a running viewer (default URL: the viewer's own).
+    #[arg(long, num_args = 0..=1, default_missing_value = rerun_url())]
+    pub connect: Option<String>,
+    /// Start a viewer for it (`rerun` on PATH; `pip install rerun-sdk==0.36.3`).
+    #[arg(long)]
+    pub spawn: bool,
+}
+
+impl SinkArgs {
+    /// The sink chosen, if any.
+    pub fn sink(&self) -> Option<qbc_viz::timeline::Sink> {
+        use qbc_viz::timeline::Sink;
+        match (&self.save, &self.connect, self.spawn) {
+            (Some(path), _, _) => Some(Sink::Save(path.clone())),
+            (None, Some(url), _) => Some(Sink::Connect(url.clone())),
+            (None, None, true) => Some(Sink::Spawn),
+            (None, None, false) => None,
+        }
+    }
+}
+
 /// `qbc viz`.
 #[derive(Debug, Args)]
-#[command(group(clap::ArgGroup::new("sink").required(true).args(["save", "connect", "spawn"])))]
 pub struct VizArgs {
     /// The dataset folder.
     pub dataset: PathBuf,
@@ -403,15 +436,9 @@ pub struct VizArgs {
     /// Attention maps to compute (with --model).
     #[arg(long, value_enum, default_value_t = AttentionArg::All)]
     pub attention: AttentionArg,
-    /// Write the recordings to this .rrd file.
-    #[arg(long)]
-    pub save: Option<PathBuf>,
-    /// Send them to a running viewer (default URL: the viewer's own).
-    #[arg(long, num_args = 0..=1, default_missing_value = rerun_url())]
-    pub connect: Option<String>,
-    /// Start a viewer for them (`rerun` on PATH; `pip install rerun-sdk==0.36.3`).
-    #[arg(long)]
-    pub spawn: bool,
+    /// Where the recordings go.
+    #[command(flatten)]
+    pub sink: SinkArgs,
     /// Frames per forward pass of the policy.
     #[arg(long, default_value_t = qbc_viz::timeline::VizOptions::default().batch_size)]
     pub batch_size: usize,
@@ -459,6 +486,14 @@ mod tests {
             (vec![1, 0], vec![0.02, 0.1], (96, 96))
         );
         assert_eq!((a.max_age, a.split_on_stop, a.no_split), (0.2, 3.0, false));
+    }
+
+    /// clap's own consistency checks (unique group names, valid requirements) over every
+    /// command; they otherwise only fire when a command is first parsed.
+    #[test]
+    fn the_command_line_is_consistent() {
+        use clap::CommandFactory;
+        Cli::command().debug_assert();
     }
 
     #[test]

@@ -117,10 +117,17 @@ pub fn run(
     if stop.load(std::sync::atomic::Ordering::Relaxed) {
         return Err(qbc_train::Error::Interrupted { run }.into());
     }
-    let train = qbc_train::train(&ds, &run, &training(o.quick), progress, stop)?;
+    let train = qbc_train::train(
+        &ds,
+        &run,
+        &training(o.quick),
+        progress,
+        &qbc_schemas::Silent,
+        stop,
+    )?;
     let policy = qbc_train::Run::open(&run)?;
     let scores = qbc_curate::score(&ds, &policy, &qbc_curate::ScoreOptions::default(), progress)?;
-    qbc_curate::write_scores(&scores_dir, &scores, &ds)?;
+    qbc_curate::write_scores(&scores_dir, &scores, &ds, Some(&policy.policy))?;
     Ok(DemoReport {
         log: log.display().to_string(),
         example,

@@ -117,6 +117,17 @@ fn injected_bad_drives_rank_lowest_and_their_segments_cover_the_wrong_parts() {
         "{md}"
     );
     assert!(scores.join("plots/episodes.png").is_file());
+    // Each worst moment shows the frame and where the policy looked, original and modified.
+    let thumbnails: Vec<String> = std::fs::read_dir(scores.join("thumbnails"))
+        .expect("thumbnails")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    let count = |suffix: &str| thumbnails.iter().filter(|f| f.ends_with(suffix)).count();
+    let frames = thumbnails.len() - count("-original.png") - count("-modified.png");
+    assert!(frames > 0, "{thumbnails:?}");
+    assert_eq!(count("-original.png"), frames, "{thumbnails:?}");
+    assert_eq!(count("-modified.png"), frames, "{thumbnails:?}");
+    assert!(md.contains("modified VisualBackProp"), "{md}");
     render_in_chromium(&html, &tmp.path("report.png"));
 
     // Export without the flagged segments, then without the flagged episodes.

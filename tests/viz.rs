@@ -129,3 +129,61 @@ fn viz_needs_a_sink_and_names_a_bad_episode() {
         "nothing written for a failed run"
     );
 }
+
+#[test]
+fn train_streams_its_learning_curves_to_an_rrd() {
+    let tmp = Dir::new();
+    let ds = tmp.path("bars");
+    crate::train::bar_dataset(&ds, 4, 8);
+    let rrd = tmp.path("curves/run.rrd");
+    let run = tmp.path("run");
+    let train = |extra: &[&dyn AsRef<std::ffi::OsStr>]| {
+        let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![
+            &"train",
+            &ds,
+            &"-o",
+            &run,
+            &"--epochs",
+            &"3",
+            &"--batch-size",
+            &"8",
+            &"--test-episodes=0",
+        ];
+        args.extend_from_slice(extra);
+        qbc(&args)
+    };
+    let save_alone = train(&[&"--save", &rrd]);
+    assert!(!save_alone.status.success(), "--save without --rerun");
+    let rerun_alone = train(&[&"--rerun"]);
+    assert!(!rerun_alone.status.success(), "--rerun without a sink");
+    let streamed = train(&[&"--rerun", &"--save", &rrd]);
+    assert!(
+        streamed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&streamed.stderr)
+    );
+    let (recordings, blueprints) = read_rrd(&rrd);
+    assert_eq!(recordings.len(), 1);
+    assert!(blueprints >= 1, "a blueprint was sent");
+    let (rows, timelines) = &recordings[0];
+    // 3 training episodes of 8 frames at batch 8: 3 steps per epoch.
+    for (entity, n) in [
+        ("train/step/loss", 9),
+        ("train/step/nll", 9),
+        ("train/step/mean_rho", 9),
+        ("train/epoch/loss", 3),
+        ("train/epoch/nll", 3),
+        ("train/epoch/mean_rho", 3),
+        ("test/nll", 3),
+    ] {
+        assert_eq!(rows.get(entity), Some(&n), "{entity}: {rows:?}");
+    }
+    for t in ["step", "epoch"] {
+        assert!(timelines.iter().any(|n| n == t), "{t} in {timelines:?}");
+    }
+    let leftovers: Vec<_> = std::fs::read_dir(tmp.path("curves"))
+        .expect("curves")
+        .map(|e| e.expect("entry").file_name())
+        .collect();
+    assert_eq!(leftovers.len(), 1, "no temporary file left: {leftovers:?}");
+}

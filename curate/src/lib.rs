@@ -13,7 +13,7 @@
 //! let ds = qbc_schemas::Dataset::open("dataset".as_ref())?;
 //! let run = qbc_train::Run::open("run".as_ref())?;
 //! let scores = score(&ds, &run, &ScoreOptions::default(), &qbc_schemas::Silent)?;
-//! write_scores("scores".as_ref(), &scores, &ds)?;
+//! write_scores("scores".as_ref(), &scores, &ds, Some(&run.policy))?;
 //! println!("flagged episodes: {:?}", scores.summary.flagged_episodes);
 //! # Ok::<(), qbc_curate::Error>(())
 //! ```
@@ -29,6 +29,7 @@ use std::path::Path;
 
 use qbc_schemas::curation::{self, files};
 use qbc_schemas::{Dataset, write_atomic, write_json};
+use qbc_train::Policy;
 
 pub use error::{Error, Result};
 pub use export::{Drop, ExportOptions, ExportSummary, Kept, export};
@@ -42,13 +43,19 @@ pub const REPORT_MD: &str = "report.md";
 pub const REPORT_HTML: &str = "report.html";
 
 /// Writes the scores of `ds`, the summary and the report into `dir`, each file atomically; the
-/// tables first, the report (which reads frames of the dataset) last.
-pub fn write_scores(dir: &Path, scores: &Scores, ds: &Dataset) -> Result<()> {
+/// tables first, the report (which reads frames of the dataset) last. With the `policy` that
+/// was scored, the report shows its attention maps at the worst moments.
+pub fn write_scores(
+    dir: &Path,
+    scores: &Scores,
+    ds: &Dataset,
+    policy: Option<&Policy>,
+) -> Result<()> {
     curation::write_samples(&dir.join(files::SAMPLES), &scores.samples)?;
     curation::write_segments(&dir.join(files::SEGMENTS), &scores.segments)?;
     curation::write_episode_scores(&dir.join(files::EPISODES), &scores.episodes)?;
     write_json(&dir.join(files::SUMMARY), &scores.summary)?;
-    let report = report::build(scores, ds)?;
+    let report = report::build(scores, ds, policy)?;
     for p in report.pictures() {
         write_atomic(&dir.join(&p.file), &p.png)?;
     }

@@ -4,9 +4,12 @@
 
 use base64::Engine;
 
-use qbc_schemas::Dataset;
+use candle_core::Device;
 use qbc_schemas::curation::SampleScore;
+use qbc_schemas::{Dataset, FrameRow, decode_png, encode_png};
+use qbc_train::attention::{Backprojection, Variant, attention_maps};
 use qbc_train::plot::{self, BarChart, Chart, LineChart, Series};
+use qbc_train::{Frames, Policy};
 
 use crate::error::Result;
 use crate::score::Scores;
@@ -194,8 +197,12 @@ fn worst_moments(samples: &[SampleScore], n: usize, spacing: i64) -> Vec<SampleS
     picked
 }
 
-/// Builds the report of `scores` on `ds` (reads the frames of the worst moments).
-pub fn build(scores: &Scores, ds: &Dataset) -> Result<Report> {
+/// The attention maps shown beside each worst moment (the paper's Fig. 10 a and d).
+const SHOWN: [Variant; 2] = [Variant::Original, Variant::Modified];
+
+/// Builds the report of `scores` on `ds` (reads the frames of the worst moments); with the
+/// `policy` that was scored, each worst moment also shows where it looked.
+pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<Report> {
     let s = &scores.summary;
     let o = &s.options;
     let fps = s.fps.max(1) as f64;
@@ -355,32 +362,62 @@ pub fn build(scores: &Scores, ds: &Dataset) -> Result<Report> {
             .collect(),
     });
 
-    // Thumbnails of the worst moments, read one episode at a time.
+    // The worst moments, read one episode at a time: the frame, and with the policy where
+    // it looked (the original and the modified VisualBackProp).
     let worst = worst_moments(&scores.samples, o.thumbnails, (2.0 * fps) as i64);
     if !worst.is_empty() {
         blocks.push(Block::Heading("Worst moments".into()));
-        let mut pictures = Vec::new();
+        if policy.is_some() {
+            blocks.push(Block::Paragraph(
+                "Each moment: the frame, then where the policy looked, by the original \
+                 VisualBackProp (Bojarski et al.) and by the paper's modified form (every \
+                 map normalised, the fully connected layers back-projected); bright is \
+                 where the mean action depends on the pixels."
+                    .into(),
+            ));
+        }
+        let attention = match policy {
+            Some(p) => Some((p, Backprojection::of(p).map_err(qbc_train::Error::from)?)),
+            None => None,
+        };
         let mut episodes: Vec<i64> = worst.iter().map(|w| w.episode_index).collect();
         episodes.sort_unstable();
         episodes.dedup();
-        let mut frames = std::collections::HashMap::new();
+        let mut moments = std::collections::HashMap::new();
         for e in episodes {
             let rows = ds.frames(e as u64)?;
-            for w in worst.iter().filter(|w| w.episode_index == e) {
-                if let Some(row) = rows.get(w.frame_index as usize) {
-                    frames.insert((e, w.frame_index), row.clone());
+            let picked: Vec<(i64, FrameRow)> = worst
+                .iter()
+                .filter(|w| w.episode_index == e)
+                .filter_map(|w| Some((w.frame_index, rows.get(w.frame_index as usize)?.clone())))
+                .collect();
+            let maps = match &attention {
+                Some((policy, net)) => {
+                    let meta = &ds.episodes[e as usize];
+                    let only: Vec<FrameRow> = picked.iter().map(|(_, r)| r.clone()).collect();
+                    let frames = Frames::from_rows(ds, meta, &only)?;
+                    let all: Vec<usize> = (0..frames.len()).collect();
+                    let (x, _) = frames.batch(&all, &Device::Cpu)?;
+                    attention_maps(policy, net, &x, &SHOWN)?
                 }
+                None => Vec::new(),
+            };
+            for (k, (f, row)) in picked.into_iter().enumerate() {
+                moments.insert((e, f), (row, maps.get(k).cloned().unwrap_or_default()));
             }
         }
         for (k, w) in worst.iter().enumerate() {
-            let Some(row) = frames.remove(&(w.episode_index, w.frame_index)) else {
+            let Some((row, maps)) = moments.remove(&(w.episode_index, w.frame_index)) else {
                 continue;
             };
-            pictures.push(Picture {
-                file: format!(
-                    "{THUMBNAILS}worst-{k}-episode{}-frame{}.png",
+            let file = |what: &str| {
+                format!(
+                    "{THUMBNAILS}worst-{k}-episode{}-frame{}{what}.png",
                     w.episode_index, w.frame_index
-                ),
+                )
+            };
+            let mut pictures = vec![Picture {
+                file: file(""),
                 caption: format!(
                     "episode {} frame {} ({:.1} s; log time {} s): recorded [{:.2}, {:.2}], \
                      logp {:.2}, weight {}",
@@ -393,10 +430,23 @@ pub fn build(scores: &Scores, ds: &Dataset) -> Result<Report> {
                     w.logp,
                     weight(w.weight)
                 ),
-                png: row.png,
-            });
+                png: row.png.clone(),
+            }];
+            if !maps.is_empty() {
+                let (rgb, (width, height)) = decode_png(&row.png)?;
+                for (variant, map) in SHOWN.iter().zip(&maps) {
+                    let Some(blend) = map.over(&rgb) else {
+                        continue;
+                    };
+                    pictures.push(Picture {
+                        file: file(&format!("-{}", variant.name())),
+                        caption: format!("{} VisualBackProp", variant.name()),
+                        png: encode_png(&blend, width, height)?,
+                    });
+                }
+            }
+            blocks.push(Block::Pictures(pictures));
         }
-        blocks.push(Block::Pictures(pictures));
     }
 
     // The logp histogram; the low tail is gathered into the first bin.

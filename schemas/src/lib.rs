@@ -42,7 +42,7 @@ mod writer;
 
 pub use episode::{EncodedFrame, Episode, EpisodeBuilder, decode_png, encode_png};
 pub use error::{Error, Result};
-pub use io::{read_json, write_atomic, write_atomic_with, write_json};
+pub use io::{create_parent, read_json, temporary, write_atomic, write_atomic_with, write_json};
 pub use meta::{
     EpisodeMeta, Feature, Info, Source, SplitReason, features, stats_from_json, stats_to_json,
 };

@@ -19,7 +19,7 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
     let ds = qbc_schemas::Dataset::open(&a.dataset)?;
     let run = qbc_train::Run::open(&a.model)?;
     let scores = qbc_curate::score(&ds, &run, &o, &Bar::new(a.json))?;
-    qbc_curate::write_scores(&a.out, &scores, &ds)?;
+    qbc_curate::write_scores(&a.out, &scores, &ds, Some(&run.policy))?;
     let s = &scores.summary;
     if a.json {
         return print_json(s).map(|_| Outcome::Success);

@@ -1,9 +1,11 @@
-//! `qbc train DATASET -o RUN` and `qbc sweep DATASET -o DIR`.
+//! `qbc train DATASET -o RUN [--rerun (--save F.rrd | --connect [URL] | --spawn)]` and
+//! `qbc sweep DATASET -o DIR`.
 
 use std::io::Write;
 
-use qbc_schemas::Dataset;
-use qbc_train::{PolicyConfig, SweepOptions, TrainOptions};
+use qbc_schemas::{Dataset, Silent};
+use qbc_train::{Curves, PolicyConfig, SweepOptions, TrainOptions};
+use qbc_viz::curves::LiveCurves;
 
 use crate::cli::{SweepArgs, TrainArgs, TrainingArgs};
 use crate::commands::output::{Bar, Outcome, print_json, stop_on_ctrl_c};
@@ -31,13 +33,22 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<Outcome> {
     let t = &a.training;
     let stop = stop_on_ctrl_c()?;
     let ds = Dataset::open(&a.dataset)?;
+    let curves = match (a.rerun, a.sink.sink()) {
+        (true, Some(sink)) => Some(LiveCurves::open(&sink, &a.out.display().to_string())?),
+        (false, Some(_)) => anyhow::bail!("--save, --connect and --spawn go with --rerun"),
+        (_, None) => None,
+    };
     let report = qbc_train::train(
         &ds,
         &a.out,
         &options(t, a.q, a.seed),
         &Bar::new(t.json),
+        curves.as_ref().map_or(&Silent as &dyn Curves, |c| c),
         stop,
-    )?;
+    );
+    // The curves so far are kept even when training stops early.
+    let saved = curves.map(LiveCurves::finish).transpose()?.flatten();
+    let report = report?;
     if t.json {
         print_json(&report)?;
     } else if let Some(last) = report.metrics.last() {
@@ -50,6 +61,13 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<Outcome> {
             "{}: {} epochs, final test NLL {test}, mean rho {:.3}",
             report.run, last.epoch, last.mean_rho
         )?;
+        if let Some((path, bytes)) = saved {
+            writeln!(
+                w,
+                "learning curves: {path} ({:.1} KiB); open it with `rerun {path}`",
+                bytes as f64 / 1024.0
+            )?;
+        }
     }
     Ok(Outcome::Success)
 }

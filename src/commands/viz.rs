@@ -3,7 +3,7 @@
 use std::io::Write;
 
 use qbc_viz::attention::Variant;
-use qbc_viz::timeline::{Curation, Sink, VizOptions, log_dataset};
+use qbc_viz::timeline::{Curation, VizOptions, log_dataset};
 
 use crate::cli::{AttentionArg, VizArgs};
 use crate::commands::output::{Bar, Outcome, print_json};
@@ -16,11 +16,10 @@ pub fn run(a: &VizArgs) -> anyhow::Result<Outcome> {
         .as_deref()
         .map(|dir| Curation::read(dir, &ds))
         .transpose()?;
-    let sink = match (&a.save, &a.connect) {
-        (Some(path), _) => Sink::Save(path.clone()),
-        (None, Some(url)) => Sink::Connect(url.clone()),
-        (None, None) => Sink::Spawn,
-    };
+    let sink = a
+        .sink
+        .sink()
+        .ok_or_else(|| anyhow::anyhow!("qbc viz needs --save, --connect or --spawn"))?;
     let o = VizOptions {
         episodes: a.episodes.clone(),
         attention: match a.attention {

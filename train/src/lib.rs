@@ -13,6 +13,7 @@
 //!   [`norm`] (a fused InstanceNorm + ReLU), as candle custom ops with their own backward; the
 //!   policy runs its whole convolutional trunk as one such op. Which set runs is explicit,
 //!   [`Kernels`] (candle's own kernels stay as the tested reference, [`Kernels::Candle`]);
+//! - [`attention`], VisualBackProp and the paper's modified form: where the policy looks;
 //! - [`plot`], the PNG charts (learning curves, the q sweep, the curation report's).
 //!
 //! ```no_run
@@ -21,13 +22,14 @@
 //! let stop = std::sync::atomic::AtomicBool::new(false);
 //! let o = TrainOptions { q: 0.8, epochs: 5, ..TrainOptions::default() };
 //! let ds = Dataset::open("dataset".as_ref())?;
-//! let report = train(&ds, "run".as_ref(), &o, &Silent, &stop)?;
+//! let report = train(&ds, "run".as_ref(), &o, &Silent, &Silent, &stop)?;
 //! println!("test NLL {:?}", report.metrics.last().and_then(|m| m.test_nll));
 //! # Ok::<(), qbc_train::Error>(())
 //! ```
 #![warn(missing_docs)]
 
 mod adam;
+pub mod attention;
 mod checkpoint;
 pub mod conv;
 mod cpu;
@@ -51,7 +53,7 @@ pub use conv::ConvSpec;
 pub use data::Frames;
 pub use error::{Error, Result};
 pub use kernels::Kernels;
-pub use metrics::{EpochMetrics, learning_curve};
+pub use metrics::{Curves, EpochMetrics, StepMetrics, learning_curve};
 pub use options::{Provenance, TrainOptions};
 pub use policy::{Activations, Gaussian, Policy, PolicyConfig};
 pub use predict::predict;

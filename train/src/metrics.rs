@@ -1,5 +1,6 @@
 //! What a run measures per epoch, as `metrics.csv` and as the learning-curve chart.
 
+use qbc_schemas::Silent;
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
@@ -32,6 +33,35 @@ impl std::fmt::Display for EpochMetrics {
             self.epoch, self.train_loss, self.train_nll, self.mean_rho, self.seconds
         )
     }
+}
+
+/// One Adam step's numbers, for a live learning curve.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StepMetrics {
+    /// 1-based epoch the step belongs to.
+    pub epoch: usize,
+    /// 1-based step count since the run began (resumed runs continue it).
+    pub step: u64,
+    /// `L_q` of the step's batch.
+    pub loss: f64,
+    /// Mean `−logp` of the batch.
+    pub nll: f64,
+    /// Mean ρ of the batch.
+    pub mean_rho: f64,
+}
+
+/// Where a run's learning curves go while it trains (a live chart, a recording): every step's
+/// numbers and every epoch's. [`Silent`] drops them.
+pub trait Curves {
+    /// After each Adam step.
+    fn step(&self, s: &StepMetrics);
+    /// After each epoch (and, on resume, for every epoch already done).
+    fn epoch(&self, m: &EpochMetrics);
+}
+
+impl Curves for Silent {
+    fn step(&self, _: &StepMetrics) {}
+    fn epoch(&self, _: &EpochMetrics) {}
 }
 
 /// `metrics.csv`: a header and one row per epoch (the test NLL empty when nothing is held out).

@@ -6,7 +6,7 @@ use std::sync::atomic::AtomicBool;
 
 use serde::Serialize;
 
-use qbc_schemas::{Dataset, Progress, write_atomic};
+use qbc_schemas::{Dataset, Progress, Silent, write_atomic};
 
 use crate::error::{Error, Result};
 use crate::options::TrainOptions;
@@ -142,7 +142,7 @@ pub fn sweep(
                 seed,
                 ..o.base.clone()
             };
-            let report = train(ds, &run, &opts, progress, stop)?;
+            let report = train(ds, &run, &opts, progress, &Silent, stop)?;
             runs.push(SweepRun {
                 q,
                 seed,

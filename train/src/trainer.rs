@@ -19,7 +19,7 @@ use crate::adam::{Adam, AdamConfig};
 use crate::checkpoint::{self, RunConfig};
 use crate::data::Frames;
 use crate::error::{Error, Result};
-use crate::metrics::EpochMetrics;
+use crate::metrics::{Curves, EpochMetrics, StepMetrics};
 use crate::options::TrainOptions;
 use crate::policy::{Policy, init_weights};
 use crate::q_log::{q_loss, rho};
@@ -122,15 +122,21 @@ fn nll(policy: &Policy, frames: &Frames, idx: &[usize], batch: usize, dev: &Devi
     Ok(sum / idx.len().max(1) as f64)
 }
 
-/// One pass over the training frames `order` in batches: an Adam step on `L_q` each. The next
-/// batch is assembled on another thread while the current step runs. `stop` ends the epoch
-/// after the current step: `None`.
+/// Where an epoch reports to: its progress bar and the learning curves.
+struct Watchers<'a> {
+    progress: &'a dyn Progress,
+    curves: &'a dyn Curves,
+}
+
+/// One pass over the training frames `order` in batches: an Adam step on `L_q` each, epoch
+/// `n` of the run, after `steps_before` steps. The next batch is assembled on another thread
+/// while the current step runs. `stop` ends the epoch after the current step: `None`.
 fn epoch(
     learner: &mut Learner,
     frames: &Frames,
-    order: &[usize],
+    (order, n, steps_before): (&[usize], usize, u64),
     o: &TrainOptions,
-    progress: &dyn Progress,
+    watch: &Watchers,
     stop: &AtomicBool,
 ) -> Result<Option<Sums>> {
     let dev = Device::Cpu;
@@ -154,11 +160,19 @@ fn epoch(
             let loss = q_loss(&logp, o.q)?;
             learner.adam.step(&loss.backward()?)?;
             let b = x.dim(0)?;
-            sums.loss += loss.to_dtype(DType::F64)?.to_scalar::<f64>()? * b as f64;
-            sums.nll -= total(&logp)?;
-            sums.rho += total(&rho(&logp.detach(), o.q)?)?;
+            let step = StepMetrics {
+                epoch: n,
+                step: steps_before + 1 + (sums.frames / o.batch_size) as u64,
+                loss: loss.to_dtype(DType::F64)?.to_scalar::<f64>()?,
+                nll: -total(&logp)? / b as f64,
+                mean_rho: total(&rho(&logp.detach(), o.q)?)? / b as f64,
+            };
+            sums.loss += step.loss * b as f64;
+            sums.nll += step.nll * b as f64;
+            sums.rho += step.mean_rho * b as f64;
             sums.frames += b;
-            progress.advance(1);
+            watch.progress.advance(1);
+            watch.curves.step(&step);
         }
         Ok(Some(()))
     })
@@ -167,13 +181,15 @@ fn epoch(
 
 /// Trains a policy on `ds` into the run folder `dir`: a fresh run, or with
 /// [`TrainOptions::resume`] the continuation of the run in `dir` from its last complete epoch
-/// (same options required). `stop` ends training after the current step with
+/// (same options required). `progress` shows each epoch's steps, `curves` hears every step's
+/// and epoch's numbers. `stop` ends training after the current step with
 /// [`Error::Interrupted`]; the last complete epoch is kept.
 pub fn train(
     ds: &Dataset,
     dir: &Path,
     o: &TrainOptions,
     progress: &dyn Progress,
+    curves: &dyn Curves,
     stop: &AtomicBool,
 ) -> Result<TrainReport> {
     o.validate()?;
@@ -204,6 +220,11 @@ pub fn train(
         true => test_nll(&learner.policy)?,
         false => None,
     };
+    for m in &metrics {
+        curves.epoch(m);
+    }
+    let steps_per_epoch = train_idx.len().div_ceil(o.batch_size) as u64;
+    let watch = Watchers { progress, curves };
     for n in metrics.len() + 1..=o.epochs {
         let start = Instant::now();
         let mut order = train_idx.clone();
@@ -211,12 +232,10 @@ pub fn train(
         order.shuffle(&mut StdRng::seed_from_u64(
             o.seed.wrapping_mul(1_000_003).wrapping_add(n as u64),
         ));
-        progress.start(
-            &format!("epoch {n}"),
-            order.len().div_ceil(o.batch_size) as u64,
-            "steps",
-        );
-        let Some(sums) = epoch(&mut learner, &frames, &order, o, progress, stop)? else {
+        progress.start(&format!("epoch {n}"), steps_per_epoch, "steps");
+        let steps_before = (n as u64 - 1) * steps_per_epoch;
+        let at = (order.as_slice(), n, steps_before);
+        let Some(sums) = epoch(&mut learner, &frames, at, o, &watch, stop)? else {
             return Err(Error::Interrupted { run: dir.into() });
         };
         let per_frame = |v: f64| v / sums.frames.max(1) as f64;
@@ -230,6 +249,7 @@ pub fn train(
         };
         metrics.push(m);
         checkpoint::save_epoch(dir, &learner.vm, &learner.adam, &metrics)?;
+        curves.epoch(&m);
         progress.finish(&m.to_string());
     }
     Ok(TrainReport {

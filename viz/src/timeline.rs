@@ -169,23 +169,6 @@ fn blueprint(attention: &[Variant]) -> rerun::blueprint::Blueprint {
     .with_auto_views(false)
 }
 
-/// A `[0, 1]` map as a coloured overlay: black-red-yellow-white with the value as opacity, so
-/// that the frame shows through where the policy does not look.
-fn overlay(m: &Map) -> Vec<u8> {
-    let byte = |x: f32| (x.clamp(0.0, 1.0) * 255.0).round() as u8;
-    m.values
-        .iter()
-        .flat_map(|&v| {
-            [
-                byte(3.0 * v),
-                byte(3.0 * v - 1.0),
-                byte(3.0 * v - 2.0),
-                byte(v.sqrt()),
-            ]
-        })
-        .collect()
-}
-
 /// Logs the static parts of a recording: the blueprint and the series styles.
 fn start(rec: &rerun::RecordingStream, attention: &[Variant]) -> Result<()> {
     blueprint(attention).send(rec, rerun::blueprint::BlueprintActivation::default())?;
@@ -298,7 +281,7 @@ fn log_episode(
                 let size = [map.width as u32, map.height as u32];
                 rec.log(
                     entity::attention(*variant),
-                    &rerun::Image::from_rgba32(overlay(map), size)
+                    &rerun::Image::from_rgba32(map.heat_rgba(), size)
                         .with_opacity(0.7)
                         .with_draw_order(1.0),
                 )?;

@@ -1,14 +1,13 @@
 //! VisualBackProp timings for BENCHMARKS.md: frames/s of each variant at batch 512 beside the
 //! policy's forward pass alone, on the paper's network with random weights and frames:
-//! `cargo run --release -p qbc-viz --example bench_attention -- [REPEATS] [BATCH]`.
+//! `cargo run --release -p qbc-train --example bench_attention -- [REPEATS] [BATCH]`.
 
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use qbc_train::attention::{Backprojection, Variant, attention_maps};
 use qbc_train::{Policy, PolicyConfig};
-use qbc_viz::attention::{Backprojection, Variant};
-use qbc_viz::attention_maps;
 
 /// The median of the timings.
 fn median(mut v: Vec<f64>) -> f64 {
