@@ -54,17 +54,29 @@ impl LiveCurves {
             Sink::Spawn => (builder.spawn()?, None),
         };
         blueprint().send(&rec, rerun::blueprint::BlueprintActivation::default())?;
-        let names = |n: &str| rerun::SeriesLines::new().with_names([n]);
-        for (path, name) in [
-            (entity::STEP_LOSS, "L_q (step)"),
-            (entity::STEP_NLL, "NLL (step)"),
-            (entity::STEP_RHO, "mean ρ (step)"),
-            (entity::EPOCH_LOSS, "L_q (epoch)"),
-            (entity::EPOCH_NLL, "train NLL (epoch)"),
-            (entity::TEST_NLL, "test NLL"),
-            (entity::EPOCH_RHO, "mean ρ (epoch)"),
+        // Per-step series thin and pale, their epoch means bold in the same hue.
+        let line = |n: &str, [r, g, b]: [u8; 3], width: f32| {
+            rerun::SeriesLines::new()
+                .with_names([n])
+                .with_colors([rerun::Color::from_rgb(r, g, b)])
+                .with_widths([width])
+        };
+        let (loss, nll, test, rho) = (
+            [230, 160, 60],
+            [90, 150, 230],
+            [80, 200, 120],
+            [200, 90, 200],
+        );
+        for (path, name, colour, width) in [
+            (entity::STEP_LOSS, "L_q (step)", loss, 1.0),
+            (entity::STEP_NLL, "NLL (step)", nll, 1.0),
+            (entity::STEP_RHO, "mean ρ (step)", rho, 1.0),
+            (entity::EPOCH_LOSS, "L_q (epoch)", loss, 3.0),
+            (entity::EPOCH_NLL, "train NLL (epoch)", nll, 3.0),
+            (entity::TEST_NLL, "test NLL", test, 3.0),
+            (entity::EPOCH_RHO, "mean ρ (epoch)", rho, 3.0),
         ] {
-            rec.log_static(path, &names(name))?;
+            rec.log_static(path, &line(name, colour, width))?;
         }
         Ok(LiveCurves {
             rec,
