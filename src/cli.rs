@@ -55,6 +55,60 @@ pub enum Command {
     /// Show a dataset on Rerun timelines: frames, actions, the policy's output, q-weights,
     /// flags and attention maps (VisualBackProp).
     Viz(VizArgs),
+    /// Simulate drives on the paper's corridor course: one ROS 2 MCAP per drive, like the real
+    /// chair's, with its ground truth (`*.truth.json`) beside it.
+    Sim(SimArgs),
+}
+
+/// `qbc sim`.
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    /// The folder the logs go into.
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// Number of drives (the 8 start patterns in turn).
+    #[arg(long, default_value_t = qbc_sim::record::SimOptions::default().drives)]
+    pub drives: usize,
+    /// Wrong operations among them, `KIND:COUNT,...` (kinds: zigzag, no-stop).
+    #[arg(long, value_delimiter = ',', value_parser = parse_bad, default_values_t = default_bad())]
+    pub bad: Vec<BadDrives>,
+    /// Seed of the course's shelves, the bad drives' places, the noise and the light.
+    #[arg(long, default_value_t = qbc_sim::record::SimOptions::default().seed)]
+    pub seed: u64,
+    /// Print a machine-readable summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `KIND:COUNT`: how many drives of one wrong operation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BadDrives(pub qbc_schemas::truth::DriveKind, pub usize);
+
+impl std::fmt::Display for BadDrives {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}:{}", self.0.name(), self.1)
+    }
+}
+
+/// Parses `KIND:COUNT`.
+fn parse_bad(s: &str) -> Result<BadDrives, String> {
+    let (kind, n) = s
+        .split_once(':')
+        .ok_or_else(|| format!("{s:?}: expected KIND:COUNT, e.g. no-stop:2"))?;
+    let kind: qbc_schemas::truth::DriveKind = kind.parse()?;
+    if kind == qbc_schemas::truth::DriveKind::Clean {
+        return Err("clean drives are the rest, not a wrong operation".into());
+    }
+    let n = n.parse().map_err(|e| format!("{s:?}: {e}"))?;
+    Ok(BadDrives(kind, n))
+}
+
+fn default_bad() -> Vec<BadDrives> {
+    qbc_sim::record::SimOptions::default()
+        .bad
+        .into_iter()
+        .map(|(k, n)| BadDrives(k, n))
+        .collect()
 }
 
 /// `qbc demo`.

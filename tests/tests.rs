@@ -7,5 +7,6 @@ mod curate;
 mod dataset;
 mod fixtures;
 mod python;
+mod sim;
 mod train;
 mod viz;

@@ -24,7 +24,7 @@ mod db3;
 mod episode;
 mod error;
 pub mod example;
-mod image;
+pub mod image;
 mod inspect;
 mod log;
 mod mcap;

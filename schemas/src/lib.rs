@@ -38,6 +38,7 @@ mod progress;
 mod reader;
 pub mod stats;
 mod tables;
+pub mod truth;
 mod writer;
 
 pub use episode::{EncodedFrame, Episode, EpisodeBuilder, decode_png, encode_png};

@@ -7,6 +7,7 @@ mod ingest;
 mod inspect;
 mod output;
 mod predict;
+mod sim;
 mod train;
 mod viz;
 
@@ -27,5 +28,6 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Score(a) => curate::score(&a),
         Command::Export(a) => curate::export(&a),
         Command::Viz(a) => viz::run(&a),
+        Command::Sim(a) => sim::run(&a),
     }
 }

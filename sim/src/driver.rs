@@ -1,0 +1,230 @@
+//! A human-like driver (DESIGN §10): pure pursuit along the route's centre line, seen with a
+//! reaction delay, with correlated (Ornstein-Uhlenbeck) noise on the stick, a gentle start from
+//! rest, slowing to stop on the line and holding still for 3 s. The two wrong operations of the
+//! paper are injected on top of the same driver, so a bad drive differs from a clean one only
+//! where its fault lies:
+//! - **zigzag**: a steering oscillation over the middle of the route, at the clean speed;
+//! - **no-stop**: no braking for the line; the driver drives on at the clean speed, past the
+//!   line round the corner, and stops only `overshoot` metres later (a driver who missed the
+//!   sign and stops once the corner is behind them).
+//!
+//! Every command comes with the clean driver's command at the same perceived state and stick
+//! position ([`Command::clean`]): the ground truth of where a recorded action departs.
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+
+use qbc_schemas::truth::DriveKind;
+
+use crate::chair::{Pose, RATE_HZ};
+use crate::course::Route;
+
+/// How the driver drives.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Style {
+    /// Forward deflection on straight corridor.
+    pub cruise: f64,
+    /// Pure-pursuit look-ahead (m).
+    pub lookahead: f64,
+    /// Comfortable deceleration towards the line (m/s² at 1 m/s per unit of forward).
+    pub decel: f64,
+    /// Largest change of the forward deflection per second (a gentle hand).
+    pub forward_rate: f64,
+    /// Reaction delay (s): the driver acts on what was seen this long ago.
+    pub delay: f64,
+    /// Standard deviation of the stick noise (forward, turn).
+    pub noise: [f64; 2],
+    /// Correlation time of the noise (s).
+    pub noise_tau: f64,
+    /// Seconds at rest before setting off.
+    pub rest: f64,
+    /// Seconds held still on the line.
+    pub hold: f64,
+}
+
+impl Default for Style {
+    fn default() -> Self {
+        Style {
+            cruise: 0.6,
+            lookahead: 1.0,
+            decel: 0.3,
+            forward_rate: 0.8,
+            delay: 0.25,
+            noise: [0.02, 0.05],
+            noise_tau: 0.8,
+            rest: 1.0,
+            hold: 3.0,
+        }
+    }
+}
+
+/// Amplitude of the zigzag's turn oscillation.
+const ZIGZAG_AMPLITUDE: f64 = 0.45;
+/// Period of the zigzag (s).
+const ZIGZAG_PERIOD: f64 = 2.4;
+
+/// What the driver does at one control tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Command {
+    /// The stick, `[forward, turn]`: what the log records.
+    pub action: [f64; 2],
+    /// What the clean driver would have done at the same moment.
+    pub clean: [f64; 2],
+    /// The drive is over (held on its stop, or run out of route).
+    pub done: bool,
+}
+
+/// Where in its drive the driver is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    Rest,
+    Driving,
+    Holding { since: f64 },
+}
+
+/// One driver on one route.
+#[derive(Debug, Clone)]
+pub struct Driver {
+    style: Style,
+    kind: DriveKind,
+    route: Route,
+    /// The chair's top speed: how far the driver expects to roll during the reaction delay.
+    v_max: f64,
+    /// Where this driver stops: the line, or past it for a no-stop drive.
+    stop_s: f64,
+    /// The zigzag's stretch of route.
+    zigzag: [f64; 2],
+    rng: StdRng,
+    noise: [f64; 2],
+    seen: std::collections::VecDeque<Pose>,
+    last: [f64; 2],
+    phase: Phase,
+    t: f64,
+}
+
+impl Driver {
+    /// A driver of `kind` on `route` of a chair with top speed `v_max` (m/s), its noise and its
+    /// fault's details drawn from `seed`.
+    pub fn new(route: Route, kind: DriveKind, style: Style, v_max: f64, seed: u64) -> Driver {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let overshoot = rng.random_range(2.0..4.0);
+        let stop_s = match kind {
+            DriveKind::NoStop => route.line_s + overshoot,
+            _ => route.line_s,
+        };
+        let zigzag = [2.0, route.line_s - 3.0];
+        Driver {
+            style,
+            kind,
+            route,
+            v_max,
+            stop_s,
+            zigzag,
+            rng,
+            noise: [0.0; 2],
+            seen: std::collections::VecDeque::new(),
+            last: [0.0; 2],
+            phase: Phase::Rest,
+            t: 0.0,
+        }
+    }
+
+    /// The route driven.
+    pub fn route(&self) -> &Route {
+        &self.route
+    }
+
+    /// The next command, given the chair's true pose now.
+    pub fn command(&mut self, pose: Pose) -> Command {
+        let dt = 1.0 / f64::from(RATE_HZ);
+        let st = self.style;
+        self.seen.push_back(pose);
+        let delay_ticks = (st.delay * f64::from(RATE_HZ)).round() as usize;
+        while self.seen.len() > delay_ticks + 1 {
+            self.seen.pop_front();
+        }
+        let seen = self.seen[0];
+        // Ornstein-Uhlenbeck noise: correlated over `noise_tau`.
+        let decay = (-dt / st.noise_tau).exp();
+        for (k, n) in self.noise.iter_mut().enumerate() {
+            let z: f64 = StandardNormal.sample(&mut self.rng);
+            *n = decay * *n + st.noise[k] * (1.0 - decay * decay).sqrt() * z;
+        }
+        let (s, _) = self.route.project(seen.position);
+        // The clean driver has the same hand: the same noise on the same stick.
+        let noisy = |a: [f64; 2]| match a[0] > 0.0 {
+            // Forward noise in proportion to the deflection: it never reverses.
+            true => [
+                a[0] * (1.0 + self.noise[0] / st.cruise),
+                a[1] + self.noise[1],
+            ],
+            false => [0.0, 0.0],
+        };
+        let clean = noisy(self.steer(seen, s, self.route.line_s, false));
+        let phase = self.phase;
+        let action = match self.phase {
+            Phase::Rest => {
+                if self.t >= st.rest {
+                    self.phase = Phase::Driving;
+                }
+                [0.0, 0.0]
+            }
+            Phase::Holding { .. } => [0.0, 0.0],
+            Phase::Driving => {
+                let zigzag =
+                    self.kind == DriveKind::Zigzag && (self.zigzag[0]..self.zigzag[1]).contains(&s);
+                let a = self.steer(seen, s, self.stop_s, zigzag);
+                if a[0] <= 0.0 {
+                    self.phase = Phase::Holding { since: self.t };
+                }
+                noisy(a)
+            }
+        };
+        // While resting or holding, the clean driver rests or holds too.
+        let clean = match phase {
+            Phase::Driving => clean,
+            _ if self.kind == DriveKind::NoStop && s > self.route.line_s + 0.05 => [0.0, 0.0],
+            _ => action,
+        };
+        let action = action.map(|x| x.clamp(-1.0, 1.0));
+        self.last = action;
+        self.t += dt;
+        let done = match self.phase {
+            Phase::Holding { since } => self.t - since >= st.hold + 0.5,
+            _ => s >= self.route.length() - 0.5,
+        };
+        Command {
+            action,
+            clean: clean.map(|x| x.clamp(-1.0, 1.0)),
+            done,
+        }
+    }
+
+    /// Pure pursuit towards the look-ahead point and a speed that stops at `stop_s`, from the
+    /// last stick position (rate-limited), with the zigzag's oscillation when `zigzag`.
+    fn steer(&self, seen: Pose, s: f64, stop_s: f64, zigzag: bool) -> [f64; 2] {
+        let st = self.style;
+        let dt = 1.0 / f64::from(RATE_HZ);
+        let target = self.route.at(s + st.lookahead);
+        let alpha =
+            (target[1] - seen.position[1]).atan2(target[0] - seen.position[0]) - seen.heading;
+        let alpha = alpha.sin().atan2(alpha.cos());
+        let curvature = 2.0 * alpha.sin() / st.lookahead;
+        let v = st.cruise.max(self.last[0]);
+        let mut turn = (v * curvature).clamp(-1.0, 1.0);
+        // Braking anticipates where the chair is by now, as a driver who knows the delay does.
+        let to_stop = (stop_s - s - self.last[0] * self.v_max * st.delay).max(0.0);
+        let braking = (2.0 * st.decel * to_stop).sqrt();
+        let wanted = (st.cruise - 0.25 * turn.abs()).min(braking);
+        let step = st.forward_rate * dt;
+        let forward = wanted
+            .clamp(self.last[0] - step, self.last[0] + step)
+            .max(0.0);
+        let forward = if to_stop < 0.03 { 0.0 } else { forward };
+        if zigzag {
+            turn += ZIGZAG_AMPLITUDE * (2.0 * std::f64::consts::PI * self.t / ZIGZAG_PERIOD).sin();
+        }
+        [forward, turn]
+    }
+}

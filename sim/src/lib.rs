@@ -1,0 +1,30 @@
+//! # qbc-sim: the paper's course, simulated; logs like the real chair's; policies judged in
+//! closed loop
+//!
+//! In: options (and for closed loop, a trained run). Out: ROS 2 MCAP logs with their ground
+//! truth, and closed-loop metrics.
+//! - [`course`]: the rectangular loop corridor with shelves of coloured objects, the stop sign
+//!   and the stop lines, and the 8 start patterns;
+//! - [`render`]: the forward camera, ray cast at 320×240, with the sign's box for the truth;
+//! - [`chair`]: unicycle kinematics at 50 Hz with the stick's dead zone and wall contacts;
+//! - [`driver`]: a human-like driver (pure pursuit, delay, correlated noise, the 3 s stop) and
+//!   the injected wrong operations (zigzag, no-stop);
+//! - [`record`]: drives written as logs (`qbc sim`), each with `*.truth.json` beside it.
+//!
+//! ```no_run
+//! use qbc_sim::record::{SimOptions, write_logs};
+//! let logs = write_logs("logs".as_ref(), &SimOptions::default(), &qbc_schemas::Silent)?;
+//! println!("{} drives", logs.len());
+//! # Ok::<(), qbc_sim::Error>(())
+//! ```
+#![warn(missing_docs)]
+#![forbid(unsafe_code)]
+
+pub mod chair;
+pub mod course;
+pub mod driver;
+mod error;
+pub mod record;
+pub mod render;
+
+pub use error::{Error, Result};

@@ -1,0 +1,406 @@
+//! Simulated drives written as the real chair writes them: one ROS 2 MCAP per drive with the
+//! camera as JPEG `sensor_msgs/msg/CompressedImage` at 10 Hz and the joystick as
+//! `sensor_msgs/msg/Joy` at 50 Hz (axes `[turn, forward]`, DESIGN §4), and its ground truth
+//! beside it (`drive-007.truth.json`, [`qbc_schemas::truth`]).
+
+use std::path::{Path, PathBuf};
+
+use image::ImageEncoder;
+use rand::rngs::StdRng;
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use qbc_ingest::Ros2McapWriter;
+use qbc_schemas::Progress;
+use qbc_schemas::truth::{DriveKind, DriveTruth, FrameTruth, LogTruth};
+
+use crate::chair::{Chair, Pose, RATE_HZ};
+use crate::course::{Course, Pattern};
+use crate::driver::{Driver, Style};
+use crate::error::{Error, Result};
+use crate::render::{Camera, render};
+
+/// Image topic, as the chair's RealSense driver publishes it.
+pub const IMAGE_TOPIC: &str = "/camera/camera/color/image_raw/compressed";
+/// Joystick topic, as the WHILL driver publishes it.
+pub const ACTION_TOPIC: &str = "/whill/states/joy";
+/// Camera rate (Hz).
+pub const CAMERA_HZ: u32 = 10;
+/// JPEG quality of the camera frames.
+pub const JPEG_QUALITY: u8 = 85;
+/// A recorded action departs from the clean driver's when an axis differs by more than this
+/// within [`DEPARTURE_WINDOW_S`] of the frame.
+pub const DEPARTURE: f64 = 0.1;
+/// See [`DEPARTURE`]: half the window, seconds (bridges a zigzag's zero crossings).
+pub const DEPARTURE_WINDOW_S: f64 = 0.5;
+/// Log time of the first drive; each later drive starts 1 000 s after the one before.
+const START_NS: i64 = 1_750_000_000_000_000_000;
+/// Longest drive (s): a driver that has not finished by then stops recording.
+const MAX_DRIVE_S: f64 = 120.0;
+
+/// What to simulate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimOptions {
+    /// Number of drives (one log each).
+    pub drives: usize,
+    /// How many of them are which wrong operation; the rest are clean.
+    pub bad: Vec<(DriveKind, usize)>,
+    /// Seed of the course's shelves, the bad drives' places, the noise and the light.
+    pub seed: u64,
+    /// The camera.
+    pub camera: Camera,
+    /// The driver.
+    pub style: Style,
+    /// The chair.
+    pub chair: Chair,
+}
+
+impl Default for SimOptions {
+    /// 24 drives (each of the 8 patterns three times), two zigzag and two no-stop among them.
+    fn default() -> Self {
+        SimOptions {
+            drives: 24,
+            bad: vec![(DriveKind::Zigzag, 2), (DriveKind::NoStop, 2)],
+            seed: 0,
+            camera: Camera::default(),
+            style: Style::default(),
+            chair: Chair::default(),
+        }
+    }
+}
+
+impl SimOptions {
+    /// The kind of every drive: the bad ones at seeded places among the clean ones.
+    pub fn kinds(&self) -> Result<Vec<DriveKind>> {
+        let bad: usize = self.bad.iter().map(|(_, n)| n).sum();
+        if bad > self.drives {
+            return Err(Error::Options(format!(
+                "{bad} bad drives asked for among {} drives",
+                self.drives
+            )));
+        }
+        let mut kinds = vec![DriveKind::Clean; self.drives];
+        let mut places: Vec<usize> = (0..self.drives).collect();
+        places.shuffle(&mut StdRng::seed_from_u64(self.seed ^ 0xbad));
+        let mut next = places.into_iter();
+        for (kind, n) in &self.bad {
+            for place in next.by_ref().take(*n) {
+                kinds[place] = *kind;
+            }
+        }
+        Ok(kinds)
+    }
+}
+
+/// One control tick of a drive.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tick {
+    /// The chair's pose when the command was given.
+    pub pose: Pose,
+    /// The recorded stick `[forward, turn]`.
+    pub action: [f64; 2],
+    /// The clean driver's stick at the same moment.
+    pub clean: [f64; 2],
+}
+
+/// A simulated drive: every tick, and the course's light on it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimDrive {
+    /// What it was.
+    pub kind: DriveKind,
+    /// Where it started.
+    pub pattern: Pattern,
+    /// Every control tick.
+    pub ticks: Vec<Tick>,
+    /// Light level of the drive (1 = nominal).
+    pub light: f64,
+}
+
+impl SimDrive {
+    /// Light at tick `k`: the drive's level, varying a little along the way.
+    pub fn light_at(&self, k: usize) -> f64 {
+        self.light * (1.0 + 0.03 * (k as f64 * 0.01).sin())
+    }
+}
+
+/// Drives `pattern` as a `kind` driver from a slightly varied start.
+pub fn simulate(
+    course: &Course,
+    pattern: Pattern,
+    kind: DriveKind,
+    o: &SimOptions,
+    seed: u64,
+) -> SimDrive {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let route = course.route(pattern);
+    let (start, heading) = route.start();
+    // A driver never starts exactly on the centre line.
+    let (left, dh) = (rng.random_range(-0.15..0.15), rng.random_range(-0.06..0.06));
+    let mut pose = Pose {
+        position: [
+            start[0] - left * heading.sin(),
+            start[1] + left * heading.cos(),
+        ],
+        heading: heading + dh,
+    };
+    let light = rng.random_range(0.9..1.1);
+    let mut driver = Driver::new(route, kind, o.style, o.chair.v_max, rng.random());
+    let mut ticks = Vec::new();
+    for _ in 0..(MAX_DRIVE_S * f64::from(RATE_HZ)) as usize {
+        let c = driver.command(pose);
+        ticks.push(Tick {
+            pose,
+            action: c.action,
+            clean: c.clean,
+        });
+        if c.done {
+            break;
+        }
+        pose = o.chair.step(course, pose, c.action).pose;
+    }
+    SimDrive {
+        kind,
+        pattern,
+        ticks,
+        light,
+    }
+}
+
+/// One log written.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SimLog {
+    /// The MCAP.
+    pub path: PathBuf,
+    /// Its truth file.
+    pub truth: PathBuf,
+    /// What the drive was.
+    pub kind: DriveKind,
+    /// Its start pattern.
+    pub pattern: String,
+    /// Camera frames written.
+    pub frames: usize,
+    /// Frames whose recorded action departs from the clean driver's.
+    pub departing_frames: usize,
+}
+
+/// JPEG-codes a rendered frame as the camera driver does.
+pub fn jpeg(rgb: &[u8], camera: &Camera) -> Result<Vec<u8>> {
+    let mut out = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, JPEG_QUALITY)
+        .write_image(
+            rgb,
+            camera.width,
+            camera.height,
+            image::ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| Error::Image(e.to_string()))?;
+    Ok(out)
+}
+
+/// Writes drive `index` as `dir/drive-NNN.mcap` with its truth beside it.
+fn write_drive(
+    dir: &Path,
+    index: usize,
+    course: &Course,
+    drive: &SimDrive,
+    o: &SimOptions,
+) -> Result<SimLog> {
+    let path = dir.join(format!("drive-{index:03}.mcap"));
+    let start = START_NS + index as i64 * 1_000_000_000_000;
+    let tick_ns = 1_000_000_000 / i64::from(RATE_HZ);
+    let per_frame = (RATE_HZ / CAMERA_HZ) as usize;
+    // Recorders stamp a message when it arrives: a few ms after the header stamp.
+    let jitter =
+        |k: usize, base: i64| base + ((k as i64 * 7_919 + index as i64 * 131) % 3_000) * 1_000;
+    let window = (DEPARTURE_WINDOW_S * f64::from(RATE_HZ)) as usize;
+    let departs_at = |k: usize| {
+        let (a, b) = (
+            k.saturating_sub(window),
+            (k + window + 1).min(drive.ticks.len()),
+        );
+        drive.ticks[a..b].iter().any(|t| {
+            (t.action[0] - t.clean[0]).abs() > DEPARTURE
+                || (t.action[1] - t.clean[1]).abs() > DEPARTURE
+        })
+    };
+    let mut out = Ros2McapWriter::create(&path)?;
+    let mut frames = Vec::new();
+    for (k, t) in drive.ticks.iter().enumerate() {
+        let stamp = start + k as i64 * tick_ns;
+        let axes = [t.action[1] as f32, t.action[0] as f32];
+        out.joy(ACTION_TOPIC, jitter(k, stamp), stamp, &axes)?;
+        if k % per_frame == 0 {
+            let frame = render(
+                course,
+                &o.camera,
+                t.pose.position,
+                t.pose.heading,
+                drive.light_at(k),
+            );
+            let log_time = jitter(k + 1, stamp + 5_000_000);
+            out.compressed_image(
+                IMAGE_TOPIC,
+                log_time,
+                stamp,
+                "jpeg",
+                &jpeg(&frame.rgb, &o.camera)?,
+            )?;
+            frames.push(FrameTruth {
+                log_time_ns: log_time,
+                departs: departs_at(k),
+                sign_box: frame.sign_box,
+            });
+        }
+    }
+    out.finish()?;
+    let last = drive.ticks.len().saturating_sub(1) as i64;
+    let truth = LogTruth {
+        log: path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+        image_size: (o.camera.width, o.camera.height),
+        drives: vec![DriveTruth {
+            kind: drive.kind,
+            pattern: drive.pattern.name(),
+            start_ns: jitter(0, start),
+            end_ns: jitter(last as usize, start + last * tick_ns),
+        }],
+        frames,
+    };
+    truth.write_beside(&path)?;
+    Ok(SimLog {
+        truth: qbc_schemas::truth::truth_path(&path),
+        path,
+        kind: drive.kind,
+        pattern: drive.pattern.name(),
+        frames: truth.frames.len(),
+        departing_frames: truth.frames.iter().filter(|f| f.departs).count(),
+    })
+}
+
+/// Simulates `o.drives` drives on the course of `o.seed` (pattern `i mod 8` for drive `i`) and
+/// writes each as a log with its truth into `dir`, in parallel. `progress` counts drives.
+pub fn write_logs(dir: &Path, o: &SimOptions, progress: &dyn Progress) -> Result<Vec<SimLog>> {
+    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+        path: dir.into(),
+        source,
+    })?;
+    let kinds = o.kinds()?;
+    let course = Course::new(o.seed);
+    let patterns = Pattern::all();
+    progress.start("simulating", o.drives as u64, "drives");
+    let logs = (0..o.drives)
+        .into_par_iter()
+        .map(|i| {
+            let seed = o.seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
+            let drive = simulate(&course, patterns[i % patterns.len()], kinds[i], o, seed);
+            let log = write_drive(dir, i, &course, &drive, o);
+            progress.advance(1);
+            log
+        })
+        .collect::<Result<Vec<_>>>()?;
+    progress.finish(&format!("{} drives in {}", logs.len(), dir.display()));
+    Ok(logs)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Where a drive ended up, along its route, relative to the stop line.
+    fn past_line(course: &Course, d: &SimDrive) -> f64 {
+        let route = course.route(d.pattern);
+        let last = d.ticks.last().expect("ticks").pose.position;
+        route.project(last).0 - route.line_s
+    }
+
+    fn drive(kind: DriveKind, pattern: usize, seed: u64) -> (Course, SimDrive) {
+        let course = Course::new(0);
+        let d = simulate(
+            &course,
+            Pattern::all()[pattern],
+            kind,
+            &SimOptions::default(),
+            seed,
+        );
+        (course, d)
+    }
+
+    #[test]
+    fn a_clean_driver_stops_on_the_line_from_every_pattern_and_departs_nowhere() {
+        for p in 0..8 {
+            let (course, d) = drive(DriveKind::Clean, p, p as u64);
+            let error = past_line(&course, &d);
+            assert!(
+                error.abs() < 0.15,
+                "pattern {p}: stopped {error:+.3} m from the line"
+            );
+            // The last 3.5 s are still, the stop ingest ends an episode on.
+            let still = d
+                .ticks
+                .iter()
+                .rev()
+                .take_while(|t| t.action == [0.0, 0.0])
+                .count();
+            assert!(
+                still >= 3 * RATE_HZ as usize,
+                "pattern {p}: {still} still ticks"
+            );
+            assert!(d.ticks.iter().all(|t| t.action == t.clean), "pattern {p}");
+        }
+    }
+
+    #[test]
+    fn bad_drives_differ_only_where_their_fault_lies() {
+        let (course, clean) = drive(DriveKind::Clean, 1, 7);
+        let (_, no_stop) = drive(DriveKind::NoStop, 1, 7);
+        let (_, zigzag) = drive(DriveKind::Zigzag, 1, 7);
+        let route = course.route(Pattern::all()[1]);
+        // A no-stop drive passes the line at the clean cruising speed and stops well past it.
+        assert!(past_line(&course, &no_stop) > 1.5);
+        let at_line = no_stop
+            .ticks
+            .iter()
+            .find(|t| route.project(t.pose.position).0 >= route.line_s)
+            .expect("reaches the line");
+        assert!(at_line.action[0] > 0.5, "{:?}", at_line.action);
+        // Until the clean driver starts braking both drive the same.
+        let same = clean
+            .ticks
+            .iter()
+            .zip(&no_stop.ticks)
+            .take_while(|(a, b)| a.action == b.action)
+            .count();
+        assert!(
+            same as f64 > 0.6 * clean.ticks.len() as f64,
+            "{same} of {}",
+            clean.ticks.len()
+        );
+        // A zigzag keeps the clean speed and weaves: mean |turn| far above the clean one's.
+        let mean = |d: &SimDrive, f: &dyn Fn(&[Tick]) -> f64| {
+            d.ticks.windows(2).map(f).sum::<f64>() / d.ticks.len() as f64
+        };
+        let speed = |w: &[Tick]| w[0].action[0];
+        let steering = |w: &[Tick]| w[0].action[1].abs();
+        assert!((mean(&zigzag, &speed) - mean(&clean, &speed)).abs() < 0.05);
+        assert!(mean(&zigzag, &steering) > 2.0 * mean(&clean, &steering));
+        assert!(past_line(&course, &zigzag).abs() < 0.15);
+    }
+
+    #[test]
+    fn bad_drives_are_placed_by_the_seed_and_never_more_than_the_drives() {
+        let o = SimOptions::default();
+        let kinds = o.kinds().expect("kinds");
+        assert_eq!(kinds.iter().filter(|k| **k == DriveKind::NoStop).count(), 2);
+        assert_eq!(kinds.iter().filter(|k| **k == DriveKind::Zigzag).count(), 2);
+        assert_eq!(kinds, o.kinds().expect("again"));
+        let too_many = SimOptions {
+            drives: 3,
+            ..SimOptions::default()
+        };
+        assert!(too_many.kinds().is_err());
+    }
+}
