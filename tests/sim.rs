@@ -45,15 +45,28 @@ fn simulated_logs_ingest_into_the_episodes_their_truth_states() {
         let rows = ds.frames(e.episode_index).expect("frames");
         let departing = rows
             .iter()
-            .map(|r| *frames.get(&r.log_time_ns).expect("every frame is in the truth"))
+            .map(|r| {
+                *frames
+                    .get(&r.log_time_ns)
+                    .expect("every frame is in the truth")
+            })
             .filter(|d| *d)
             .count();
         match truth.drives[0].kind {
             DriveKind::Clean => assert_eq!(departing, 0, "{}", source.file),
-            _ => assert!(departing >= 10, "{}: {departing} departing frames", source.file),
+            _ => assert!(
+                departing >= 10,
+                "{}: {departing} departing frames",
+                source.file
+            ),
         }
         // Stopped on the line for 3 s: the episode ends on that stop.
-        assert_eq!(source.split_reason, qbc_schemas::SplitReason::Stop, "{}", source.file);
+        assert_eq!(
+            source.split_reason,
+            qbc_schemas::SplitReason::Stop,
+            "{}",
+            source.file
+        );
     }
     assert_eq!(kinds[&DriveKind::Clean], 2);
     assert_eq!(kinds[&DriveKind::Zigzag], 1);
@@ -64,7 +77,15 @@ fn simulated_logs_ingest_into_the_episodes_their_truth_states() {
 fn sim_refuses_more_bad_drives_than_drives_and_unknown_kinds() {
     let tmp = Dir::new();
     let out = tmp.path("logs");
-    let too_many = qbc(&[&"sim", &"-o", &out, &"--drives", &"2", &"--bad", &"no-stop:3"]);
+    let too_many = qbc(&[
+        &"sim",
+        &"-o",
+        &out,
+        &"--drives",
+        &"2",
+        &"--bad",
+        &"no-stop:3",
+    ]);
     assert!(!too_many.status.success());
     let stderr = String::from_utf8_lossy(&too_many.stderr);
     assert!(stderr.contains("3 bad drives"), "{stderr}");

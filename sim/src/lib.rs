@@ -9,7 +9,10 @@
 //! - [`chair`]: unicycle kinematics at 50 Hz with the stick's dead zone and wall contacts;
 //! - [`driver`]: a human-like driver (pure pursuit, delay, correlated noise, the 3 s stop) and
 //!   the injected wrong operations (zigzag, no-stop);
-//! - [`record`]: drives written as logs (`qbc sim`), each with `*.truth.json` beside it.
+//! - [`record`]: drives written as logs (`qbc sim`), each with `*.truth.json` beside it;
+//! - [`closed_loop`]: a policy (or any [`closed_loop::Controller`]) drives the chair from each
+//!   start, seeing frames exactly as ingest makes them; success, stop error, crossings,
+//!   contacts, lateral RMS, jitter and the attention on the sign (`qbc drive`).
 //!
 //! ```no_run
 //! use qbc_sim::record::{SimOptions, write_logs};
@@ -21,6 +24,7 @@
 #![forbid(unsafe_code)]
 
 pub mod chair;
+pub mod closed_loop;
 pub mod course;
 pub mod driver;
 mod error;

@@ -37,6 +37,10 @@ impl Default for Camera {
 pub struct Frame {
     /// Interleaved RGB, `width × height × 3`.
     pub rgb: Vec<u8>,
+    /// Columns.
+    pub width: u32,
+    /// Rows.
+    pub height: u32,
     /// The stop sign's face as a box `[x0, y0, x1, y1]` (end exclusive), when any is in view.
     pub sign_box: Option<[u32; 4]>,
     /// Pixels of the sign's face in view.
@@ -139,6 +143,8 @@ pub fn render(course: &Course, camera: &Camera, position: P2, heading: f64, ligh
     );
     Frame {
         rgb,
+        width: camera.width,
+        height: camera.height,
         sign_box,
         sign_pixels,
     }

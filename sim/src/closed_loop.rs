@@ -1,0 +1,467 @@
+//! Closed loop (DESIGN §10): a controller drives the chair from each pattern's start. The
+//! camera frame is rendered, JPEG-coded and decoded and resized exactly as `qbc ingest` does, at
+//! the camera's 10 Hz; the chair moves at 50 Hz on the last command. A trial ends once the
+//! chair has rested for 2 s after moving, has run 3 m past the line, or is out of time.
+//!
+//! Metrics per trial: success (stopped within ±0.3 m of the line), the stop-distance error,
+//! whether it crossed the line (more than 0.3 m past it at any time), wall contacts, lateral RMS
+//! from the centre line, steering jitter (mean |Δturn| between frames), and, for a policy, the
+//! share of VisualBackProp's mass on the stop sign while it is in view (original and
+//! modified).
+
+use candle_core::{Device, Tensor};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use qbc_ingest::image::{compressed_to_rgb, resize_area};
+use qbc_ingest::msg::CompressedImageMsg;
+use qbc_train::attention::{Backprojection, Variant, attention_maps, attention_mass, box_mask};
+use qbc_train::{Policy, Run};
+
+use crate::chair::{Chair, Pose, RATE_HZ};
+use crate::course::{Course, Pattern, Route};
+use crate::error::{Error, Result};
+use crate::record::{CAMERA_HZ, jpeg};
+use crate::render::{Camera, Frame, render};
+
+/// Within this distance of the line (m) a stop is a success; farther past it is a crossing.
+pub const STOP_TOLERANCE: f64 = 0.3;
+/// Seconds at rest that end a trial.
+const REST_S: f64 = 2.0;
+/// How far past the line (m) a trial goes on before it ends.
+const RUN_ON: f64 = 3.0;
+
+/// What a controller is shown each control tick.
+pub struct Observation<'a> {
+    /// The new camera frame as the dataset holds it (RGB at the policy's size), on camera ticks.
+    pub image: Option<&'a [u8]>,
+    /// The rendered frame itself (camera size), on camera ticks.
+    pub frame: Option<&'a Frame>,
+    /// The chair's true pose (for scripted controllers; a policy only sees the image).
+    pub pose: Pose,
+    /// The route being driven.
+    pub route: &'a Route,
+}
+
+/// Anything that drives the chair: `[forward, turn]` for each tick.
+pub trait Controller {
+    /// The image size the controller takes (width, height).
+    fn image_size(&self) -> (u32, u32);
+    /// The command for this tick.
+    fn act(&mut self, obs: &Observation) -> Result<[f64; 2]>;
+}
+
+/// The attention on the sign for one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SignAttention {
+    /// Share of the original VisualBackProp's mass inside the sign's box.
+    pub original: f64,
+    /// The same for the paper's modified VisualBackProp.
+    pub modified: f64,
+}
+
+/// A trained policy's mean action as a controller, recomputed on each new frame.
+pub struct PolicyController<'a> {
+    policy: &'a Policy,
+    attention: Option<Backprojection>,
+    last: [f64; 2],
+    /// Attention on the sign for each frame it was in view (when asked for).
+    pub on_sign: Vec<SignAttention>,
+}
+
+impl<'a> PolicyController<'a> {
+    /// Drives with `run`'s policy; with `attention`, also measures where it looks.
+    pub fn new(run: &'a Run, attention: bool) -> Result<PolicyController<'a>> {
+        Ok(PolicyController {
+            policy: &run.policy,
+            attention: attention
+                .then(|| Backprojection::of(&run.policy))
+                .transpose()?,
+            last: [0.0; 2],
+            on_sign: Vec::new(),
+        })
+    }
+}
+
+impl Controller for PolicyController<'_> {
+    fn image_size(&self) -> (u32, u32) {
+        let s = self.policy.config().image_size as u32;
+        (s, s)
+    }
+
+    fn act(&mut self, obs: &Observation) -> Result<[f64; 2]> {
+        let Some(image) = obs.image else {
+            return Ok(self.last);
+        };
+        let (w, h) = self.image_size();
+        let (w, h) = (w as usize, h as usize);
+        // HWC to CHW bytes, as the dataset's frames are batched for the policy.
+        let mut chw = vec![0u8; 3 * w * h];
+        for (p, px) in image.chunks_exact(3).enumerate() {
+            for c in 0..3 {
+                chw[c * w * h + p] = px[c];
+            }
+        }
+        let x = Tensor::from_vec(chw, (1, 3, h, w), &Device::Cpu)?;
+        let mean: Vec<f32> = self.policy.forward(&x)?.mean.flatten_all()?.to_vec1()?;
+        self.last = [f64::from(mean[0]), f64::from(mean[1])];
+        if let (Some(net), Some(frame)) = (&self.attention, obs.frame)
+            && let Some(b) = frame.sign_box
+        {
+            let maps = attention_maps(
+                self.policy,
+                net,
+                &x,
+                &[Variant::Original, Variant::Modified],
+            )?;
+            // The box in the camera's pixels, scaled to the policy's input as ingest resizes.
+            let (sx, sy) = (
+                w as f64 / f64::from(frame.width),
+                h as f64 / f64::from(frame.height),
+            );
+            let scaled = (
+                (f64::from(b[0]) * sx).floor() as usize,
+                (f64::from(b[1]) * sy).floor() as usize,
+                (f64::from(b[2]) * sx).ceil() as usize,
+                (f64::from(b[3]) * sy).ceil() as usize,
+            );
+            let mask = box_mask(w, h, scaled);
+            self.on_sign.push(SignAttention {
+                original: attention_mass(&maps[0][0], &mask),
+                modified: attention_mass(&maps[0][1], &mask),
+            });
+        }
+        Ok(self.last)
+    }
+}
+
+/// How one trial went.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Trial {
+    /// The start pattern.
+    pub pattern: String,
+    /// Stopped within ±[`STOP_TOLERANCE`] of the line.
+    pub success: bool,
+    /// Where it came to rest relative to the line along the route (m, past positive); `None`
+    /// when it never came to rest before the trial ended.
+    pub stop_error: Option<f64>,
+    /// More than [`STOP_TOLERANCE`] past the line at some moment.
+    pub crossed: bool,
+    /// Times it ran into a wall.
+    pub contacts: u32,
+    /// RMS distance from the centre line (m).
+    pub lateral_rms: f64,
+    /// Mean |Δturn| between consecutive camera frames.
+    pub jitter: f64,
+    /// Seconds driven.
+    pub seconds: f64,
+    /// Frames with the sign in view.
+    pub sign_frames: usize,
+    /// Mean attention on the sign over those frames (policies with attention only).
+    pub attention_on_sign: Option<SignAttention>,
+}
+
+/// Drives `controller` from `pattern`'s start on `course` until the trial ends.
+pub fn run_trial(
+    course: &Course,
+    camera: &Camera,
+    chair: &Chair,
+    pattern: Pattern,
+    controller: &mut dyn Controller,
+) -> Result<Trial> {
+    let route = course.route(pattern);
+    let (start, heading) = route.start();
+    let mut pose = Pose {
+        position: start,
+        heading,
+    };
+    let per_frame = (RATE_HZ / CAMERA_HZ) as usize;
+    let max_ticks = ((route.length() / 0.2 + 20.0) * f64::from(RATE_HZ)) as usize;
+    let (w, h) = controller.image_size();
+    let (mut rest_ticks, mut moved, mut in_contact) = (0usize, false, false);
+    let (mut contacts, mut lateral_sq, mut max_s, mut sign_frames) = (0u32, 0.0, 0.0f64, 0usize);
+    let mut turns = Vec::new();
+    let mut ticks = 0;
+    while ticks < max_ticks {
+        let (s, lateral) = route.project(pose.position);
+        max_s = max_s.max(s);
+        lateral_sq += lateral * lateral;
+        if s > route.line_s + RUN_ON {
+            break;
+        }
+        let frame;
+        let image;
+        let obs = if ticks % per_frame == 0 {
+            frame = render(course, camera, pose.position, pose.heading, 1.0);
+            sign_frames += usize::from(frame.sign_box.is_some());
+            image = as_ingested(&frame, camera, (w, h))?;
+            Observation {
+                image: Some(&image),
+                frame: Some(&frame),
+                pose,
+                route: &route,
+            }
+        } else {
+            Observation {
+                image: None,
+                frame: None,
+                pose,
+                route: &route,
+            }
+        };
+        let camera_tick = obs.image.is_some();
+        let command = controller.act(&obs)?;
+        if camera_tick {
+            turns.push(command[1]);
+        }
+        let step = chair.step(course, pose, command);
+        contacts += u32::from(step.contact && !in_contact);
+        in_contact = step.contact;
+        pose = step.pose;
+        ticks += 1;
+        if step.speed.abs() > 0.0 {
+            (moved, rest_ticks) = (true, 0);
+        } else if moved {
+            rest_ticks += 1;
+            if rest_ticks as f64 >= REST_S * f64::from(RATE_HZ) {
+                break;
+            }
+        }
+    }
+    let (s, _) = route.project(pose.position);
+    let rested = moved && rest_ticks as f64 >= REST_S * f64::from(RATE_HZ);
+    let stop_error = rested.then_some(s - route.line_s);
+    let jitter = turns.windows(2).map(|t| (t[1] - t[0]).abs()).sum::<f64>()
+        / turns.len().saturating_sub(1).max(1) as f64;
+    Ok(Trial {
+        pattern: pattern.name(),
+        success: stop_error.is_some_and(|e| e.abs() <= STOP_TOLERANCE),
+        stop_error,
+        crossed: max_s > route.line_s + STOP_TOLERANCE,
+        contacts,
+        lateral_rms: (lateral_sq / ticks.max(1) as f64).sqrt(),
+        jitter,
+        seconds: ticks as f64 / f64::from(RATE_HZ),
+        sign_frames,
+        attention_on_sign: None,
+    })
+}
+
+/// The frame as the dataset would hold it: JPEG-coded as the camera driver does, decoded and
+/// area-resized by ingest's own functions.
+pub fn as_ingested(frame: &Frame, camera: &Camera, (w, h): (u32, u32)) -> Result<Vec<u8>> {
+    let bytes = jpeg(&frame.rgb, camera)?;
+    let msg = CompressedImageMsg {
+        stamp_ns: 0,
+        format: "jpeg",
+        data: &bytes,
+    };
+    let rgb = compressed_to_rgb(&msg).map_err(Error::Image)?;
+    Ok(resize_area(&rgb, w, h).data)
+}
+
+/// Every trial of one policy and their totals.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DriveSummary {
+    /// The run driven.
+    pub run: String,
+    /// One per pattern.
+    pub trials: Vec<Trial>,
+    /// Trials that stopped on the line.
+    pub successes: usize,
+    /// Trials that crossed the line.
+    pub crossed: usize,
+    /// Mean |stop error| over the trials that came to rest (m).
+    pub mean_abs_stop_error: Option<f64>,
+    /// Wall contacts over all trials.
+    pub contacts: u32,
+    /// Mean lateral RMS (m).
+    pub lateral_rms: f64,
+    /// Mean steering jitter.
+    pub jitter: f64,
+    /// Mean attention on the sign over all trials' frames with it in view.
+    pub attention_on_sign: Option<SignAttention>,
+}
+
+/// What closed-loop driving needs besides the policy.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DriveOptions {
+    /// The starts to drive from.
+    pub patterns: Vec<Pattern>,
+    /// Seed of the course (the shelves): the training logs' seed.
+    pub course_seed: u64,
+    /// The camera.
+    pub camera: Camera,
+    /// The chair.
+    pub chair: Chair,
+    /// Measure the attention on the sign (costs a VisualBackProp per frame with it in view).
+    pub attention: bool,
+}
+
+impl Default for DriveOptions {
+    fn default() -> Self {
+        DriveOptions {
+            patterns: Pattern::all(),
+            course_seed: 0,
+            camera: Camera::default(),
+            chair: Chair::default(),
+            attention: true,
+        }
+    }
+}
+
+/// Drives `run`'s policy from every start of `o`, the trials in parallel.
+pub fn drive_policy(run: &Run, o: &DriveOptions) -> Result<DriveSummary> {
+    let course = Course::new(o.course_seed);
+    let trials = o
+        .patterns
+        .par_iter()
+        .map(|p| {
+            let mut c = PolicyController::new(run, o.attention)?;
+            let mut t = run_trial(&course, &o.camera, &o.chair, *p, &mut c)?;
+            t.attention_on_sign = mean_attention(&c.on_sign);
+            Ok((t, c.on_sign))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let all: Vec<SignAttention> = trials.iter().flat_map(|(_, a)| a.iter().copied()).collect();
+    let trials: Vec<Trial> = trials.into_iter().map(|(t, _)| t).collect();
+    Ok(summarise(
+        run.dir.display().to_string(),
+        trials,
+        mean_attention(&all),
+    ))
+}
+
+fn mean_attention(a: &[SignAttention]) -> Option<SignAttention> {
+    (!a.is_empty()).then(|| SignAttention {
+        original: a.iter().map(|x| x.original).sum::<f64>() / a.len() as f64,
+        modified: a.iter().map(|x| x.modified).sum::<f64>() / a.len() as f64,
+    })
+}
+
+/// Totals of `trials`.
+pub fn summarise(
+    run: String,
+    trials: Vec<Trial>,
+    attention_on_sign: Option<SignAttention>,
+) -> DriveSummary {
+    let n = trials.len().max(1) as f64;
+    let stops: Vec<f64> = trials.iter().filter_map(|t| t.stop_error).collect();
+    DriveSummary {
+        run,
+        successes: trials.iter().filter(|t| t.success).count(),
+        crossed: trials.iter().filter(|t| t.crossed).count(),
+        mean_abs_stop_error: (!stops.is_empty())
+            .then(|| stops.iter().map(|e| e.abs()).sum::<f64>() / stops.len() as f64),
+        contacts: trials.iter().map(|t| t.contacts).sum(),
+        lateral_rms: trials.iter().map(|t| t.lateral_rms).sum::<f64>() / n,
+        jitter: trials.iter().map(|t| t.jitter).sum::<f64>() / n,
+        attention_on_sign,
+        trials,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::driver::{Driver, Style};
+    use qbc_schemas::truth::DriveKind;
+
+    /// The simulator's own driver without noise or delay: it sees the true pose.
+    struct Scripted {
+        driver: Driver,
+        never_brakes: bool,
+    }
+
+    impl Controller for Scripted {
+        fn image_size(&self) -> (u32, u32) {
+            (96, 96)
+        }
+        fn act(&mut self, obs: &Observation) -> Result<[f64; 2]> {
+            let a = self.driver.command(obs.pose).action;
+            Ok(if self.never_brakes { [0.5, a[1]] } else { a })
+        }
+    }
+
+    fn scripted(course: &Course, p: Pattern, never_brakes: bool) -> Scripted {
+        let style = Style {
+            noise: [0.0, 0.0],
+            delay: 0.0,
+            rest: 0.0,
+            ..Style::default()
+        };
+        let driver = Driver::new(course.route(p), DriveKind::Clean, style, 1.0, 0);
+        Scripted {
+            driver,
+            never_brakes,
+        }
+    }
+
+    #[test]
+    fn a_perfect_controller_stops_on_the_line_from_every_start() {
+        let course = Course::new(0);
+        let (camera, chair) = (Camera::default(), Chair::default());
+        let trials: Vec<Trial> = Pattern::all()
+            .into_iter()
+            .map(|p| {
+                run_trial(
+                    &course,
+                    &camera,
+                    &chair,
+                    p,
+                    &mut scripted(&course, p, false),
+                )
+                .expect("trial")
+            })
+            .collect();
+        for t in &trials {
+            assert!(t.success && !t.crossed, "{t:?}");
+            assert_eq!(t.contacts, 0, "{t:?}");
+            assert!(t.lateral_rms < 0.3 && t.sign_frames > 20, "{t:?}");
+        }
+        let s = summarise("scripted".into(), trials, None);
+        assert_eq!((s.successes, s.crossed), (8, 0));
+    }
+
+    #[test]
+    fn a_controller_that_never_brakes_crosses_the_line() {
+        let course = Course::new(0);
+        let p = Pattern::all()[5];
+        let t = run_trial(
+            &course,
+            &Camera::default(),
+            &Chair::default(),
+            p,
+            &mut scripted(&course, p, true),
+        )
+        .expect("trial");
+        // It drives on round the corner until a wall stops it.
+        assert!(t.crossed && !t.success, "{t:?}");
+        assert!(t.stop_error.is_none_or(|e| e > STOP_TOLERANCE), "{t:?}");
+    }
+
+    #[test]
+    fn frames_reach_the_controller_as_ingest_makes_them() {
+        let course = Course::new(0);
+        let camera = Camera::default();
+        let frame = render(&course, &camera, [5.0, 1.0], 0.0, 1.0);
+        let image = as_ingested(&frame, &camera, (96, 96)).expect("ingested");
+        assert_eq!(image.len(), 96 * 96 * 3);
+        // Area resizing of the JPEG-coded frame: close to the plain area mean of the render.
+        let plain = resize_area(
+            &qbc_ingest::image::Rgb {
+                width: 320,
+                height: 240,
+                data: frame.rgb.clone(),
+            },
+            96,
+            96,
+        );
+        let worst = image
+            .iter()
+            .zip(&plain.data)
+            .map(|(a, b)| (i16::from(*a) - i16::from(*b)).abs())
+            .max();
+        assert!(worst.is_some_and(|w| w < 40), "{worst:?}");
+    }
+}
