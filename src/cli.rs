@@ -33,7 +33,8 @@ pub struct Cli {
 /// The commands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Run the main job on a built-in example: write a synthetic ROS 2 MCAP, ingest it, report.
+    /// The paper's experiment on the simulator: simulate drives with a few bad ones, ingest,
+    /// train q = 1 and q = 0.8, score against the truth, drive both in closed loop, compare.
     Demo(DemoArgs),
     /// Show a log's topics, types, counts, rates, time range and the topics ingest would use.
     Inspect(InspectArgs),
@@ -58,6 +59,29 @@ pub enum Command {
     /// Simulate drives on the paper's corridor course: one ROS 2 MCAP per drive, like the real
     /// chair's, with its ground truth (`*.truth.json`) beside it.
     Sim(SimArgs),
+    /// Drive a trained policy in closed loop on the simulated course from each start pattern;
+    /// success, stop error, crossings, contacts, lateral RMS, jitter, attention on the sign.
+    Drive(DriveArgs),
+}
+
+/// `qbc drive`.
+#[derive(Debug, Args)]
+pub struct DriveArgs {
+    /// The run folder of the policy.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Start patterns, comma-separated (`ccw-0` … `cw-3`), or `all`.
+    #[arg(long, value_delimiter = ',', default_value = "all")]
+    pub patterns: Vec<String>,
+    /// Seed of the course (the shelves): the one the training logs were simulated with.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Skip the attention-on-the-sign measurement (faster).
+    #[arg(long)]
+    pub no_attention: bool,
+    /// Print a machine-readable summary.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `qbc sim`.
@@ -114,12 +138,16 @@ fn default_bad() -> Vec<BadDrives> {
 /// `qbc demo`.
 #[derive(Debug, Args)]
 pub struct DemoArgs {
-    /// Output folder (log, dataset, run, scores).
+    /// Output folder (logs, dataset, runs, scores, demo.rrd, demo.md); an existing folder must
+    /// be empty or a previous demo's.
     #[arg(long, default_value_os_t = qbc::demo::DemoOptions::default().out)]
     pub out: PathBuf,
-    /// Fewer drives, for a fast smoke run.
-    #[arg(long)]
+    /// A smoke run of under a minute: 8 drives, one seed, 3 epochs, two starts driven.
+    #[arg(long, conflicts_with = "paper")]
     pub quick: bool,
+    /// The paper's scale: about 21 000 frames, lr 1e-5, batch 512, 100 epochs, 3 seeds.
+    #[arg(long)]
+    pub paper: bool,
     /// Print a machine-readable summary.
     #[arg(long)]
     pub json: bool,

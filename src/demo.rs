@@ -1,147 +1,436 @@
-//! `qbc demo`: the main job on a built-in default. Write a synthetic ROS 2 MCAP of wheelchair
-//! drives (two of them bad), ingest it, train a q = 0.8 policy on every drive, and score the
-//! drives: the report names the demonstrations the policy refused to imitate.
+//! `qbc demo`: the paper's experiment on a laptop. Simulate a personal dataset on the corridor
+//! course with a few bad drives, ingest it, train ordinary BC (q = 1) and q-BC (q = 0.8) on the
+//! same split with several seeds, score every run against the simulator's truth, write the
+//! curation report and `demo.rrd`, drive every policy in closed loop from every start, and put
+//! it all in one table side by side.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Context;
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
 use serde::Serialize;
 
-use qbc_ingest::example::{DEMO_DRIVES, Drive, ExampleLog, write_example};
-use qbc_schemas::{Dataset, DatasetSummary, Progress};
+use qbc_curate::truth::{Agreement, Counts, DatasetTruth, agreement};
+use qbc_schemas::truth::DriveKind;
+use qbc_schemas::{Dataset, DatasetSummary, Progress, Silent};
+use qbc_sim::closed_loop::{DriveOptions, DriveSummary, drive_policy};
+use qbc_sim::course::Pattern;
+use qbc_sim::record::{SimLog, SimOptions, write_logs};
+
+/// The file that marks a folder as the demo's own: only such a folder is ever cleared.
+const MARKER: &str = ".qbc-demo";
+
+/// How big a demo to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Scale {
+    /// A smoke run of under a minute (the CI test's).
+    Quick,
+    /// The default: a few minutes on two cores.
+    Default,
+    /// The paper's scale: about 21 000 frames, its optimiser settings, 100 epochs.
+    Paper,
+}
 
 /// What to run.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct DemoOptions {
-    /// Output folder: the log, the dataset, the run and the scores go under it.
+    /// Output folder: logs, dataset, runs, scores, `demo.rrd`, `demo.md`.
     pub out: PathBuf,
-    /// Fewer drives and epochs, for a fast smoke run.
-    pub quick: bool,
+    /// How big.
+    pub scale: Scale,
 }
 
 impl Default for DemoOptions {
     fn default() -> Self {
         DemoOptions {
             out: "qbc-demo".into(),
-            quick: false,
+            scale: Scale::Default,
         }
     }
 }
 
-/// Everything the demo did, stage by stage.
+/// The settings of one scale.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Plan {
+    /// Drives simulated.
+    pub drives: usize,
+    /// Wrong operations among them.
+    pub bad: Vec<(DriveKind, usize)>,
+    /// Clean drives held out for the test NLL.
+    pub held_out: usize,
+    /// Training seeds per q.
+    pub seeds: Vec<u64>,
+    /// Epochs per run.
+    pub epochs: usize,
+    /// Adam's learning rate.
+    pub lr: f64,
+    /// Batch size.
+    pub batch_size: usize,
+    /// Start patterns driven in closed loop.
+    pub patterns: Vec<String>,
+}
+
+impl Plan {
+    /// The plan of `scale`.
+    pub fn of(scale: Scale) -> Plan {
+        let all: Vec<String> = Pattern::all().iter().map(Pattern::name).collect();
+        match scale {
+            Scale::Quick => Plan {
+                drives: 8,
+                bad: vec![(DriveKind::Zigzag, 1), (DriveKind::NoStop, 1)],
+                held_out: 1,
+                seeds: vec![0],
+                epochs: 3,
+                lr: 3e-4,
+                batch_size: 64,
+                patterns: vec!["ccw-1".into(), "cw-2".into()],
+            },
+            Scale::Default => Plan {
+                drives: 24,
+                bad: vec![(DriveKind::Zigzag, 2), (DriveKind::NoStop, 4)],
+                held_out: 2,
+                seeds: vec![0, 1, 2],
+                epochs: 12,
+                lr: 3e-4,
+                batch_size: 64,
+                patterns: all,
+            },
+            Scale::Paper => Plan {
+                drives: 72,
+                bad: vec![(DriveKind::Zigzag, 6), (DriveKind::NoStop, 12)],
+                held_out: 6,
+                seeds: vec![0, 1, 2],
+                epochs: 100,
+                lr: 1e-5,
+                batch_size: 512,
+                patterns: all,
+            },
+        }
+    }
+}
+
+/// One trained policy and what became of it.
+#[derive(Debug, Clone, Serialize)]
+pub struct SeedResult {
+    /// The training seed.
+    pub seed: u64,
+    /// Its run folder.
+    pub run: String,
+    /// Its scores folder (with `report.html`).
+    pub scores: String,
+    /// Held-out NLL of the clean held-out drives after the last epoch.
+    pub test_nll: Option<f64>,
+    /// Episodes by mean weight (q < 1) or mean logp (q = 1), lowest first.
+    pub ranking: Vec<i64>,
+    /// Flags against the truth.
+    pub agreement: Agreement,
+    /// Closed-loop driving.
+    pub drive: DriveSummary,
+}
+
+/// Every run of one q.
+#[derive(Debug, Clone, Serialize)]
+pub struct QResult {
+    /// Tsallis q.
+    pub q: f64,
+    /// One per seed.
+    pub seeds: Vec<SeedResult>,
+}
+
+/// Everything the demo did.
 #[derive(Debug, Clone, Serialize)]
 pub struct DemoReport {
-    /// The synthetic log.
-    pub log: String,
-    /// Its drives and message counts.
-    pub example: ExampleLog,
-    /// The drives, in log order (one episode each).
-    pub drives: Vec<Drive>,
+    /// The scale's settings.
+    pub plan: Plan,
+    /// The simulated logs.
+    pub logs: Vec<SimLog>,
     /// The ingest.
     pub ingest: qbc_ingest::IngestReport,
     /// The dataset written.
     pub dataset: DatasetSummary,
-    /// The q = 0.8 training.
-    pub train: qbc_train::TrainReport,
-    /// The curation summary.
-    pub scores: qbc_curate::Summary,
-    /// The scores folder (with `report.html`).
-    pub scores_dir: String,
     /// Episodes of the injected bad drives.
-    pub bad_episodes: Vec<usize>,
+    pub bad_episodes: Vec<u64>,
+    /// The clean episodes held out of training.
+    pub held_out: Vec<u64>,
+    /// q = 1 and q = 0.8.
+    pub results: Vec<QResult>,
+    /// The Rerun recording of q = 0.8's first seed.
+    pub rrd: String,
+    /// The table, as Markdown (also `demo.md`).
+    pub table: String,
+    /// Wall time (s).
+    pub seconds: f64,
 }
 
-/// The demo's training: short, at a learning rate that learns this small set quickly, on every
-/// episode (curation scores the data the policy learned from). 1e-4: at 3e-4 the q = 0.8
-/// training diverged on the GEMM kernels of an AMD EPYC (train NLL 0.6 → 287 in 8 epochs, the
-/// zigzag drive then ranked highest); at 1e-4 both seeds tried rank the two bad drives lowest
-/// and flag exactly them (here on the GEMM kernels; the session before found the same for
-/// 1e-4 on the AVX-512 kernels).
-fn training(quick: bool) -> qbc_train::TrainOptions {
-    qbc_train::TrainOptions {
-        q: 0.8,
-        lr: 1e-4,
-        batch_size: 32,
-        epochs: if quick { 3 } else { 8 },
-        test_fraction: 0.0,
-        max_memory: 8 << 30,
-        provenance: crate::provenance(),
-        ..qbc_train::TrainOptions::default()
+/// Makes `out` the demo's folder: creates it with its marker, or clears a previous demo's
+/// parts; a folder that has other content and no marker is refused, never deleted.
+fn prepare(out: &Path) -> anyhow::Result<()> {
+    if out.exists() && !out.join(MARKER).exists() {
+        let empty = std::fs::read_dir(out)
+            .with_context(|| format!("reading {}", out.display()))?
+            .next()
+            .is_none();
+        if !empty {
+            anyhow::bail!(
+                "{} exists and is not a qbc demo folder (no {MARKER}): choose another --out",
+                out.display()
+            );
+        }
     }
-}
-
-/// Removes what a previous demo left at `path`.
-fn fresh(path: &Path) -> anyhow::Result<()> {
-    if path.exists() {
-        std::fs::remove_dir_all(path)
-            .with_context(|| format!("removing the previous {}", path.display()))?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::write(
+        out.join(MARKER),
+        "made by qbc demo; removing this folder is safe\n",
+    )
+    .with_context(|| format!("marking {}", out.display()))?;
+    for part in ["logs", "dataset", "runs", "scores"] {
+        let path = out.join(part);
+        if path.exists() {
+            std::fs::remove_dir_all(&path)
+                .with_context(|| format!("removing the previous {}", path.display()))?;
+        }
     }
     Ok(())
 }
 
-/// Runs the demo into `o.out`. `stop` interrupts it: before training (a set flag is seen once
-/// the ingest is done) or during training (as `qbc train`'s Ctrl-C).
+/// Runs the demo into `o.out`. `stop` (Ctrl-C) ends it between stages or during training.
 pub fn run(
     o: &DemoOptions,
     progress: &dyn Progress,
     stop: &AtomicBool,
 ) -> anyhow::Result<DemoReport> {
-    std::fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
-    let drives: &[Drive] = if o.quick {
-        &[Drive::Clean, Drive::Zigzag, Drive::Clean]
-    } else {
-        &DEMO_DRIVES
+    let started = std::time::Instant::now();
+    let plan = Plan::of(o.scale);
+    prepare(&o.out)?;
+    let interrupted = |what: &Path| -> anyhow::Result<()> {
+        match stop.load(Ordering::Relaxed) {
+            true => Err(qbc_train::Error::Interrupted { run: what.into() }.into()),
+            false => Ok(()),
+        }
     };
-    let log = o.out.join("example.mcap");
-    let example = write_example(&log, drives)?;
-    let (dataset, run, scores_dir) = (
-        o.out.join("dataset"),
-        o.out.join("run"),
-        o.out.join("scores"),
-    );
-    for path in [&dataset, &run, &scores_dir] {
-        fresh(path)?;
-    }
+    let sim = SimOptions {
+        drives: plan.drives,
+        bad: plan.bad.clone(),
+        ..SimOptions::default()
+    };
+    let logs_dir = o.out.join("logs");
+    let logs = write_logs(&logs_dir, &sim, progress)?;
+    let dataset = o.out.join("dataset");
     let ingest = qbc_ingest::run(
-        std::slice::from_ref(&log),
+        std::slice::from_ref(&logs_dir),
         &dataset,
         &qbc_ingest::IngestOptions::default(),
         progress,
     )?;
     if ingest.failed() > 0 {
-        anyhow::bail!("ingest of the example log failed: {:?}", ingest.logs);
+        anyhow::bail!("ingest of the simulated logs failed: {:?}", ingest.logs);
     }
     let ds = Dataset::open(&dataset)?;
     ds.validate()?;
-    if stop.load(std::sync::atomic::Ordering::Relaxed) {
-        return Err(qbc_train::Error::Interrupted { run }.into());
+    let truth = DatasetTruth::beside_sources(&ds)?;
+    let bad_episodes: Vec<u64> = (0..truth.episodes.len() as u64)
+        .filter(|e| truth.episodes[*e as usize] != DriveKind::Clean)
+        .collect();
+    // The same clean drives are held out of every run: the test NLL measures how well each q
+    // imitates the clean driver.
+    let mut clean: Vec<u64> = (0..truth.episodes.len() as u64)
+        .filter(|e| !bad_episodes.contains(e))
+        .collect();
+    clean.shuffle(&mut rand::rngs::StdRng::seed_from_u64(sim.seed));
+    let mut held_out: Vec<u64> = clean.into_iter().take(plan.held_out).collect();
+    held_out.sort_unstable();
+    let patterns: Vec<Pattern> = plan
+        .patterns
+        .iter()
+        .filter_map(|p| Pattern::parse(p))
+        .collect();
+    let mut results = Vec::new();
+    for q in [1.0, 0.8] {
+        let mut seeds = Vec::new();
+        for &seed in &plan.seeds {
+            let name = format!("q{q:.1}-seed{seed}");
+            let run_dir = o.out.join("runs").join(&name);
+            interrupted(&run_dir)?;
+            let options = qbc_train::TrainOptions {
+                q,
+                lr: plan.lr,
+                batch_size: plan.batch_size,
+                epochs: plan.epochs,
+                seed,
+                test_episodes: Some(held_out.clone()),
+                max_memory: 8 << 30,
+                provenance: crate::provenance(),
+                ..qbc_train::TrainOptions::default()
+            };
+            let trained = qbc_train::train(&ds, &run_dir, &options, progress, &Silent, stop)?;
+            let run = qbc_train::Run::open(&run_dir)?;
+            let scores =
+                qbc_curate::score(&ds, &run, &qbc_curate::ScoreOptions::default(), progress)?;
+            let scores_dir = o.out.join("scores").join(&name);
+            qbc_curate::write_scores(&scores_dir, &scores, &ds, Some(&run.policy))?;
+            interrupted(&run_dir)?;
+            let drive = drive_policy(
+                &run,
+                &DriveOptions {
+                    patterns: patterns.clone(),
+                    course_seed: sim.seed,
+                    ..DriveOptions::default()
+                },
+            )?;
+            seeds.push(SeedResult {
+                seed,
+                run: run_dir.display().to_string(),
+                scores: scores_dir.display().to_string(),
+                test_nll: trained.metrics.last().and_then(|m| m.test_nll),
+                ranking: scores.summary.ranking.clone(),
+                agreement: agreement(&scores, &ds, &truth)?,
+                drive,
+            });
+        }
+        results.push(QResult { q, seeds });
     }
-    let train = qbc_train::train(
+    let rrd = o.out.join("demo.rrd");
+    let first = &results[1].seeds[0];
+    let run = qbc_train::Run::open(Path::new(&first.run))?;
+    let curation = qbc_viz::timeline::Curation::read(Path::new(&first.scores), &ds)?;
+    qbc_viz::timeline::log_dataset(
         &ds,
-        &run,
-        &training(o.quick),
+        Some(&run),
+        Some(&curation),
+        &qbc_viz::timeline::VizOptions::default(),
+        &qbc_viz::timeline::Sink::Save(rrd.clone()),
         progress,
-        &qbc_schemas::Silent,
-        stop,
     )?;
-    let policy = qbc_train::Run::open(&run)?;
-    let scores = qbc_curate::score(&ds, &policy, &qbc_curate::ScoreOptions::default(), progress)?;
-    qbc_curate::write_scores(&scores_dir, &scores, &ds, Some(&policy.policy))?;
+    let table = table(&results, &plan);
+    qbc_schemas::write_atomic(&o.out.join("demo.md"), table.as_bytes())?;
     Ok(DemoReport {
-        log: log.display().to_string(),
-        example,
-        drives: drives.to_vec(),
+        plan,
+        logs,
         ingest,
         dataset: ds.summary()?,
-        train,
-        scores: scores.summary,
-        scores_dir: scores_dir.display().to_string(),
-        bad_episodes: drives
-            .iter()
-            .enumerate()
-            .filter(|(_, d)| **d != Drive::Clean)
-            .map(|(i, _)| i)
-            .collect(),
+        bad_episodes,
+        held_out,
+        results,
+        rrd: rrd.display().to_string(),
+        table,
+        seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+/// The mean of the values present and each seed's, e.g. `0.81 (0.75, 0.90, 0.78)`.
+fn per_seed(values: &[Option<f64>], digits: usize) -> String {
+    let shown: Vec<String> = values
+        .iter()
+        .map(|v| v.map_or("-".into(), |v| format!("{v:.digits$}")))
+        .collect();
+    let present: Vec<f64> = values.iter().flatten().copied().collect();
+    let mean = match present.is_empty() {
+        true => "-".to_string(),
+        false => format!(
+            "{:.digits$}",
+            present.iter().sum::<f64>() / present.len() as f64
+        ),
+    };
+    match values.len() {
+        1 => mean,
+        _ => format!("{mean} ({})", shown.join(", ")),
+    }
+}
+
+/// Totals over seeds, e.g. `13/16 (8, 5)`.
+fn counted(values: &[usize], out_of: usize) -> String {
+    let total: usize = values.iter().sum();
+    let each: Vec<String> = values.iter().map(|v| v.to_string()).collect();
+    match values.len() {
+        1 => format!("{total}/{out_of}"),
+        _ => format!("{total}/{} ({})", out_of * values.len(), each.join(", ")),
+    }
+}
+
+/// The side-by-side table of q = 1 and q = 0.8 (mean over seeds, each seed in brackets).
+pub fn table(results: &[QResult], plan: &Plan) -> String {
+    type Row = (&'static str, Box<dyn Fn(&QResult) -> String>);
+    let values = |f: fn(&SeedResult) -> Option<f64>, d: usize| {
+        move |r: &QResult| per_seed(&r.seeds.iter().map(f).collect::<Vec<_>>(), d)
+    };
+    let pr = |f: fn(&Agreement) -> Counts| {
+        move |r: &QResult| {
+            let p: Vec<_> = r
+                .seeds
+                .iter()
+                .map(|s| f(&s.agreement).precision())
+                .collect();
+            let rc: Vec<_> = r.seeds.iter().map(|s| f(&s.agreement).recall()).collect();
+            format!("{} / {}", per_seed(&p, 2), per_seed(&rc, 2))
+        }
+    };
+    let n = plan.patterns.len();
+    let rows: Vec<Row> = vec![
+        (
+            "held-out NLL, clean drives (lower is better)",
+            Box::new(values(|s| s.test_nll, 2)),
+        ),
+        (
+            "bad drives flagged: precision / recall",
+            Box::new(pr(|a| a.episodes)),
+        ),
+        (
+            "bad frames flagged: precision / recall",
+            Box::new(pr(|a| a.frames)),
+        ),
+        (
+            "closed loop: stopped on the line",
+            Box::new(move |r: &QResult| {
+                counted(
+                    &r.seeds
+                        .iter()
+                        .map(|s| s.drive.successes)
+                        .collect::<Vec<_>>(),
+                    n,
+                )
+            }),
+        ),
+        (
+            "closed loop: crossed the line",
+            Box::new(move |r: &QResult| {
+                counted(
+                    &r.seeds.iter().map(|s| s.drive.crossed).collect::<Vec<_>>(),
+                    n,
+                )
+            }),
+        ),
+        (
+            "closed loop: mean stop error (m)",
+            Box::new(values(|s| s.drive.mean_abs_stop_error, 2)),
+        ),
+        (
+            "closed loop: wall contacts",
+            Box::new(|r: &QResult| {
+                let c: Vec<usize> = r.seeds.iter().map(|s| s.drive.contacts as usize).collect();
+                let each: Vec<String> = c.iter().map(|v| v.to_string()).collect();
+                format!("{} ({})", c.iter().sum::<usize>(), each.join(", "))
+            }),
+        ),
+        (
+            "closed loop: steering jitter (mean |Δturn|)",
+            Box::new(values(|s| Some(s.drive.jitter), 3)),
+        ),
+        (
+            "attention on the sign: original VBP",
+            Box::new(values(|s| s.drive.attention_on_sign.map(|a| a.original), 3)),
+        ),
+        (
+            "attention on the sign: modified VBP",
+            Box::new(values(|s| s.drive.attention_on_sign.map(|a| a.modified), 3)),
+        ),
+    ];
+    let mut md = String::from("| | q = 1 (BC) | q = 0.8 (q-BC) |\n|---|---|---|\n");
+    for (name, cell) in rows {
+        let cells: Vec<String> = results.iter().map(|r| cell(r)).collect();
+        md.push_str(&format!("| {name} | {} |\n", cells.join(" | ")));
+    }
+    md
 }

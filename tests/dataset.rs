@@ -100,32 +100,6 @@ fn no_split_keeps_one_episode_per_log_and_fps_subsamples() {
 }
 
 #[test]
-fn demo_runs_end_to_end() {
-    let tmp = Dir::new();
-    let out = json(&qbc_ok(&[
-        &"demo",
-        &"--quick",
-        &"--out",
-        &tmp.path("demo"),
-        &"--json",
-    ]));
-    assert_eq!(out["dataset"]["episodes"], 3);
-    let info = json(&qbc_ok(&[&"info", &tmp.path("demo/dataset"), &"--json"]));
-    assert_eq!(info["frames"], out["dataset"]["frames"]);
-    // The whole job: a trained policy and a scored dataset with its report.
-    assert_eq!(out["train"]["metrics"].as_array().map(Vec::len), Some(3));
-    assert_eq!(out["scores"]["frames"], out["dataset"]["frames"]);
-    assert_eq!(out["bad_episodes"], serde_json::json!([1]));
-    for f in [
-        "run/model.safetensors",
-        "scores/report.html",
-        "scores/samples.parquet",
-    ] {
-        assert!(tmp.path("demo").join(f).is_file(), "{f}");
-    }
-}
-
-#[test]
 fn data_files_roll_over_and_read_back_in_order() {
     let tmp = Dir::new();
     let log = tmp.path("big.mcap");

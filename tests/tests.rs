@@ -5,6 +5,7 @@ mod util;
 mod bad_input;
 mod curate;
 mod dataset;
+mod demo;
 mod fixtures;
 mod python;
 mod sim;

@@ -44,16 +44,16 @@ fn saved_recordings_hold_every_entity_on_the_three_timelines() {
         .iter()
         .filter_map(|v| v.as_u64().map(|n| n as usize))
         .collect();
-    let segments = qbc_schemas::curation::read_segments(&demo.join("scores/segments.parquet"))
+    let segments = qbc_schemas::curation::read_segments(&demo.join("scores/q0.8-seed0/segments.parquet"))
         .expect("segments");
     let rrd = tmp.path("demo.rrd");
     let summary = json(&qbc_ok(&[
         &"viz",
         &demo.join("dataset"),
         &"--model",
-        &demo.join("run"),
+        &demo.join("runs/q0.8-seed0"),
         &"--scores",
-        &demo.join("scores"),
+        &demo.join("scores/q0.8-seed0"),
         &"--episodes",
         &"0,1",
         &"--save",
@@ -110,13 +110,14 @@ fn saved_recordings_hold_every_entity_on_the_three_timelines() {
 #[test]
 fn viz_needs_a_sink_and_names_a_bad_episode() {
     let tmp = Dir::new();
-    let demo = tmp.path("demo");
-    qbc_ok(&[&"demo", &"--quick", &"--out", &demo, &"--json"]);
-    let none = qbc(&[&"viz", &demo.join("dataset")]);
+    let (logs, ds) = (tmp.path("logs"), tmp.path("ds"));
+    qbc_ok(&[&"sim", &"-o", &logs, &"--drives", &"2", &"--bad", &"no-stop:1"]);
+    qbc_ok(&[&"ingest", &logs, &"-o", &ds]);
+    let none = qbc(&[&"viz", &ds]);
     assert!(!none.status.success());
     let bad = qbc(&[
         &"viz",
-        &demo.join("dataset"),
+        &ds,
         &"--episodes",
         &"9",
         &"--save",

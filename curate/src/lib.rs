@@ -5,6 +5,8 @@
 //!   frames by a robust z-score, merged into segments; episodes ranked and outliers flagged;
 //! - [`write_scores`]: `samples.parquet`, `segments.parquet`, `episodes.parquet`,
 //!   `summary.json`, `report.md` (plots beside it) and a self-contained `report.html`;
+//! - [`truth`]: the flags against ground truth (the simulator's `*.truth.json`): precision
+//!   and recall of flagged episodes, frames and segments;
 //! - [`export`]: a curated LeRobot v3.0 dataset without the flagged parts, or with a
 //!   per-frame `weight` column.
 //!
@@ -24,6 +26,7 @@ mod error;
 mod export;
 pub mod report;
 mod score;
+pub mod truth;
 
 use std::path::Path;
 

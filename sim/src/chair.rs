@@ -2,7 +2,7 @@
 //! `ω = ω_max·turn`) at 50 Hz, the dead zone a real chair has around the stick's centre, and
 //! contact with the walls.
 
-use crate::course::{Course, P2};
+use crate::course::{Course, P2, dist};
 
 /// Control rate (Hz): the joystick's and the kinematics'.
 pub const RATE_HZ: u32 = 50;
@@ -50,7 +50,7 @@ pub struct Step {
     pub pose: Pose,
     /// Speed actually driven (m/s).
     pub speed: f64,
-    /// The chair touched a wall (it stays where it was, turning in place).
+    /// The chair touched a wall (it slides along it, or stays where it was).
     pub contact: bool,
 }
 
@@ -73,20 +73,34 @@ impl Chair {
             pose.position[0] + v * mid.cos() * dt,
             pose.position[1] + v * mid.sin() * dt,
         ];
-        if v != 0.0 && course.wall_distance(position) < self.radius {
+        let clear = |p: P2| course.wall_distance(p) >= self.radius;
+        if v == 0.0 || clear(position) {
             return Step {
-                pose: Pose {
-                    position: pose.position,
-                    heading,
-                },
-                speed: 0.0,
-                contact: true,
+                pose: Pose { position, heading },
+                speed: v,
+                contact: false,
             };
         }
+        // A contact: the chair slides along the wall (the walls are axis-aligned) with what
+        // is left of its motion, or stays where it was.
+        let (dx, dy) = (
+            position[0] - pose.position[0],
+            position[1] - pose.position[1],
+        );
+        let slides = [
+            [pose.position[0] + dx, pose.position[1]],
+            [pose.position[0], pose.position[1] + dy],
+        ];
+        let (position, moved) = slides
+            .into_iter()
+            .map(|p| (p, dist(p, pose.position)))
+            .filter(|(p, d)| *d > 0.0 && clear(*p))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap_or((pose.position, 0.0));
         Step {
             pose: Pose { position, heading },
-            speed: v,
-            contact: false,
+            speed: moved / dt * v.signum(),
+            contact: true,
         }
     }
 }
@@ -115,5 +129,12 @@ mod tests {
         };
         let hit = chair.step(&course, at_wall, [1.0, 0.0]);
         assert!(hit.contact && hit.pose.position == at_wall.position);
+        // At an angle to the wall it slides along it.
+        let slanted = Pose {
+            heading: -std::f64::consts::FRAC_PI_4,
+            ..at_wall
+        };
+        let slid = chair.step(&course, slanted, [1.0, 0.0]);
+        assert!(slid.contact && slid.speed > 0.0 && slid.pose.position[1] == at_wall.position[1]);
     }
 }

@@ -1,17 +1,20 @@
-//! `qbc demo`: runs [`qbc::demo`] and prints what each stage did.
+//! `qbc demo`: runs [`qbc::demo`] and prints its table.
 
 use std::io::Write;
 
-use qbc::demo::{DemoOptions, run as demo};
+use qbc::demo::{DemoOptions, Scale, run as demo};
 
 use crate::cli::DemoArgs;
-use crate::commands::ingest;
 use crate::commands::output::{Bar, Outcome, print_json, stop_on_ctrl_c};
 
 pub fn run(a: &DemoArgs) -> anyhow::Result<Outcome> {
     let o = DemoOptions {
         out: a.out.clone(),
-        quick: a.quick,
+        scale: match (a.quick, a.paper) {
+            (true, _) => Scale::Quick,
+            (_, true) => Scale::Paper,
+            _ => Scale::Default,
+        },
     };
     let r = demo(&o, &Bar::new(a.json), stop_on_ctrl_c()?)?;
     if a.json {
@@ -19,39 +22,51 @@ pub fn run(a: &DemoArgs) -> anyhow::Result<Outcome> {
         return Ok(Outcome::Success);
     }
     let mut w = std::io::stdout().lock();
+    let kinds: Vec<String> = r
+        .plan
+        .bad
+        .iter()
+        .map(|(k, n)| format!("{n} {}", k.name()))
+        .collect();
     writeln!(
         w,
-        "wrote {} ({} drives: {:?}; {} camera, {} joystick messages)",
-        r.log,
-        r.drives.len(),
-        r.drives,
-        r.example.frames,
-        r.example.actions
-    )?;
-    ingest::print_report(&r.ingest, std::path::Path::new(&r.dataset.root))?;
-    writeln!(
-        w,
-        "{}: {} episodes, {} frames, {} fps",
-        r.dataset.root, r.dataset.episodes, r.dataset.frames, r.dataset.fps,
-    )?;
-    let seconds: f64 = r.train.metrics.iter().map(|m| m.seconds).sum();
-    writeln!(
-        w,
-        "{}: q = 0.8 policy, {} epochs in {seconds:.1} s",
-        r.train.run,
-        r.train.metrics.len()
+        "{} simulated drives ({} of them bad: {}), {} frames; clean episodes {:?} held out; \
+         bad episodes {:?}",
+        r.logs.len(),
+        r.bad_episodes.len(),
+        kinds.join(", "),
+        r.dataset.frames,
+        r.held_out,
+        r.bad_episodes
     )?;
     writeln!(
         w,
-        "{}: episodes by mean weight, lowest first {:?}; flagged {:?} (the injected bad drives are episodes {:?})",
-        r.scores_dir, r.scores.ranking, r.scores.flagged_episodes, r.bad_episodes
+        "q = 1 and q = 0.8, seeds {:?}, {} epochs each; every policy driven from {} starts\n",
+        r.plan.seeds,
+        r.plan.epochs,
+        r.plan.patterns.len()
     )?;
+    writeln!(w, "{}", r.table)?;
+    for q in &r.results {
+        for s in &q.seeds {
+            writeln!(
+                w,
+                "q = {} seed {}: episodes lowest first {:?}; report {}/{}",
+                q.q,
+                s.seed,
+                s.ranking,
+                s.scores,
+                qbc_curate::REPORT_HTML
+            )?;
+        }
+    }
     writeln!(
         w,
-        "report: {}",
-        std::path::Path::new(&r.scores_dir)
-            .join(qbc_curate::REPORT_HTML)
-            .display()
+        "Rerun: {} (open with `rerun {}`); table in {}; {:.0} s",
+        r.rrd,
+        r.rrd,
+        o.out.join("demo.md").display(),
+        r.seconds
     )?;
     Ok(Outcome::Success)
 }

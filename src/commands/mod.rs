@@ -2,6 +2,7 @@
 
 mod curate;
 mod demo;
+mod drive;
 mod info;
 mod ingest;
 mod inspect;
@@ -29,5 +30,6 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Export(a) => curate::export(&a),
         Command::Viz(a) => viz::run(&a),
         Command::Sim(a) => sim::run(&a),
+        Command::Drive(a) => drive::run(&a),
     }
 }

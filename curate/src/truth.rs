@@ -1,0 +1,206 @@
+//! Curation checked against ground truth ([`qbc_schemas::truth`]): of what was flagged, how
+//! much was really wrong (precision), and of what was wrong, how much was flagged (recall), for
+//! episodes, frames and segments.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use serde::Serialize;
+
+use qbc_schemas::Dataset;
+use qbc_schemas::truth::{DriveKind, LogTruth, truth_path};
+
+use crate::error::{Error, Result};
+use crate::score::Scores;
+
+/// The truth of a dataset: per episode its drive's kind, per source frame whether it departs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DatasetTruth {
+    /// Per episode: the kind of its drive.
+    pub episodes: Vec<DriveKind>,
+    /// Per (source file, image log time): the recorded action departs from the clean driver's.
+    departs: HashMap<(String, i64), bool>,
+}
+
+impl DatasetTruth {
+    /// The truth of `ds` from the truth files beside its source logs (`ride.mcap` →
+    /// `ride.truth.json`); an episode's drive is the one whose time span overlaps its own.
+    pub fn beside_sources(ds: &Dataset) -> Result<DatasetTruth> {
+        if ds.sources.len() != ds.episodes.len() {
+            return Err(Error::Options(format!(
+                "{} has no source per episode: its truth cannot be matched",
+                ds.root.display()
+            )));
+        }
+        let mut logs: HashMap<&str, LogTruth> = HashMap::new();
+        for s in &ds.sources {
+            if !logs.contains_key(s.file.as_str()) {
+                logs.insert(&s.file, LogTruth::read(&truth_path(Path::new(&s.file)))?);
+            }
+        }
+        let mut episodes = Vec::new();
+        for s in &ds.sources {
+            let drive = logs[s.file.as_str()]
+                .drives
+                .iter()
+                .find(|d| d.start_ns <= s.end_log_time_ns && s.start_log_time_ns <= d.end_ns)
+                .ok_or_else(|| {
+                    Error::Options(format!(
+                        "{}: no drive of its truth covers episode {}",
+                        s.file, s.key
+                    ))
+                })?;
+            episodes.push(drive.kind);
+        }
+        let departs = logs
+            .iter()
+            .flat_map(|(file, log)| {
+                log.frames
+                    .iter()
+                    .map(|f| ((file.to_string(), f.log_time_ns), f.departs))
+            })
+            .collect();
+        Ok(DatasetTruth { episodes, departs })
+    }
+
+    /// Per scored frame (in `scores` order): whether its action departs.
+    fn frames(&self, ds: &Dataset, scores: &Scores) -> Result<Vec<bool>> {
+        scores
+            .samples
+            .iter()
+            .map(|x| {
+                let file = &ds.sources[x.episode_index as usize].file;
+                self.departs
+                    .get(&(file.clone(), x.log_time_ns))
+                    .copied()
+                    .ok_or_else(|| {
+                        Error::Options(format!(
+                            "{file}: no truth for the frame at log time {}",
+                            x.log_time_ns
+                        ))
+                    })
+            })
+            .collect()
+    }
+}
+
+/// Flagged against truly wrong, for one kind of item.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Counts {
+    /// Items flagged.
+    pub flagged: usize,
+    /// Items truly wrong.
+    pub wrong: usize,
+    /// Items both.
+    pub both: usize,
+}
+
+impl Counts {
+    /// `both / flagged`; `None` when nothing was flagged.
+    pub fn precision(&self) -> Option<f64> {
+        (self.flagged > 0).then(|| self.both as f64 / self.flagged as f64)
+    }
+
+    /// `both / wrong`; `None` when nothing was wrong.
+    pub fn recall(&self) -> Option<f64> {
+        (self.wrong > 0).then(|| self.both as f64 / self.wrong as f64)
+    }
+}
+
+/// How the flags of a curation agree with the truth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Agreement {
+    /// Flagged episodes against bad drives.
+    pub episodes: Counts,
+    /// Frames in flagged segments against frames whose action departs.
+    pub frames: Counts,
+    /// Flagged segments holding a departing frame (`wrong`: runs of departing frames).
+    pub segments: Counts,
+}
+
+/// Compares the flags of `scores` (of `ds`) with `truth`.
+pub fn agreement(scores: &Scores, ds: &Dataset, truth: &DatasetTruth) -> Result<Agreement> {
+    let departs = truth.frames(ds, scores)?;
+    let bad: Vec<bool> = truth
+        .episodes
+        .iter()
+        .map(|k| *k != DriveKind::Clean)
+        .collect();
+    let flagged_eps = &scores.summary.flagged_episodes;
+    let episodes = Counts {
+        flagged: flagged_eps.len(),
+        wrong: bad.iter().filter(|b| **b).count(),
+        both: flagged_eps
+            .iter()
+            .filter(|e| bad.get(**e as usize).copied().unwrap_or(false))
+            .count(),
+    };
+    // Global row of each episode's first frame, to place segments.
+    let mut first = HashMap::new();
+    for (row, s) in scores.samples.iter().enumerate() {
+        first.entry(s.episode_index).or_insert(row);
+    }
+    let rows = |seg: &qbc_schemas::curation::Segment| {
+        let base = first.get(&seg.episode_index).copied().unwrap_or(0);
+        base + seg.start_frame as usize..base + seg.end_frame as usize + 1
+    };
+    let mut in_segment = vec![false; departs.len()];
+    let mut segments = Counts {
+        flagged: scores.segments.len(),
+        wrong: 0,
+        both: 0,
+    };
+    for seg in &scores.segments {
+        let r = rows(seg);
+        segments.both += usize::from(r.clone().any(|i| departs.get(i).copied().unwrap_or(false)));
+        let n = in_segment.len();
+        for i in r.filter(|i| *i < n) {
+            in_segment[i] = true;
+        }
+    }
+    // Runs of departing frames within an episode.
+    segments.wrong = (0..departs.len())
+        .filter(|&i| {
+            departs[i]
+                && (i == 0
+                    || !departs[i - 1]
+                    || scores.samples[i - 1].episode_index != scores.samples[i].episode_index)
+        })
+        .count();
+    let frames = Counts {
+        flagged: in_segment.iter().filter(|f| **f).count(),
+        wrong: departs.iter().filter(|f| **f).count(),
+        both: in_segment
+            .iter()
+            .zip(&departs)
+            .filter(|(a, b)| **a && **b)
+            .count(),
+    };
+    Ok(Agreement {
+        episodes,
+        frames,
+        segments,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn precision_and_recall_by_hand() {
+        let c = Counts {
+            flagged: 4,
+            wrong: 5,
+            both: 3,
+        };
+        assert_eq!(c.precision(), Some(0.75));
+        assert_eq!(c.recall(), Some(0.6));
+        let none = Counts {
+            flagged: 0,
+            wrong: 0,
+            both: 0,
+        };
+        assert_eq!((none.precision(), none.recall()), (None, None));
+    }
+}

@@ -1,0 +1,72 @@
+//! `qbc drive --model RUN [--patterns all] [--seed S]`.
+
+use std::io::Write;
+
+use qbc_sim::closed_loop::{DriveOptions, drive_policy};
+use qbc_sim::course::Pattern;
+
+use crate::cli::DriveArgs;
+use crate::commands::output::{Outcome, print_json};
+
+pub fn run(a: &DriveArgs) -> anyhow::Result<Outcome> {
+    let patterns = if a.patterns.iter().any(|p| p == "all") {
+        Pattern::all()
+    } else {
+        a.patterns
+            .iter()
+            .map(|p| {
+                Pattern::parse(p).ok_or_else(|| {
+                    anyhow::anyhow!("--patterns: no pattern {p:?} (ccw-0 … cw-3, all)")
+                })
+            })
+            .collect::<anyhow::Result<_>>()?
+    };
+    let run = qbc_train::Run::open(&a.model)?;
+    let o = DriveOptions {
+        patterns,
+        course_seed: a.seed,
+        attention: !a.no_attention,
+        ..DriveOptions::default()
+    };
+    let s = drive_policy(&run, &o)?;
+    if a.json {
+        print_json(&s)?;
+        return Ok(Outcome::Success);
+    }
+    let mut w = std::io::stdout().lock();
+    writeln!(
+        w,
+        "| start | result | stop error (m) | contacts | lateral RMS (m) | jitter | sign attention original / modified |"
+    )?;
+    writeln!(w, "|---|---|---|---|---|---|---|")?;
+    for t in &s.trials {
+        let result = match (t.success, t.crossed) {
+            (true, _) => "stopped on the line",
+            (false, true) => "crossed the line",
+            (false, false) => "stopped short",
+        };
+        writeln!(
+            w,
+            "| {} | {result} | {} | {} | {:.3} | {:.3} | {} |",
+            t.pattern,
+            t.stop_error.map_or("-".into(), |e| format!("{e:+.2}")),
+            t.contacts,
+            t.lateral_rms,
+            t.jitter,
+            t.attention_on_sign.map_or("-".into(), |a| format!(
+                "{:.2} / {:.2}",
+                a.original, a.modified
+            )),
+        )?;
+    }
+    writeln!(
+        w,
+        "{}: {} of {} stopped on the line, {} crossed, {} wall contacts",
+        s.run,
+        s.successes,
+        s.trials.len(),
+        s.crossed,
+        s.contacts
+    )?;
+    Ok(Outcome::Success)
+}

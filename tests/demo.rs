@@ -1,0 +1,75 @@
+//! `qbc demo --quick`: the whole job on the simulator, its table and what it leaves behind.
+
+use crate::util::{Dir, json, qbc, qbc_ok};
+
+#[test]
+fn quick_demo_compares_both_q_and_ranks_the_bad_drives_lowest() {
+    let tmp = Dir::new();
+    let out = tmp.path("demo");
+    let r = json(&qbc_ok(&[&"demo", &"--quick", &"--out", &out, &"--json"]));
+    let bad: Vec<i64> = r["bad_episodes"]
+        .as_array()
+        .expect("bad episodes")
+        .iter()
+        .filter_map(|v| v.as_i64())
+        .collect();
+    assert_eq!(bad.len(), 2, "one zigzag and one no-stop drive");
+    let results = r["results"].as_array().expect("results");
+    assert_eq!(results.len(), 2);
+    for (q, result) in [1.0, 0.8].iter().zip(results) {
+        assert_eq!(result["q"].as_f64(), Some(*q));
+        let seed = &result["seeds"][0];
+        let nll = seed["test_nll"].as_f64().expect("held-out NLL");
+        assert!(nll.is_finite(), "q = {q}: {nll}");
+        for part in ["episodes", "frames", "segments"] {
+            let c = &seed["agreement"][part];
+            let (flagged, both) = (c["flagged"].as_u64(), c["both"].as_u64());
+            assert!(both <= flagged, "q = {q} {part}: {c}");
+        }
+        let drive = &seed["drive"];
+        assert_eq!(drive["trials"].as_array().map(Vec::len), Some(2));
+        assert!(drive["successes"].as_u64().is_some_and(|n| n <= 2));
+        let jitter = drive["jitter"].as_f64().expect("jitter");
+        assert!((0.0..=2.0).contains(&jitter), "{jitter}");
+        if let Some(a) = drive["attention_on_sign"].as_object() {
+            for v in a.values() {
+                assert!(v.as_f64().is_some_and(|x| (0.0..=1.0).contains(&x)), "{a:?}");
+            }
+        }
+    }
+    // q-BC at q = 0.8 ranks the injected bad drives lowest.
+    let ranking: Vec<i64> = results[1]["seeds"][0]["ranking"]
+        .as_array()
+        .expect("ranking")
+        .iter()
+        .filter_map(|v| v.as_i64())
+        .collect();
+    let mut lowest = ranking[..bad.len()].to_vec();
+    lowest.sort_unstable();
+    assert_eq!(lowest, bad, "ranking {ranking:?}");
+    let table = r["table"].as_str().expect("table");
+    for row in ["held-out NLL", "precision / recall", "stopped on the line", "modified VBP"] {
+        assert!(table.contains(row), "{row}:\n{table}");
+    }
+    for f in [
+        "demo.md",
+        "demo.rrd",
+        "runs/q0.8-seed0/model.safetensors",
+        "scores/q1.0-seed0/report.html",
+        "logs/drive-000.truth.json",
+    ] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+}
+
+#[test]
+fn demo_never_clears_a_folder_it_did_not_make() {
+    let tmp = Dir::new();
+    let out = tmp.path("mine");
+    std::fs::create_dir_all(out.join("dataset")).expect("mkdir");
+    std::fs::write(out.join("dataset/keep.txt"), "mine").expect("write");
+    let r = qbc(&[&"demo", &"--quick", &"--out", &out]);
+    assert!(!r.status.success());
+    assert!(crate::util::text(&r.stderr).contains("not a qbc demo folder"));
+    assert!(out.join("dataset/keep.txt").is_file());
+}
