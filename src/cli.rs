@@ -142,7 +142,7 @@ pub struct DemoArgs {
     /// be empty or a previous demo's.
     #[arg(long, default_value_os_t = qbc::demo::DemoOptions::default().out)]
     pub out: PathBuf,
-    /// A smoke run of under a minute: 8 drives, one seed, 3 epochs, two starts driven.
+    /// A smoke run of under a minute: 8 drives, one seed, 6 epochs, two starts driven.
     #[arg(long, conflicts_with = "paper")]
     pub quick: bool,
     /// The paper's scale: about 21 000 frames, lr 1e-5, batch 512, 100 epochs, 3 seeds.

@@ -69,7 +69,7 @@ pub struct Plan {
     pub lr: f64,
     /// Batch size.
     pub batch_size: usize,
-    /// Start patterns driven in closed loop.
+    /// Start patterns of the simulated drives and of the closed-loop trials.
     pub patterns: Vec<String>,
 }
 
@@ -83,19 +83,19 @@ impl Plan {
                 bad: vec![(DriveKind::Zigzag, 1), (DriveKind::NoStop, 1)],
                 held_out: 1,
                 seeds: vec![0],
-                epochs: 3,
+                epochs: 6,
                 lr: 3e-4,
-                batch_size: 64,
+                batch_size: 32,
                 patterns: vec!["ccw-1".into(), "cw-2".into()],
             },
             Scale::Default => Plan {
-                drives: 24,
-                bad: vec![(DriveKind::Zigzag, 2), (DriveKind::NoStop, 4)],
+                drives: 16,
+                bad: vec![(DriveKind::Zigzag, 1), (DriveKind::NoStop, 3)],
                 held_out: 2,
                 seeds: vec![0, 1, 2],
-                epochs: 12,
+                epochs: 10,
                 lr: 3e-4,
-                batch_size: 64,
+                batch_size: 32,
                 patterns: all,
             },
             Scale::Paper => Plan {
@@ -123,9 +123,9 @@ pub struct SeedResult {
     pub scores: String,
     /// Held-out NLL of the clean held-out drives after the last epoch.
     pub test_nll: Option<f64>,
-    /// Episodes by mean weight (q < 1) or mean logp (q = 1), lowest first.
+    /// The training episodes by mean weight, lowest first.
     pub ranking: Vec<i64>,
-    /// Flags against the truth.
+    /// Flags against the truth, over the training episodes.
     pub agreement: Agreement,
     /// Closed-loop driving.
     pub drive: DriveSummary,
@@ -211,9 +211,13 @@ pub fn run(
             false => Ok(()),
         }
     };
+    let patterns: Vec<Pattern> = (plan.patterns.iter())
+        .filter_map(|p| Pattern::parse(p))
+        .collect();
     let sim = SimOptions {
         drives: plan.drives,
         bad: plan.bad.clone(),
+        patterns: patterns.clone(),
         ..SimOptions::default()
     };
     let logs_dir = o.out.join("logs");
@@ -242,10 +246,8 @@ pub fn run(
     clean.shuffle(&mut rand::rngs::StdRng::seed_from_u64(sim.seed));
     let mut held_out: Vec<u64> = clean.into_iter().take(plan.held_out).collect();
     held_out.sort_unstable();
-    let patterns: Vec<Pattern> = plan
-        .patterns
-        .iter()
-        .filter_map(|p| Pattern::parse(p))
+    let trained_on: Vec<u64> = (0..truth.episodes.len() as u64)
+        .filter(|e| !held_out.contains(e))
         .collect();
     let mut results = Vec::new();
     for q in [1.0, 0.8] {
@@ -285,8 +287,10 @@ pub fn run(
                 run: run_dir.display().to_string(),
                 scores: scores_dir.display().to_string(),
                 test_nll: trained.metrics.last().and_then(|m| m.test_nll),
-                ranking: scores.summary.ranking.clone(),
-                agreement: agreement(&scores, &ds, &truth)?,
+                ranking: (scores.summary.ranking.iter().copied())
+                    .filter(|e| !held_out.contains(&(*e as u64)))
+                    .collect(),
+                agreement: agreement(&scores, &ds, &truth, &trained_on)?,
                 drive,
             });
         }

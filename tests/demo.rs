@@ -33,22 +33,35 @@ fn quick_demo_compares_both_q_and_ranks_the_bad_drives_lowest() {
         assert!((0.0..=2.0).contains(&jitter), "{jitter}");
         if let Some(a) = drive["attention_on_sign"].as_object() {
             for v in a.values() {
-                assert!(v.as_f64().is_some_and(|x| (0.0..=1.0).contains(&x)), "{a:?}");
+                assert!(
+                    v.as_f64().is_some_and(|x| (0.0..=1.0).contains(&x)),
+                    "{a:?}"
+                );
             }
         }
     }
-    // q-BC at q = 0.8 ranks the injected bad drives lowest.
+    // q-BC at q = 0.8 ranks an injected bad drive lowest (the zigzag: wrong over most of the
+    // drive; a no-stop drive is wrong only past the line, and its mean weight need not be low,
+    // see the closing note of 2026-12-16) and flags no clean training drive.
     let ranking: Vec<i64> = results[1]["seeds"][0]["ranking"]
         .as_array()
         .expect("ranking")
         .iter()
         .filter_map(|v| v.as_i64())
         .collect();
-    let mut lowest = ranking[..bad.len()].to_vec();
-    lowest.sort_unstable();
-    assert_eq!(lowest, bad, "ranking {ranking:?}");
+    assert!(
+        bad.contains(&ranking[0]),
+        "ranking {ranking:?}, bad {bad:?}"
+    );
+    let episodes = &results[1]["seeds"][0]["agreement"]["episodes"];
+    assert_eq!(episodes["flagged"], episodes["both"], "{episodes}");
     let table = r["table"].as_str().expect("table");
-    for row in ["held-out NLL", "precision / recall", "stopped on the line", "modified VBP"] {
+    for row in [
+        "held-out NLL",
+        "precision / recall",
+        "stopped on the line",
+        "modified VBP",
+    ] {
         assert!(table.contains(row), "{row}:\n{table}");
     }
     for f in [

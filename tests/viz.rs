@@ -44,8 +44,9 @@ fn saved_recordings_hold_every_entity_on_the_three_timelines() {
         .iter()
         .filter_map(|v| v.as_u64().map(|n| n as usize))
         .collect();
-    let segments = qbc_schemas::curation::read_segments(&demo.join("scores/q0.8-seed0/segments.parquet"))
-        .expect("segments");
+    let segments =
+        qbc_schemas::curation::read_segments(&demo.join("scores/q0.8-seed0/segments.parquet"))
+            .expect("segments");
     let rrd = tmp.path("demo.rrd");
     let summary = json(&qbc_ok(&[
         &"viz",
@@ -111,7 +112,15 @@ fn saved_recordings_hold_every_entity_on_the_three_timelines() {
 fn viz_needs_a_sink_and_names_a_bad_episode() {
     let tmp = Dir::new();
     let (logs, ds) = (tmp.path("logs"), tmp.path("ds"));
-    qbc_ok(&[&"sim", &"-o", &logs, &"--drives", &"2", &"--bad", &"no-stop:1"]);
+    qbc_ok(&[
+        &"sim",
+        &"-o",
+        &logs,
+        &"--drives",
+        &"2",
+        &"--bad",
+        &"no-stop:1",
+    ]);
     qbc_ok(&[&"ingest", &logs, &"-o", &ds]);
     let none = qbc(&[&"viz", &ds]);
     assert!(!none.status.success());

@@ -118,45 +118,52 @@ pub struct Agreement {
     pub segments: Counts,
 }
 
-/// Compares the flags of `scores` (of `ds`) with `truth`.
-pub fn agreement(scores: &Scores, ds: &Dataset, truth: &DatasetTruth) -> Result<Agreement> {
-    let departs = truth.frames(ds, scores)?;
-    let bad: Vec<bool> = truth
-        .episodes
-        .iter()
-        .map(|k| *k != DriveKind::Clean)
+/// Compares the flags of `scores` (of `ds`) with `truth`, over the episodes `judged` (e.g. the
+/// ones a policy was trained on: a held-out drive is unfamiliar, not wrong).
+pub fn agreement(
+    scores: &Scores,
+    ds: &Dataset,
+    truth: &DatasetTruth,
+    judged: &[u64],
+) -> Result<Agreement> {
+    let judged = |e: i64| judged.contains(&(e as u64));
+    let mut departs = truth.frames(ds, scores)?;
+    for (d, s) in departs.iter_mut().zip(&scores.samples) {
+        *d &= judged(s.episode_index);
+    }
+    let bad = |e: i64| {
+        judged(e)
+            && truth
+                .episodes
+                .get(e as usize)
+                .is_some_and(|k| *k != DriveKind::Clean)
+    };
+    let flagged: Vec<i64> = (scores.summary.flagged_episodes.iter().copied())
+        .filter(|e| judged(*e))
         .collect();
-    let flagged_eps = &scores.summary.flagged_episodes;
     let episodes = Counts {
-        flagged: flagged_eps.len(),
-        wrong: bad.iter().filter(|b| **b).count(),
-        both: flagged_eps
-            .iter()
-            .filter(|e| bad.get(**e as usize).copied().unwrap_or(false))
-            .count(),
+        flagged: flagged.len(),
+        wrong: (0..truth.episodes.len() as i64).filter(|e| bad(*e)).count(),
+        both: flagged.iter().filter(|e| bad(**e)).count(),
     };
     // Global row of each episode's first frame, to place segments.
     let mut first = HashMap::new();
     for (row, s) in scores.samples.iter().enumerate() {
         first.entry(s.episode_index).or_insert(row);
     }
-    let rows = |seg: &qbc_schemas::curation::Segment| {
-        let base = first.get(&seg.episode_index).copied().unwrap_or(0);
-        base + seg.start_frame as usize..base + seg.end_frame as usize + 1
-    };
     let mut in_segment = vec![false; departs.len()];
     let mut segments = Counts {
-        flagged: scores.segments.len(),
+        flagged: 0,
         wrong: 0,
         both: 0,
     };
-    for seg in &scores.segments {
-        let r = rows(seg);
-        segments.both += usize::from(r.clone().any(|i| departs.get(i).copied().unwrap_or(false)));
-        let n = in_segment.len();
-        for i in r.filter(|i| *i < n) {
-            in_segment[i] = true;
-        }
+    for seg in scores.segments.iter().filter(|s| judged(s.episode_index)) {
+        let base = first.get(&seg.episode_index).copied().unwrap_or(0);
+        let rows = (base + seg.start_frame as usize)..(base + seg.end_frame as usize + 1);
+        let rows = rows.start.min(departs.len())..rows.end.min(departs.len());
+        segments.flagged += 1;
+        segments.both += usize::from(departs[rows.clone()].iter().any(|d| *d));
+        in_segment[rows].iter_mut().for_each(|f| *f = true);
     }
     // Runs of departing frames within an episode.
     segments.wrong = (0..departs.len())
@@ -170,9 +177,7 @@ pub fn agreement(scores: &Scores, ds: &Dataset, truth: &DatasetTruth) -> Result<
     let frames = Counts {
         flagged: in_segment.iter().filter(|f| **f).count(),
         wrong: departs.iter().filter(|f| **f).count(),
-        both: in_segment
-            .iter()
-            .zip(&departs)
+        both: (in_segment.iter().zip(&departs))
             .filter(|(a, b)| **a && **b)
             .count(),
     };

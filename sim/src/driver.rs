@@ -59,6 +59,8 @@ impl Default for Style {
     }
 }
 
+/// How far before or past the line (m) a clean driver may aim to stop.
+const STOP_SPREAD: f64 = 0.15;
 /// Amplitude of the zigzag's turn oscillation.
 const ZIGZAG_AMPLITUDE: f64 = 0.45;
 /// Period of the zigzag (s).
@@ -91,7 +93,10 @@ pub struct Driver {
     route: Route,
     /// The chair's top speed: how far the driver expects to roll during the reaction delay.
     v_max: f64,
-    /// Where this driver stops: the line, or past it for a no-stop drive.
+    /// Where this driver, driving cleanly, stops: near the line.
+    clean_stop_s: f64,
+    /// Where this driver stops: the clean stop, or well past the line for a no-stop
+    /// drive.
     stop_s: f64,
     /// The zigzag's stretch of route.
     zigzag: [f64; 2],
@@ -109,9 +114,12 @@ impl Driver {
     pub fn new(route: Route, kind: DriveKind, style: Style, v_max: f64, seed: u64) -> Driver {
         let mut rng = StdRng::seed_from_u64(seed);
         let overshoot = rng.random_range(2.0..4.0);
+        // Nobody stops on the very centimetre: each drive aims a little before or past the
+        // line, so the clean drives show stopping over a band of views, not at one.
+        let clean_stop_s = route.line_s + rng.random_range(-STOP_SPREAD..STOP_SPREAD);
         let stop_s = match kind {
             DriveKind::NoStop => route.line_s + overshoot,
-            _ => route.line_s,
+            _ => clean_stop_s,
         };
         let zigzag = [2.0, route.line_s - 3.0];
         Driver {
@@ -119,6 +127,7 @@ impl Driver {
             kind,
             route,
             v_max,
+            clean_stop_s,
             stop_s,
             zigzag,
             rng,
@@ -161,7 +170,7 @@ impl Driver {
             ],
             false => [0.0, 0.0],
         };
-        let clean = noisy(self.steer(seen, s, self.route.line_s, false));
+        let clean = noisy(self.steer(seen, s, self.clean_stop_s, false));
         let phase = self.phase;
         let action = match self.phase {
             Phase::Rest => {
@@ -184,7 +193,7 @@ impl Driver {
         // While resting or holding, the clean driver rests or holds too.
         let clean = match phase {
             Phase::Driving => clean,
-            _ if self.kind == DriveKind::NoStop && s > self.route.line_s + 0.05 => [0.0, 0.0],
+            _ if self.kind == DriveKind::NoStop && s > self.clean_stop_s => [0.0, 0.0],
             _ => action,
         };
         let action = action.map(|x| x.clamp(-1.0, 1.0));
