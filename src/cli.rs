@@ -79,6 +79,10 @@ pub struct DriveArgs {
     /// Skip the attention-on-the-sign measurement (faster).
     #[arg(long)]
     pub no_attention: bool,
+    /// Write every trial to this .rrd file: the frames the policy saw with its attention
+    /// maps, its actions, and the distances to the line and the centre line.
+    #[arg(long)]
+    pub save: Option<PathBuf>,
     /// Print a machine-readable summary.
     #[arg(long)]
     pub json: bool,

@@ -3,7 +3,7 @@
 use crate::util::{Dir, json, qbc, qbc_ok};
 
 #[test]
-fn quick_demo_compares_both_q_and_ranks_the_bad_drives_lowest() {
+fn quick_demo_compares_both_q_and_ranks_a_bad_drive_lowest() {
     let tmp = Dir::new();
     let out = tmp.path("demo");
     let r = json(&qbc_ok(&[&"demo", &"--quick", &"--out", &out, &"--json"]));
@@ -63,6 +63,34 @@ fn quick_demo_compares_both_q_and_ranks_the_bad_drives_lowest() {
         "modified VBP",
     ] {
         assert!(table.contains(row), "{row}:\n{table}");
+    }
+    // One of its policies driven again, into a recording on the dataset's layout.
+    let rrd = tmp.path("drive.rrd");
+    let driven = json(&qbc_ok(&[
+        &"drive",
+        &"--model",
+        &out.join("runs/q0.8-seed0"),
+        &"--patterns",
+        &"cw-2",
+        &"--save",
+        &rrd,
+        &"--json",
+    ]));
+    assert_eq!(driven["trials"].as_array().map(Vec::len), Some(1));
+    let (recordings, _) = crate::viz::read_rrd(&rrd);
+    assert_eq!(recordings.len(), 1, "one recording per trial");
+    let rows = &recordings[0].0;
+    let frames = rows["observation.image"];
+    assert!(frames > 20, "{rows:?}");
+    for e in [
+        "policy/mean",
+        "closed_loop/to_line",
+        "closed_loop/lateral",
+        "observation.image/attention/original",
+        "observation.image/attention/modified",
+        "observation.image/sign",
+    ] {
+        assert_eq!(rows.get(e), Some(&frames), "{e}: {rows:?}");
     }
     for f in [
         "demo.md",

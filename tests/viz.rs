@@ -9,7 +9,7 @@ use crate::util::{Dir, json, qbc, qbc_ok};
 type Recording = (BTreeMap<String, usize>, Vec<String>);
 
 /// The recordings of an `.rrd` and its number of blueprints.
-fn read_rrd(path: &std::path::Path) -> (Vec<Recording>, usize) {
+pub fn read_rrd(path: &std::path::Path) -> (Vec<Recording>, usize) {
     let mut file = std::fs::File::open(path).expect("open rrd");
     let stores = rerun::ChunkStore::from_rrd_reader(&rerun::ChunkStoreConfig::DEFAULT, &mut file)
         .expect("Rerun reads the rrd back");

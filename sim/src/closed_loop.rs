@@ -15,8 +15,10 @@ use serde::Serialize;
 
 use qbc_ingest::image::{compressed_to_rgb, resize_area};
 use qbc_ingest::msg::CompressedImageMsg;
+use qbc_schemas::encode_png;
 use qbc_train::attention::{Backprojection, Variant, attention_maps, attention_mass, box_mask};
 use qbc_train::{Policy, Run};
+use qbc_viz::drive::DriveFrame;
 
 use crate::chair::{Chair, Pose, RATE_HZ};
 use crate::course::{Course, Pattern, Route};
@@ -60,6 +62,9 @@ pub struct SignAttention {
     pub modified: f64,
 }
 
+/// The attention maps measured and recorded, in this order.
+pub const VARIANTS: [Variant; 2] = [Variant::Original, Variant::Modified];
+
 /// A trained policy's mean action as a controller, recomputed on each new frame.
 pub struct PolicyController<'a> {
     policy: &'a Policy,
@@ -67,18 +72,22 @@ pub struct PolicyController<'a> {
     last: [f64; 2],
     /// Attention on the sign for each frame it was in view (when asked for).
     pub on_sign: Vec<SignAttention>,
+    /// Every frame with what the policy did and where it looked (when asked for).
+    pub recording: Option<Vec<DriveFrame>>,
 }
 
 impl<'a> PolicyController<'a> {
-    /// Drives with `run`'s policy; with `attention`, also measures where it looks.
-    pub fn new(run: &'a Run, attention: bool) -> Result<PolicyController<'a>> {
+    /// Drives with `run`'s policy; with `attention`, also measures where it looks; with
+    /// `record`, keeps every frame for a Rerun recording.
+    pub fn new(run: &'a Run, attention: bool, record: bool) -> Result<PolicyController<'a>> {
         Ok(PolicyController {
             policy: &run.policy,
-            attention: attention
+            attention: (attention || record)
                 .then(|| Backprojection::of(&run.policy))
                 .transpose()?,
             last: [0.0; 2],
             on_sign: Vec::new(),
+            recording: record.then(Vec::new),
         })
     }
 }
@@ -105,30 +114,54 @@ impl Controller for PolicyController<'_> {
         let x = Tensor::from_vec(chw, (1, 3, h, w), &Device::Cpu)?;
         let mean: Vec<f32> = self.policy.forward(&x)?.mean.flatten_all()?.to_vec1()?;
         self.last = [f64::from(mean[0]), f64::from(mean[1])];
-        if let (Some(net), Some(frame)) = (&self.attention, obs.frame)
-            && let Some(b) = frame.sign_box
-        {
-            let maps = attention_maps(
-                self.policy,
-                net,
-                &x,
-                &[Variant::Original, Variant::Modified],
-            )?;
-            // The box in the camera's pixels, scaled to the policy's input as ingest resizes.
-            let (sx, sy) = (
-                w as f64 / f64::from(frame.width),
-                h as f64 / f64::from(frame.height),
+        let Some(frame) = obs.frame else {
+            return Ok(self.last);
+        };
+        // The box in the camera's pixels, scaled to the policy's input as ingest resizes.
+        let (sx, sy) = (
+            w as f64 / f64::from(frame.width),
+            h as f64 / f64::from(frame.height),
+        );
+        let sign = frame.sign_box.map(|b| {
+            [
+                f64::from(b[0]) * sx,
+                f64::from(b[1]) * sy,
+                f64::from(b[2]) * sx,
+                f64::from(b[3]) * sy,
+            ]
+        });
+        let wanted = self.recording.is_some() || sign.is_some();
+        let maps = match (&self.attention, wanted) {
+            (Some(net), true) => attention_maps(self.policy, net, &x, &VARIANTS)?
+                .pop()
+                .unwrap_or_default(),
+            _ => Vec::new(),
+        };
+        if let (Some(b), [original, modified]) = (sign, maps.as_slice()) {
+            let pixels = (
+                b[0].floor() as usize,
+                b[1].floor() as usize,
+                b[2].ceil() as usize,
+                b[3].ceil() as usize,
             );
-            let scaled = (
-                (f64::from(b[0]) * sx).floor() as usize,
-                (f64::from(b[1]) * sy).floor() as usize,
-                (f64::from(b[2]) * sx).ceil() as usize,
-                (f64::from(b[3]) * sy).ceil() as usize,
-            );
-            let mask = box_mask(w, h, scaled);
+            let mask = box_mask(w, h, pixels);
             self.on_sign.push(SignAttention {
-                original: attention_mass(&maps[0][0], &mask),
-                modified: attention_mass(&maps[0][1], &mask),
+                original: attention_mass(original, &mask),
+                modified: attention_mass(modified, &mask),
+            });
+        }
+        if let Some(recording) = &mut self.recording {
+            let (s, lateral) = obs.route.project(obs.pose.position);
+            recording.push(DriveFrame {
+                png: encode_png(image, w as u32, h as u32)?,
+                action: mean
+                    .get(..2)
+                    .and_then(|m| m.try_into().ok())
+                    .unwrap_or([0.0; 2]),
+                maps,
+                sign_box: sign.map(|b| b.map(|v| v as f32)),
+                to_line: obs.route.line_s - s,
+                lateral,
             });
         }
         Ok(self.last)
@@ -281,6 +314,9 @@ pub struct DriveSummary {
     pub jitter: f64,
     /// Mean attention on the sign over all trials' frames with it in view.
     pub attention_on_sign: Option<SignAttention>,
+    /// Per trial (named by its pattern), every frame, when [`DriveOptions::record`] asked.
+    #[serde(skip)]
+    pub recordings: Vec<(String, Vec<DriveFrame>)>,
 }
 
 /// What closed-loop driving needs besides the policy.
@@ -296,6 +332,8 @@ pub struct DriveOptions {
     pub chair: Chair,
     /// Measure the attention on the sign (costs a VisualBackProp per frame with it in view).
     pub attention: bool,
+    /// Keep every frame of every trial for a Rerun recording ([`DriveSummary::recordings`]).
+    pub record: bool,
 }
 
 impl Default for DriveOptions {
@@ -306,6 +344,7 @@ impl Default for DriveOptions {
             camera: Camera::default(),
             chair: Chair::default(),
             attention: true,
+            record: false,
         }
     }
 }
@@ -317,19 +356,26 @@ pub fn drive_policy(run: &Run, o: &DriveOptions) -> Result<DriveSummary> {
         .patterns
         .par_iter()
         .map(|p| {
-            let mut c = PolicyController::new(run, o.attention)?;
+            let mut c = PolicyController::new(run, o.attention, o.record)?;
             let mut t = run_trial(&course, &o.camera, &o.chair, *p, &mut c)?;
             t.attention_on_sign = mean_attention(&c.on_sign);
-            Ok((t, c.on_sign))
+            Ok((t, c.on_sign, c.recording))
         })
         .collect::<Result<Vec<_>>>()?;
-    let all: Vec<SignAttention> = trials.iter().flat_map(|(_, a)| a.iter().copied()).collect();
-    let trials: Vec<Trial> = trials.into_iter().map(|(t, _)| t).collect();
-    Ok(summarise(
-        run.dir.display().to_string(),
-        trials,
-        mean_attention(&all),
-    ))
+    let all: Vec<SignAttention> = (trials.iter())
+        .flat_map(|(_, a, _)| a.iter().copied())
+        .collect();
+    let mut recordings = Vec::new();
+    let mut done = Vec::new();
+    for (t, _, recording) in trials {
+        if let Some(frames) = recording {
+            recordings.push((t.pattern.clone(), frames));
+        }
+        done.push(t);
+    }
+    let mut summary = summarise(run.dir.display().to_string(), done, mean_attention(&all));
+    summary.recordings = recordings;
+    Ok(summary)
 }
 
 fn mean_attention(a: &[SignAttention]) -> Option<SignAttention> {
@@ -358,6 +404,7 @@ pub fn summarise(
         jitter: trials.iter().map(|t| t.jitter).sum::<f64>() / n,
         attention_on_sign,
         trials,
+        recordings: Vec::new(),
     }
 }
 

@@ -1,9 +1,10 @@
-//! `qbc drive --model RUN [--patterns all] [--seed S]`.
+//! `qbc drive --model RUN [--patterns all] [--seed S] [--save F.rrd]`.
 
 use std::io::Write;
 
-use qbc_sim::closed_loop::{DriveOptions, drive_policy};
+use qbc_sim::closed_loop::{DriveOptions, VARIANTS, drive_policy};
 use qbc_sim::course::Pattern;
+use qbc_sim::record::CAMERA_HZ;
 
 use crate::cli::DriveArgs;
 use crate::commands::output::{Outcome, print_json};
@@ -26,9 +27,22 @@ pub fn run(a: &DriveArgs) -> anyhow::Result<Outcome> {
         patterns,
         course_seed: a.seed,
         attention: !a.no_attention,
+        record: a.save.is_some(),
         ..DriveOptions::default()
     };
     let s = drive_policy(&run, &o)?;
+    let saved = match &a.save {
+        Some(path) => {
+            qbc_viz::drive::log_trials(
+                &s.recordings,
+                &VARIANTS,
+                f64::from(CAMERA_HZ),
+                &qbc_viz::timeline::Sink::Save(path.clone()),
+            )?
+            .saved
+        }
+        None => None,
+    };
     if a.json {
         print_json(&s)?;
         return Ok(Outcome::Success);
@@ -68,5 +82,12 @@ pub fn run(a: &DriveArgs) -> anyhow::Result<Outcome> {
         s.crossed,
         s.contacts
     )?;
+    if let Some((path, bytes)) = saved {
+        writeln!(
+            w,
+            "wrote {path} ({:.1} MiB); open it with `rerun {path}`",
+            bytes as f64 / (1u64 << 20) as f64
+        )?;
+    }
     Ok(Outcome::Success)
 }

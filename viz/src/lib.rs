@@ -8,6 +8,7 @@
 //!   Fig. 10, and the share of a map's mass inside a mask. They live with the policy whose
 //!   activations they read, so that the curation report (a stage below this one) can show
 //!   them too;
+//! - [`drive`]: closed-loop drives on the same layout (`qbc drive --save`);
 //! - [`timeline`]: the Rerun timelines of a dataset ([`timeline::log_dataset`]): frames,
 //!   actions recorded and predicted, ρ, weights and flags, attention overlays, a blueprint.
 //!
@@ -24,6 +25,7 @@
 #![forbid(unsafe_code)]
 
 pub mod curves;
+pub mod drive;
 mod error;
 pub mod timeline;
 

@@ -366,7 +366,7 @@ pub fn log_dataset(
             .collect::<Result<_>>()?,
     };
     progress.start("logging", episodes.iter().map(|e| e.length).sum(), "frames");
-    let mut memory = Vec::new();
+    let mut recordings = Recordings::new(sink);
     let mut summary = VizSummary {
         recordings: episodes.len(),
         frames: 0,
@@ -374,31 +374,62 @@ pub fn log_dataset(
         saved: None,
     };
     for e in &episodes {
-        let builder = rerun::RecordingStreamBuilder::new(APPLICATION)
-            .recording_name(format!("episode {}", e.episode_index));
-        let rec = match sink {
-            Sink::Save(_) => {
-                let (rec, storage) = builder.memory()?;
-                memory.push(storage);
-                rec
-            }
-            Sink::Connect(url) => builder.connect_grpc_opts(url.clone())?,
-            Sink::Spawn => builder.spawn()?,
-        };
-        start(&rec, &o.attention)?;
+        let rec = recordings.open(&format!("episode {}", e.episode_index), &o.attention)?;
         let (frames, maps) = log_episode(&rec, ds, e, model.as_ref(), curation, &o)?;
         rec.flush_blocking()?;
         summary.frames += frames;
         summary.attention_maps += maps;
         progress.advance(frames);
     }
-    if let Sink::Save(path) = sink {
-        let sinks: Vec<&rerun::sink::MemorySinkStorage> = memory.iter().collect();
+    summary.saved = recordings.finish()?;
+    progress.finish("");
+    Ok(summary)
+}
+
+/// Several recordings on their way to one sink; for a file, kept in memory and written as one
+/// `.rrd` (under a temporary name) by [`Recordings::finish`].
+pub(crate) struct Recordings<'a> {
+    sink: &'a Sink,
+    memory: Vec<rerun::sink::MemorySinkStorage>,
+}
+
+impl<'a> Recordings<'a> {
+    pub(crate) fn new(sink: &'a Sink) -> Recordings<'a> {
+        Recordings {
+            sink,
+            memory: Vec::new(),
+        }
+    }
+
+    /// A new recording named `name`, with the blueprint and series styles sent.
+    pub(crate) fn open(
+        &mut self,
+        name: &str,
+        attention: &[Variant],
+    ) -> Result<rerun::RecordingStream> {
+        let builder = rerun::RecordingStreamBuilder::new(APPLICATION).recording_name(name);
+        let rec = match self.sink {
+            Sink::Save(_) => {
+                let (rec, storage) = builder.memory()?;
+                self.memory.push(storage);
+                rec
+            }
+            Sink::Connect(url) => builder.connect_grpc_opts(url.clone())?,
+            Sink::Spawn => builder.spawn()?,
+        };
+        start(&rec, attention)?;
+        Ok(rec)
+    }
+
+    /// Writes the `.rrd` of a file sink: its path and size.
+    pub(crate) fn finish(self) -> Result<Option<(String, u64)>> {
+        let Sink::Save(path) = self.sink else {
+            return Ok(None);
+        };
+        let sinks: Vec<&rerun::sink::MemorySinkStorage> = self.memory.iter().collect();
         let bytes = rerun::sink::MemorySinkStorage::concat_memory_sinks_as_bytes(&sinks)
             .map_err(|e| Error::Rerun(format!("{}: {e}", path.display())))?;
         write_atomic(path, &bytes)?;
-        summary.saved = Some((path.display().to_string(), bytes.len() as u64));
+        Ok(Some((path.display().to_string(), bytes.len() as u64)))
     }
-    progress.finish("");
-    Ok(summary)
 }

@@ -1,0 +1,110 @@
+//! Closed-loop drives on the Rerun timelines (`qbc drive --save`): one recording per trial,
+//! on the dataset layout of [`crate::timeline`], so a drive reads like an episode: the frame the
+//! policy saw with its attention overlays and the sign's box, the action it drove with, and
+//! how far the chair was from the stop line and the centre line.
+
+use serde::Serialize;
+
+use crate::attention::{Map, Variant};
+use crate::error::Result;
+use crate::timeline::{Recordings, Sink, entity};
+
+/// Entities of a drive besides the dataset's.
+pub mod drive_entity {
+    /// The stop sign's box in the frame, while it is in view.
+    pub const SIGN: &str = "observation.image/sign";
+    /// Distance along the route to the stop line (m, negative past it).
+    pub const TO_LINE: &str = "closed_loop/to_line";
+    /// Lateral offset from the centre line (m, left positive).
+    pub const LATERAL: &str = "closed_loop/lateral";
+}
+
+/// One camera frame of a trial.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DriveFrame {
+    /// The frame as the policy saw it (PNG).
+    pub png: Vec<u8>,
+    /// The policy's mean action, which drove the chair.
+    pub action: [f32; 2],
+    /// Attention maps, one per variant logged.
+    pub maps: Vec<Map>,
+    /// The stop sign's box in the frame's pixels `[x0, y0, x1, y1]`.
+    pub sign_box: Option<[f32; 4]>,
+    /// Distance to the stop line along the route (m).
+    pub to_line: f64,
+    /// Lateral offset from the centre line (m).
+    pub lateral: f64,
+}
+
+/// What was logged.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DriveLogSummary {
+    /// Recordings (trials).
+    pub recordings: usize,
+    /// Frames logged.
+    pub frames: usize,
+    /// The `.rrd` written, with its size in bytes.
+    pub saved: Option<(String, u64)>,
+}
+
+/// Logs each `(name, frames)` trial, its frames `1 / fps` s apart, with the attention maps of
+/// `variants` (in the order of [`DriveFrame::maps`]), to `sink`.
+pub fn log_trials(
+    trials: &[(String, Vec<DriveFrame>)],
+    variants: &[Variant],
+    fps: f64,
+    sink: &Sink,
+) -> Result<DriveLogSummary> {
+    let mut recordings = Recordings::new(sink);
+    let mut frames = 0;
+    for (name, trial) in trials {
+        let rec = recordings.open(&format!("drive {name}"), variants)?;
+        rec.log_static(
+            entity::POLICY_MEAN,
+            &rerun::SeriesLines::new().with_names(["policy forward", "policy turn"]),
+        )?;
+        for (k, f) in trial.iter().enumerate() {
+            rec.set_time_sequence("frame_index", k as i64);
+            rec.set_duration_secs("timestamp", k as f64 / fps.max(1e-9));
+            rec.log(
+                entity::IMAGE,
+                &rerun::EncodedImage::from_file_contents(f.png.clone())
+                    .with_media_type(rerun::MediaType::PNG)
+                    .with_draw_order(0.0),
+            )?;
+            rec.log(
+                entity::POLICY_MEAN,
+                &rerun::Scalars::new(f.action.map(f64::from)),
+            )?;
+            rec.log(drive_entity::TO_LINE, &rerun::Scalars::single(f.to_line))?;
+            rec.log(drive_entity::LATERAL, &rerun::Scalars::single(f.lateral))?;
+            for (map, variant) in f.maps.iter().zip(variants) {
+                rec.log(
+                    entity::attention(*variant),
+                    &rerun::Image::from_rgba32(
+                        map.heat_rgba(),
+                        [map.width as u32, map.height as u32],
+                    )
+                    .with_opacity(0.7)
+                    .with_draw_order(1.0),
+                )?;
+            }
+            match f.sign_box {
+                Some([x0, y0, x1, y1]) => rec.log(
+                    drive_entity::SIGN,
+                    &rerun::Boxes2D::from_mins_and_sizes([(x0, y0)], [(x1 - x0, y1 - y0)])
+                        .with_labels(["stop sign"])
+                        .with_draw_order(2.0),
+                )?,
+                None => rec.log(drive_entity::SIGN, &rerun::Clear::flat())?,
+            }
+        }
+        rec.flush_blocking()?;
+        frames += trial.len();
+    }
+    Ok(DriveLogSummary {
+        recordings: trials.len(),
+        frames,
+        saved: recordings.finish()?,
+    })
+}
