@@ -7,7 +7,7 @@ use serde::Serialize;
 
 use crate::attention::{Map, Variant};
 use crate::error::Result;
-use crate::timeline::{Recordings, Sink, entity};
+use crate::timeline::{Recordings, Sink, entity, log_frame};
 
 /// Entities of a drive besides the dataset's.
 pub mod drive_entity {
@@ -59,36 +59,16 @@ pub fn log_trials(
     let mut frames = 0;
     for (name, trial) in trials {
         let rec = recordings.open(&format!("drive {name}"), variants)?;
-        rec.log_static(
-            entity::POLICY_MEAN,
-            &rerun::SeriesLines::new().with_names(["policy forward", "policy turn"]),
-        )?;
         for (k, f) in trial.iter().enumerate() {
             rec.set_time_sequence("frame_index", k as i64);
             rec.set_duration_secs("timestamp", k as f64 / fps.max(1e-9));
-            rec.log(
-                entity::IMAGE,
-                &rerun::EncodedImage::from_file_contents(f.png.clone())
-                    .with_media_type(rerun::MediaType::PNG)
-                    .with_draw_order(0.0),
-            )?;
+            log_frame(&rec, &f.png, f.maps.iter().zip(variants))?;
             rec.log(
                 entity::POLICY_MEAN,
                 &rerun::Scalars::new(f.action.map(f64::from)),
             )?;
             rec.log(drive_entity::TO_LINE, &rerun::Scalars::single(f.to_line))?;
             rec.log(drive_entity::LATERAL, &rerun::Scalars::single(f.lateral))?;
-            for (map, variant) in f.maps.iter().zip(variants) {
-                rec.log(
-                    entity::attention(*variant),
-                    &rerun::Image::from_rgba32(
-                        map.heat_rgba(),
-                        [map.width as u32, map.height as u32],
-                    )
-                    .with_opacity(0.7)
-                    .with_draw_order(1.0),
-                )?;
-            }
             match f.sign_box {
                 Some([x0, y0, x1, y1]) => rec.log(
                     drive_entity::SIGN,

@@ -238,6 +238,33 @@ fn run_policy(
     Ok(out)
 }
 
+/// Logs a frame (PNG) and its attention overlays at the stream's current time; returns the
+/// overlays logged.
+pub(crate) fn log_frame<'m>(
+    rec: &rerun::RecordingStream,
+    png: &[u8],
+    overlays: impl Iterator<Item = (&'m Map, &'m Variant)>,
+) -> Result<u64> {
+    rec.log(
+        entity::IMAGE,
+        &rerun::EncodedImage::from_file_contents(png.to_vec())
+            .with_media_type(rerun::MediaType::PNG)
+            .with_draw_order(0.0),
+    )?;
+    let mut n = 0;
+    for (map, variant) in overlays {
+        let size = [map.width as u32, map.height as u32];
+        rec.log(
+            entity::attention(*variant),
+            &rerun::Image::from_rgba32(map.heat_rgba(), size)
+                .with_opacity(0.7)
+                .with_draw_order(1.0),
+        )?;
+        n += 1;
+    }
+    Ok(n)
+}
+
 /// Logs one episode into `rec`; returns the frames and attention maps logged.
 fn log_episode(
     rec: &rerun::RecordingStream,
@@ -258,11 +285,11 @@ fn log_episode(
         rec.set_time_sequence("frame_index", row.frame_index);
         rec.set_duration_secs("timestamp", row.timestamp as f64);
         rec.set_timestamp_nanos_since_epoch("log_time", row.log_time_ns);
-        rec.log(
-            entity::IMAGE,
-            &rerun::EncodedImage::from_file_contents(row.png.clone())
-                .with_media_type(rerun::MediaType::PNG)
-                .with_draw_order(0.0),
+        let overlays = policy.as_ref().and_then(|p| p.maps.get(k));
+        maps += log_frame(
+            rec,
+            &row.png,
+            overlays.into_iter().flatten().zip(&o.attention),
         )?;
         rec.log(
             entity::ACTION,
@@ -277,16 +304,6 @@ fn log_episode(
                 entity::POLICY_STD,
                 &rerun::Scalars::new(p.std[k].map(f64::from)),
             )?;
-            for (map, variant) in p.maps.get(k).into_iter().flatten().zip(&o.attention) {
-                let size = [map.width as u32, map.height as u32];
-                rec.log(
-                    entity::attention(*variant),
-                    &rerun::Image::from_rgba32(map.heat_rgba(), size)
-                        .with_opacity(0.7)
-                        .with_draw_order(1.0),
-                )?;
-                maps += 1;
-            }
         }
         if let Some(s) = scores.and_then(|s| s.get(k)) {
             rec.log(entity::RHO, &rerun::Scalars::single(s.rho as f64))?;
