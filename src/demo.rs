@@ -212,8 +212,8 @@ pub fn run(
         }
     };
     let patterns: Vec<Pattern> = (plan.patterns.iter())
-        .filter_map(|p| Pattern::parse(p))
-        .collect();
+        .map(|p| Pattern::parse(p).ok_or_else(|| anyhow::anyhow!("no start pattern {p:?}")))
+        .collect::<anyhow::Result<_>>()?;
     let sim = SimOptions {
         drives: plan.drives,
         bad: plan.bad.clone(),
@@ -297,7 +297,8 @@ pub fn run(
         results.push(QResult { q, seeds });
     }
     let rrd = o.out.join("demo.rrd");
-    let first = &results[1].seeds[0];
+    let first =
+        (results.last().and_then(|r| r.seeds.first())).context("the plan trained no q-BC run")?;
     let run = qbc_train::Run::open(Path::new(&first.run))?;
     let curation = qbc_viz::timeline::Curation::read(Path::new(&first.scores), &ds)?;
     qbc_viz::timeline::log_dataset(
@@ -419,6 +420,10 @@ pub fn table(results: &[QResult], plan: &Plan) -> String {
             }),
         ),
         (
+            "closed loop: lateral RMS from the centre line (m)",
+            Box::new(values(|s| Some(s.drive.lateral_rms), 3)),
+        ),
+        (
             "closed loop: steering jitter (mean |Δturn|)",
             Box::new(values(|s| Some(s.drive.jitter), 3)),
         ),
@@ -433,7 +438,7 @@ pub fn table(results: &[QResult], plan: &Plan) -> String {
     ];
     let mut md = String::from("| | q = 1 (BC) | q = 0.8 (q-BC) |\n|---|---|---|\n");
     for (name, cell) in rows {
-        let cells: Vec<String> = results.iter().map(|r| cell(r)).collect();
+        let cells: Vec<String> = results.iter().map(&cell).collect();
         md.push_str(&format!("| {name} | {} |\n", cells.join(" | ")));
     }
     md

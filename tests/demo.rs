@@ -23,21 +23,33 @@ fn quick_demo_compares_both_q_and_ranks_a_bad_drive_lowest() {
         assert!(nll.is_finite(), "q = {q}: {nll}");
         for part in ["episodes", "frames", "segments"] {
             let c = &seed["agreement"][part];
-            let (flagged, both) = (c["flagged"].as_u64(), c["both"].as_u64());
-            assert!(both <= flagged, "q = {q} {part}: {c}");
+            let n = |k: &str| c[k].as_u64().unwrap_or_else(|| panic!("{part}.{k}: {c}"));
+            assert!(n("both") <= n("flagged"), "q = {q} {part}: {c}");
+            // Several flagged segments may cover one run of departing frames.
+            if part != "segments" {
+                assert!(n("both") <= n("wrong"), "q = {q} {part}: {c}");
+            }
         }
+        // One zigzag and one no-stop drive among the 7 trained on.
+        assert_eq!(seed["agreement"]["episodes"]["wrong"], 2);
         let drive = &seed["drive"];
-        assert_eq!(drive["trials"].as_array().map(Vec::len), Some(2));
-        assert!(drive["successes"].as_u64().is_some_and(|n| n <= 2));
+        let trials = drive["trials"].as_array().expect("trials");
+        assert_eq!(trials.len(), 2);
+        let mut sign_frames = 0;
+        for t in trials {
+            sign_frames += t["sign_frames"].as_u64().expect("sign frames");
+            let stop = t["stop_error"].as_f64();
+            let on_line = stop.is_some_and(|e| e.abs() <= 0.3);
+            assert_eq!(t["success"].as_bool(), Some(on_line), "{t}");
+        }
         let jitter = drive["jitter"].as_f64().expect("jitter");
         assert!((0.0..=2.0).contains(&jitter), "{jitter}");
-        if let Some(a) = drive["attention_on_sign"].as_object() {
-            for v in a.values() {
-                assert!(
-                    v.as_f64().is_some_and(|x| (0.0..=1.0).contains(&x)),
-                    "{a:?}"
-                );
-            }
+        // Attention is measured on every frame with the sign in view (none when a weak policy
+        // never got that far).
+        let attention = drive["attention_on_sign"].as_object();
+        assert_eq!(attention.is_some(), sign_frames > 0, "{drive}");
+        for v in attention.into_iter().flat_map(|a| a.values()) {
+            assert!(v.as_f64().is_some_and(|x| (0.0..=1.0).contains(&x)), "{v}");
         }
     }
     // q-BC at q = 0.8 ranks an injected bad drive lowest (the zigzag: wrong over most of the

@@ -52,14 +52,37 @@ fn simulated_logs_ingest_into_the_episodes_their_truth_states() {
             })
             .filter(|d| *d)
             .count();
+        // Where the departing frames lie: none in a clean drive, in the middle of a zigzag
+        // drive, towards the end of a no-stop drive (from where the clean driver brakes).
+        let flags: Vec<bool> = rows.iter().map(|r| frames[&r.log_time_ns]).collect();
+        let first = (flags.iter().position(|d| *d)).map(|i| i as f64 / flags.len() as f64);
+        let file = &source.file;
         match truth.drives[0].kind {
-            DriveKind::Clean => assert_eq!(departing, 0, "{}", source.file),
-            _ => assert!(
-                departing >= 10,
-                "{}: {departing} departing frames",
-                source.file
-            ),
+            DriveKind::Clean => assert_eq!(departing, 0, "{file}"),
+            DriveKind::Zigzag => {
+                assert!(departing >= 10, "{file}: {departing} departing frames");
+                assert!(
+                    first.is_some_and(|f| f > 0.02 && f < 0.5),
+                    "{file}: {first:?}"
+                );
+                let end = &flags[flags.len() - 20..];
+                assert!(!end.iter().any(|d| *d), "{file}: stops cleanly");
+            }
+            DriveKind::NoStop => {
+                assert!(departing >= 10, "{file}: {departing} departing frames");
+                assert!(first.is_some_and(|f| f > 0.4), "{file}: {first:?}");
+            }
         }
+        assert_eq!(truth.image_size, (320, 240));
+        // The sign is in view towards the end of every drive, its box inside the image.
+        let boxes: Vec<[u32; 4]> = truth.frames.iter().filter_map(|f| f.sign_box).collect();
+        assert!(
+            boxes.len() > 20,
+            "{file}: {} frames show the sign",
+            boxes.len()
+        );
+        let inside = |b: &[u32; 4]| b[0] < b[2] && b[2] <= 320 && b[1] < b[3] && b[3] <= 240;
+        assert!(boxes.iter().all(inside), "{file}");
         // Stopped on the line for 3 s: the episode ends on that stop.
         assert_eq!(
             source.split_reason,
@@ -92,4 +115,19 @@ fn sim_refuses_more_bad_drives_than_drives_and_unknown_kinds() {
     let unknown = qbc(&[&"sim", &"-o", &out, &"--bad", &"swerve:1"]);
     assert!(!unknown.status.success());
     assert!(String::from_utf8_lossy(&unknown.stderr).contains("swerve"));
+    // Logs are never written over, nor beside an earlier run's.
+    std::fs::create_dir_all(&out).expect("mkdir");
+    std::fs::write(out.join("ride.mcap"), b"mine").expect("write");
+    let busy = qbc(&[
+        &"sim",
+        &"-o",
+        &out,
+        &"--drives",
+        &"1",
+        &"--bad",
+        &"no-stop:0",
+    ]);
+    assert!(!busy.status.success());
+    assert!(String::from_utf8_lossy(&busy.stderr).contains("not empty"));
+    assert_eq!(std::fs::read(out.join("ride.mcap")).expect("kept"), b"mine");
 }

@@ -69,7 +69,11 @@ impl DatasetTruth {
             .samples
             .iter()
             .map(|x| {
-                let file = &ds.sources[x.episode_index as usize].file;
+                let file = &(ds.sources.get(x.episode_index as usize))
+                    .ok_or_else(|| {
+                        Error::Options(format!("no source for episode {}", x.episode_index))
+                    })?
+                    .file;
                 self.departs
                     .get(&(file.clone(), x.log_time_ns))
                     .copied()
@@ -151,19 +155,26 @@ pub fn agreement(
     for (row, s) in scores.samples.iter().enumerate() {
         first.entry(s.episode_index).or_insert(row);
     }
-    let mut in_segment = vec![false; departs.len()];
+    let in_segment: Vec<bool> = (scores.samples.iter())
+        .map(|s| s.flagged && judged(s.episode_index))
+        .collect();
     let mut segments = Counts {
         flagged: 0,
         wrong: 0,
         both: 0,
     };
     for seg in scores.segments.iter().filter(|s| judged(s.episode_index)) {
-        let base = first.get(&seg.episode_index).copied().unwrap_or(0);
-        let rows = (base + seg.start_frame as usize)..(base + seg.end_frame as usize + 1);
-        let rows = rows.start.min(departs.len())..rows.end.min(departs.len());
+        let base = first.get(&seg.episode_index).copied().ok_or_else(|| {
+            Error::Options(format!(
+                "segment {} names episode {}, which has no frame",
+                seg.segment_index, seg.episode_index
+            ))
+        })?;
+        // `end_frame` is one past the segment's last frame.
+        let rows = (base + seg.start_frame as usize).min(departs.len())
+            ..(base + seg.end_frame as usize).min(departs.len());
         segments.flagged += 1;
-        segments.both += usize::from(departs[rows.clone()].iter().any(|d| *d));
-        in_segment[rows].iter_mut().for_each(|f| *f = true);
+        segments.both += usize::from(departs[rows].iter().any(|d| *d));
     }
     // Runs of departing frames within an episode.
     segments.wrong = (0..departs.len())

@@ -1,7 +1,8 @@
 //! Closed loop (DESIGN §10): a controller drives the chair from each pattern's start. The
 //! camera frame is rendered, JPEG-coded and decoded and resized exactly as `qbc ingest` does, at
 //! the camera's 10 Hz; the chair moves at 50 Hz on the last command. A trial ends once the
-//! chair has rested for 2 s after moving, has run 3 m past the line, or is out of time.
+//! chair has rested for 2 s after moving, has not moved for 10 s (stuck at a wall), has run
+//! 3 m past the line, or is out of time.
 //!
 //! Metrics per trial: success (stopped within ±0.3 m of the line), the stop-distance error,
 //! whether it crossed the line (more than 0.3 m past it at any time), wall contacts, lateral RMS
@@ -30,6 +31,8 @@ use crate::render::{Camera, Frame, render};
 pub const STOP_TOLERANCE: f64 = 0.3;
 /// Seconds at rest that end a trial.
 const REST_S: f64 = 2.0;
+/// Seconds without moving (resting or pinned against a wall) that end a trial.
+const STUCK_S: f64 = 10.0;
 /// How far past the line (m) a trial goes on before it ends.
 const RUN_ON: f64 = 3.0;
 
@@ -113,7 +116,13 @@ impl Controller for PolicyController<'_> {
         }
         let x = Tensor::from_vec(chw, (1, 3, h, w), &Device::Cpu)?;
         let mean: Vec<f32> = self.policy.forward(&x)?.mean.flatten_all()?.to_vec1()?;
-        self.last = [f64::from(mean[0]), f64::from(mean[1])];
+        let [forward, turn] = mean
+            .get(..2)
+            .and_then(|m| <[f32; 2]>::try_from(m).ok())
+            .ok_or_else(|| {
+                Error::Options(format!("the policy has {} actions, not 2", mean.len()))
+            })?;
+        self.last = [f64::from(forward), f64::from(turn)];
         let Some(frame) = obs.frame else {
             return Ok(self.last);
         };
@@ -154,10 +163,7 @@ impl Controller for PolicyController<'_> {
             let (s, lateral) = obs.route.project(obs.pose.position);
             recording.push(DriveFrame {
                 png: encode_png(image, w as u32, h as u32)?,
-                action: mean
-                    .get(..2)
-                    .and_then(|m| m.try_into().ok())
-                    .unwrap_or([0.0; 2]),
+                action: [forward, turn],
                 maps,
                 sign_box: sign.map(|b| b.map(|v| v as f32)),
                 to_line: obs.route.line_s - s,
@@ -212,16 +218,17 @@ pub fn run_trial(
     let max_ticks = ((route.length() / 0.2 + 20.0) * f64::from(RATE_HZ)) as usize;
     let (w, h) = controller.image_size();
     let (mut rest_ticks, mut moved, mut in_contact) = (0usize, false, false);
+    let mut stuck_ticks = 0usize;
     let (mut contacts, mut lateral_sq, mut max_s, mut sign_frames) = (0u32, 0.0, 0.0f64, 0usize);
     let mut turns = Vec::new();
     let mut ticks = 0;
     while ticks < max_ticks {
         let (s, lateral) = route.project(pose.position);
         max_s = max_s.max(s);
-        lateral_sq += lateral * lateral;
         if s > route.line_s + RUN_ON {
             break;
         }
+        lateral_sq += lateral * lateral;
         let frame;
         let image;
         let obs = if ticks % per_frame == 0 {
@@ -252,8 +259,19 @@ pub fn run_trial(
         in_contact = step.contact;
         pose = step.pose;
         ticks += 1;
-        if step.speed.abs() > 0.0 {
-            (moved, rest_ticks) = (true, 0);
+        // At rest means stopped by the stick: a chair pinned against a wall is not resting,
+        // only stuck (which ends the trial after `STUCK_S`).
+        stuck_ticks = if step.speed.abs() > 0.0 {
+            0
+        } else {
+            stuck_ticks + 1
+        };
+        if stuck_ticks as f64 >= STUCK_S * f64::from(RATE_HZ) {
+            break;
+        }
+        if step.speed.abs() > 0.0 || step.contact {
+            moved |= step.speed.abs() > 0.0;
+            rest_ticks = 0;
         } else if moved {
             rest_ticks += 1;
             if rest_ticks as f64 >= REST_S * f64::from(RATE_HZ) {
@@ -262,6 +280,7 @@ pub fn run_trial(
         }
     }
     let (s, _) = route.project(pose.position);
+    max_s = max_s.max(s);
     let rested = moved && rest_ticks as f64 >= REST_S * f64::from(RATE_HZ);
     let stop_error = rested.then_some(s - route.line_s);
     let jitter = turns.windows(2).map(|t| (t[1] - t[0]).abs()).sum::<f64>()
@@ -337,6 +356,8 @@ pub struct DriveOptions {
 }
 
 impl Default for DriveOptions {
+    /// All 8 patterns on the course of seed 0, the default camera and chair, attention
+    /// measured, nothing recorded.
     fn default() -> Self {
         DriveOptions {
             patterns: Pattern::all(),
@@ -482,7 +503,7 @@ mod tests {
             &mut scripted(&course, p, true),
         )
         .expect("trial");
-        // It drives on round the corner until a wall stops it.
+        // It drives on past the line, round the corner or into a wall.
         assert!(t.crossed && !t.success, "{t:?}");
         assert!(t.stop_error.is_none_or(|e| e > STOP_TOLERANCE), "{t:?}");
     }

@@ -44,6 +44,9 @@ pub struct Style {
 }
 
 impl Default for Style {
+    /// Cruise at 0.6 of full forward, 1 m look-ahead, braking at 0.3 m/s², 0.8 of full
+    /// forward per second at most, 0.25 s reaction delay, noise σ 0.02 / 0.05 correlated over
+    /// 0.8 s, 1 s at rest before setting off, 3 s held on the line.
     fn default() -> Self {
         Style {
             cruise: 0.6,
@@ -100,6 +103,8 @@ pub struct Driver {
     stop_s: f64,
     /// The zigzag's stretch of route.
     zigzag: [f64; 2],
+    /// When the zigzag began (s): its oscillation starts from zero there.
+    zigzag_since: Option<f64>,
     rng: StdRng,
     noise: [f64; 2],
     seen: std::collections::VecDeque<Pose>,
@@ -130,6 +135,7 @@ impl Driver {
             clean_stop_s,
             stop_s,
             zigzag,
+            zigzag_since: None,
             rng,
             noise: [0.0; 2],
             seen: std::collections::VecDeque::new(),
@@ -137,11 +143,6 @@ impl Driver {
             phase: Phase::Rest,
             t: 0.0,
         }
-    }
-
-    /// The route driven.
-    pub fn route(&self) -> &Route {
-        &self.route
     }
 
     /// The next command, given the chair's true pose now.
@@ -170,7 +171,7 @@ impl Driver {
             ],
             false => [0.0, 0.0],
         };
-        let clean = noisy(self.steer(seen, s, self.clean_stop_s, false));
+        let clean = noisy(self.steer(seen, s, self.clean_stop_s, None));
         let phase = self.phase;
         let action = match self.phase {
             Phase::Rest => {
@@ -181,8 +182,9 @@ impl Driver {
             }
             Phase::Holding { .. } => [0.0, 0.0],
             Phase::Driving => {
-                let zigzag =
-                    self.kind == DriveKind::Zigzag && (self.zigzag[0]..self.zigzag[1]).contains(&s);
+                let zigzag = (self.kind == DriveKind::Zigzag
+                    && (self.zigzag[0]..self.zigzag[1]).contains(&s))
+                .then(|| self.t - *self.zigzag_since.get_or_insert(self.t));
                 let a = self.steer(seen, s, self.stop_s, zigzag);
                 if a[0] <= 0.0 {
                     self.phase = Phase::Holding { since: self.t };
@@ -193,7 +195,6 @@ impl Driver {
         // While resting or holding, the clean driver rests or holds too.
         let clean = match phase {
             Phase::Driving => clean,
-            _ if self.kind == DriveKind::NoStop && s > self.clean_stop_s => [0.0, 0.0],
             _ => action,
         };
         let action = action.map(|x| x.clamp(-1.0, 1.0));
@@ -211,8 +212,9 @@ impl Driver {
     }
 
     /// Pure pursuit towards the look-ahead point and a speed that stops at `stop_s`, from the
-    /// last stick position (rate-limited), with the zigzag's oscillation when `zigzag`.
-    fn steer(&self, seen: Pose, s: f64, stop_s: f64, zigzag: bool) -> [f64; 2] {
+    /// last stick position (rate-limited), with the zigzag's oscillation `zigzag` seconds into
+    /// it.
+    fn steer(&self, seen: Pose, s: f64, stop_s: f64, zigzag: Option<f64>) -> [f64; 2] {
         let st = self.style;
         let dt = 1.0 / f64::from(RATE_HZ);
         let target = self.route.at(s + st.lookahead);
@@ -231,8 +233,8 @@ impl Driver {
             .clamp(self.last[0] - step, self.last[0] + step)
             .max(0.0);
         let forward = if to_stop < 0.03 { 0.0 } else { forward };
-        if zigzag {
-            turn += ZIGZAG_AMPLITUDE * (2.0 * std::f64::consts::PI * self.t / ZIGZAG_PERIOD).sin();
+        if let Some(t) = zigzag {
+            turn += ZIGZAG_AMPLITUDE * (2.0 * std::f64::consts::PI * t / ZIGZAG_PERIOD).sin();
         }
         [forward, turn]
     }

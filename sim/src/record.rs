@@ -31,9 +31,9 @@ pub const CAMERA_HZ: u32 = 10;
 /// JPEG quality of the camera frames.
 pub const JPEG_QUALITY: u8 = 85;
 /// A recorded action departs from the clean driver's when an axis differs by more than this
-/// within [`DEPARTURE_WINDOW_S`] of the frame.
+/// (gaps of less than [`DEPARTURE_WINDOW_S`] between departing moments count as departing).
 pub const DEPARTURE: f64 = 0.1;
-/// See [`DEPARTURE`]: half the window, seconds (bridges a zigzag's zero crossings).
+/// See [`DEPARTURE`]: the longest gap bridged, seconds (a zigzag's zero crossings).
 pub const DEPARTURE_WINDOW_S: f64 = 0.5;
 /// Log time of the first drive; each later drive starts 1 000 s after the one before.
 const START_NS: i64 = 1_750_000_000_000_000_000;
@@ -218,15 +218,19 @@ fn write_drive(
     let jitter =
         |k: usize, base: i64| base + ((k as i64 * 7_919 + index as i64 * 131) % 3_000) * 1_000;
     let window = (DEPARTURE_WINDOW_S * f64::from(RATE_HZ)) as usize;
+    // A frame departs when its tick does, or when it lies in a gap shorter than the window
+    // between departing ticks (a zigzag's zero crossings): gaps are closed, ends not widened.
+    let departing = |t: &Tick| {
+        (t.action[0] - t.clean[0]).abs() > DEPARTURE || (t.action[1] - t.clean[1]).abs() > DEPARTURE
+    };
     let departs_at = |k: usize| {
-        let (a, b) = (
-            k.saturating_sub(window),
-            (k + window + 1).min(drive.ticks.len()),
-        );
-        drive.ticks[a..b].iter().any(|t| {
-            (t.action[0] - t.clean[0]).abs() > DEPARTURE
-                || (t.action[1] - t.clean[1]).abs() > DEPARTURE
-        })
+        let before = drive.ticks[k.saturating_sub(window)..=k]
+            .iter()
+            .any(departing);
+        let after = drive.ticks[k..(k + window + 1).min(drive.ticks.len())]
+            .iter()
+            .any(departing);
+        before && after
     };
     let mut out = Ros2McapWriter::create(&path)?;
     let mut frames = Vec::new();
@@ -287,15 +291,23 @@ fn write_drive(
 /// Simulates `o.drives` drives on the course of `o.seed` (the patterns in turn) and
 /// writes each as a log with its truth into `dir`, in parallel. `progress` counts drives.
 pub fn write_logs(dir: &Path, o: &SimOptions, progress: &dyn Progress) -> Result<Vec<SimLog>> {
-    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
-        path: dir.into(),
-        source,
-    })?;
     let kinds = o.kinds()?;
-    let course = Course::new(o.seed);
     if o.patterns.is_empty() {
         return Err(Error::Options("no start pattern to drive from".into()));
     }
+    let io = |source| Error::Io {
+        path: dir.into(),
+        source,
+    };
+    // Never overwrite logs, nor leave an earlier run's drives beside this run's.
+    if dir.exists() && std::fs::read_dir(dir).map_err(io)?.next().is_some() {
+        return Err(Error::Options(format!(
+            "{} is not empty: simulated logs go into a new or empty folder",
+            dir.display()
+        )));
+    }
+    std::fs::create_dir_all(dir).map_err(io)?;
+    let course = Course::new(o.seed);
     progress.start("simulating", o.drives as u64, "drives");
     let logs = (0..o.drives)
         .into_par_iter()

@@ -152,7 +152,7 @@ pub fn render(course: &Course, camera: &Camera, position: P2, heading: f64, ligh
 
 /// The nearest wall face a ray from `p` along the unit vector `d` hits: distance along the
 /// ray, the wall, and the position along the wall.
-fn nearest_wall<'a>(course: &'a Course, p: P2, d: P2) -> Option<(f64, &'a Wall, f64)> {
+fn nearest_wall(course: &Course, p: P2, d: P2) -> Option<(f64, &Wall, f64)> {
     let mut best: Option<(f64, &Wall, f64)> = None;
     for wall in &course.walls {
         let e = [wall.b[0] - wall.a[0], wall.b[1] - wall.a[1]];
@@ -317,13 +317,14 @@ mod tests {
                 frame.sign_pixels
             );
             last = frame.sign_pixels;
-            // Every red pixel of the image lies in the box (nothing else on the course is
-            // this red), and the box is mostly face.
+            // Every pixel of the sign's red, whatever its shading, lies in the box (the red
+            // objects on the shelves are less saturated), and the box is mostly face.
             let area = (b[2] - b[0]) * (b[3] - b[1]);
             assert!(frame.sign_pixels * 10 >= area * 6, "{metres} m: {b:?}");
             for (i, px) in frame.rgb.chunks_exact(3).enumerate() {
                 let (x, y) = ((i % 320) as u32, (i / 320) as u32);
-                if px[0] > 150 && px[1] < 40 && px[2] < 45 {
+                let [red, green, blue] = [px[0], px[1], px[2]].map(u32::from);
+                if red > 60 && red > 4 * green && red > 4 * blue {
                     assert!(
                         x >= b[0] && x < b[2] && y >= b[1] && y < b[3],
                         "red at {x},{y}"
@@ -337,8 +338,10 @@ mod tests {
     fn the_sign_is_absent_out_of_view_and_behind_walls() {
         let course = Course::new(0);
         let cam = Camera::default();
-        // On the bottom leg heading +x: the sign is behind the inner block.
-        let behind_walls = render(&course, &cam, [4.0, 1.0], 0.0, 1.0);
+        // On the bottom leg, looking straight at the sign: the inner block hides it.
+        let (p, sign) = ([8.0, 1.0], course.sign);
+        let towards = (sign[1] - p[1]).atan2(sign[0] - p[0]);
+        let behind_walls = render(&course, &cam, p, towards, 1.0);
         assert_eq!(behind_walls.sign_box, None);
         // Before the line, looking back down the corridor.
         let (p, _) = pose_before_line(&course, 3.0);
