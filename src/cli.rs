@@ -403,6 +403,11 @@ pub struct ScoreArgs {
     /// Thumbnails of the worst moments in the report.
     #[arg(long, default_value_t = scoring().thumbnails)]
     pub thumbnails: usize,
+    /// Ground truth to check the flags against: `*.truth.json` files (`qbc sim` writes one
+    /// beside each log) or folders of them; precision and recall go into summary.json and the
+    /// report.
+    #[arg(long, num_args = 1..)]
+    pub truth: Vec<PathBuf>,
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,

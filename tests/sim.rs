@@ -131,3 +131,77 @@ fn sim_refuses_more_bad_drives_than_drives_and_unknown_kinds() {
     assert!(String::from_utf8_lossy(&busy.stderr).contains("not empty"));
     assert_eq!(std::fs::read(out.join("ride.mcap")).expect("kept"), b"mine");
 }
+
+#[test]
+fn score_checks_its_flags_against_the_simulators_truth() {
+    let tmp = Dir::new();
+    let (logs, ds, run, scores) = (
+        tmp.path("logs"),
+        tmp.path("ds"),
+        tmp.path("run"),
+        tmp.path("scores"),
+    );
+    qbc_ok(&[
+        &"sim",
+        &"-o",
+        &logs,
+        &"--drives",
+        &"4",
+        &"--bad",
+        &"zigzag:1,no-stop:1",
+    ]);
+    qbc_ok(&[&"ingest", &logs, &"-o", &ds]);
+    qbc_ok(&[
+        &"train",
+        &ds,
+        &"-o",
+        &run,
+        &"--epochs",
+        &"2",
+        &"--lr",
+        &"3e-4",
+        &"--batch-size",
+        &"32",
+    ]);
+    let s = json(&qbc_ok(&[
+        &"score", &ds, &"--model", &run, &"-o", &scores, &"--truth", &logs, &"--json",
+    ]));
+    let t = &s["truth"];
+    assert_eq!(t["episodes"]["wrong"], 2, "{t}");
+    let n = |part: &str, k: &str| {
+        t[part][k]
+            .as_u64()
+            .unwrap_or_else(|| panic!("{part}.{k}: {t}"))
+    };
+    assert!(n("frames", "wrong") >= 20, "{t}");
+    for part in ["episodes", "frames"] {
+        assert!(
+            n(part, "both") <= n(part, "flagged").min(n(part, "wrong")),
+            "{t}"
+        );
+    }
+    let written = json(&std::fs::read_to_string(scores.join("summary.json")).expect("summary"));
+    assert_eq!(written["truth"], s["truth"]);
+    let md = std::fs::read_to_string(scores.join("report.md")).expect("report");
+    assert!(md.contains("Against the ground truth"), "{md}");
+    // A truth that names no log of the dataset is refused, naming the log it misses.
+    let other = tmp.path("other");
+    std::fs::create_dir_all(&other).expect("mkdir");
+    std::fs::copy(
+        logs.join("drive-000.truth.json"),
+        other.join("drive-000.truth.json"),
+    )
+    .expect("copy");
+    let r = qbc(&[
+        &"score",
+        &ds,
+        &"--model",
+        &run,
+        &"-o",
+        &tmp.path("s2"),
+        &"--truth",
+        &other,
+    ]);
+    assert!(!r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("drive-001.mcap"));
+}

@@ -244,6 +244,38 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
         frac = 100.0 * o.episode_fraction,
     )));
 
+    if let Some(t) = &s.truth {
+        blocks.push(Block::Heading("Against the ground truth".into()));
+        blocks.push(Block::Paragraph(
+            "Precision: of what was flagged, the share that was really wrong; recall: of what \
+             was really wrong, the share that was flagged. A bad episode is a drive the truth \
+             names zigzag or no-stop; a bad frame one whose recorded action departs from what \
+             the clean driver would have done; a segment counts when it holds a bad frame."
+                .into(),
+        ));
+        let f = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.2}"));
+        let row = |name: &str, c: &crate::truth::Counts| {
+            vec![
+                name.to_string(),
+                c.flagged.to_string(),
+                c.wrong.to_string(),
+                c.both.to_string(),
+                f(c.precision()),
+                f(c.recall()),
+            ]
+        };
+        blocks.push(Block::Table {
+            header: ["", "flagged", "wrong", "both", "precision", "recall"]
+                .map(String::from)
+                .to_vec(),
+            rows: vec![
+                row("episodes", &t.episodes),
+                row("frames", &t.frames),
+                row("segments", &t.segments),
+            ],
+        });
+    }
+
     // Episodes, worst first.
     let mut ranked = scores.episodes.clone();
     ranked.sort_by_key(|e| e.rank);

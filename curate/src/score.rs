@@ -90,6 +90,9 @@ pub struct Summary {
     pub ranking: Vec<i64>,
     /// The options used.
     pub options: ScoreOptions,
+    /// The flags against ground truth (`qbc score --truth`), over every episode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truth: Option<crate::truth::Agreement>,
 }
 
 /// Everything `qbc score` computes.
@@ -315,6 +318,7 @@ pub fn score_predictions(
             .collect(),
         ranking,
         options: o.clone(),
+        truth: None,
     };
     Scores {
         samples,

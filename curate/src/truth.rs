@@ -5,7 +5,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use qbc_schemas::Dataset;
 use qbc_schemas::truth::{DriveKind, LogTruth, truth_path};
@@ -24,23 +24,67 @@ pub struct DatasetTruth {
 
 impl DatasetTruth {
     /// The truth of `ds` from the truth files beside its source logs (`ride.mcap` →
-    /// `ride.truth.json`); an episode's drive is the one whose time span overlaps its own.
+    /// `ride.truth.json`).
     pub fn beside_sources(ds: &Dataset) -> Result<DatasetTruth> {
+        let mut logs: HashMap<String, LogTruth> = HashMap::new();
+        for s in &ds.sources {
+            if !logs.contains_key(&s.file) {
+                let truth = LogTruth::read(&truth_path(Path::new(&s.file)))?;
+                logs.insert(s.file.clone(), truth);
+            }
+        }
+        Self::of_sources(ds, &logs)
+    }
+
+    /// The truth of `ds` from truth files or folders of them (`*.truth.json`), each matched to
+    /// the source log of the same file name as its `log`.
+    pub fn from_files(ds: &Dataset, paths: &[std::path::PathBuf]) -> Result<DatasetTruth> {
+        let mut by_name: HashMap<String, LogTruth> = HashMap::new();
+        for path in paths {
+            let files: Vec<std::path::PathBuf> = if path.is_dir() {
+                let entries = std::fs::read_dir(path)
+                    .map_err(qbc_schemas::Error::io(path))?
+                    .collect::<std::io::Result<Vec<_>>>()
+                    .map_err(qbc_schemas::Error::io(path))?;
+                let mut files: Vec<_> = (entries.into_iter().map(|e| e.path()))
+                    .filter(|p| p.to_string_lossy().ends_with(".truth.json"))
+                    .collect();
+                files.sort();
+                files
+            } else {
+                vec![path.clone()]
+            };
+            for file in files {
+                let truth = LogTruth::read(&file)?;
+                by_name.insert(truth.log.clone(), truth);
+            }
+        }
+        let mut logs = HashMap::new();
+        for s in &ds.sources {
+            let name = Path::new(&s.file)
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let truth = by_name.get(&name).ok_or_else(|| {
+                Error::Options(format!("no truth file names the log {name} ({})", s.file))
+            })?;
+            logs.insert(s.file.clone(), truth.clone());
+        }
+        Self::of_sources(ds, &logs)
+    }
+
+    /// The truth of `ds` from one truth per source file; an episode's drive is the one whose
+    /// time span overlaps its own.
+    fn of_sources(ds: &Dataset, logs: &HashMap<String, LogTruth>) -> Result<DatasetTruth> {
         if ds.sources.len() != ds.episodes.len() {
             return Err(Error::Options(format!(
                 "{} has no source per episode: its truth cannot be matched",
                 ds.root.display()
             )));
         }
-        let mut logs: HashMap<&str, LogTruth> = HashMap::new();
-        for s in &ds.sources {
-            if !logs.contains_key(s.file.as_str()) {
-                logs.insert(&s.file, LogTruth::read(&truth_path(Path::new(&s.file)))?);
-            }
-        }
         let mut episodes = Vec::new();
         for s in &ds.sources {
-            let drive = logs[s.file.as_str()]
+            let drive = logs[&s.file]
                 .drives
                 .iter()
                 .find(|d| d.start_ns <= s.end_log_time_ns && s.start_log_time_ns <= d.end_ns)
@@ -57,7 +101,7 @@ impl DatasetTruth {
             .flat_map(|(file, log)| {
                 log.frames
                     .iter()
-                    .map(|f| ((file.to_string(), f.log_time_ns), f.departs))
+                    .map(|f| ((file.clone(), f.log_time_ns), f.departs))
             })
             .collect();
         Ok(DatasetTruth { episodes, departs })
@@ -89,7 +133,7 @@ impl DatasetTruth {
 }
 
 /// Flagged against truly wrong, for one kind of item.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Counts {
     /// Items flagged.
     pub flagged: usize,
@@ -112,7 +156,7 @@ impl Counts {
 }
 
 /// How the flags of a curation agree with the truth.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Agreement {
     /// Flagged episodes against bad drives.
     pub episodes: Counts,

@@ -2,6 +2,8 @@
 
 use std::io::Write;
 
+use qbc_curate::truth::{DatasetTruth, agreement};
+
 use crate::cli::{ExportArgs, ScoreArgs};
 use crate::commands::output::{Bar, Outcome, print_json};
 
@@ -18,7 +20,12 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
     };
     let ds = qbc_schemas::Dataset::open(&a.dataset)?;
     let run = qbc_train::Run::open(&a.model)?;
-    let scores = qbc_curate::score(&ds, &run, &o, &Bar::new(a.json))?;
+    let mut scores = qbc_curate::score(&ds, &run, &o, &Bar::new(a.json))?;
+    if !a.truth.is_empty() {
+        let truth = DatasetTruth::from_files(&ds, &a.truth)?;
+        let every: Vec<u64> = (0..ds.episodes.len() as u64).collect();
+        scores.summary.truth = Some(agreement(&scores, &ds, &truth, &every)?);
+    }
     qbc_curate::write_scores(&a.out, &scores, &ds, Some(&run.policy))?;
     let s = &scores.summary;
     if a.json {
@@ -39,6 +46,19 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
         "flagged: {} frames in {} segments (logp < {:.3}); episodes {:?}",
         s.flagged_frames, s.segments, s.frame_threshold_logp, s.flagged_episodes
     )?;
+    if let Some(t) = &s.truth {
+        let pr = |c: &qbc_curate::truth::Counts| {
+            let f = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.2}"));
+            format!("precision {} recall {}", f(c.precision()), f(c.recall()))
+        };
+        writeln!(
+            w,
+            "against the truth: episodes {}; frames {}; segments {}",
+            pr(&t.episodes),
+            pr(&t.frames),
+            pr(&t.segments)
+        )?;
+    }
     writeln!(w, "episodes, lowest mean weight first: {:?}", s.ranking)?;
     writeln!(
         w,
