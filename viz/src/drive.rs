@@ -7,7 +7,25 @@ use serde::Serialize;
 
 use crate::attention::{Map, Variant};
 use crate::error::Result;
-use crate::timeline::{Recordings, Sink, entity, log_frame};
+use crate::timeline::{Layout, Recordings, Sink, entity, log_frame};
+
+/// A drive's layout: the sign's box on the frame; the actions the policy drove with, the
+/// distance to the line and the offset from the centre line.
+const LAYOUT: Layout = Layout {
+    on_frame: &[drive_entity::SIGN],
+    series: &[
+        (
+            "policy actions (what drove the chair)",
+            &[entity::POLICY_MEAN],
+        ),
+        ("distance to the stop line (m)", &[drive_entity::TO_LINE]),
+        (
+            "offset from the centre line (m, left +)",
+            &[drive_entity::LATERAL],
+        ),
+    ],
+    segments: false,
+};
 
 /// Entities of a drive besides the dataset's.
 pub mod drive_entity {
@@ -58,7 +76,7 @@ pub fn log_trials(
     let mut recordings = Recordings::new(sink);
     let mut frames = 0;
     for (name, trial) in trials {
-        let rec = recordings.open(&format!("drive {name}"), variants)?;
+        let rec = recordings.open(&format!("drive {name}"), variants, &LAYOUT)?;
         for (k, f) in trial.iter().enumerate() {
             rec.set_time_sequence("frame_index", k as i64);
             rec.set_duration_secs("timestamp", k as f64 / fps.max(1e-9));

@@ -123,17 +123,48 @@ impl Curation {
     }
 }
 
-/// The blueprint: the frame with each attention overlay beside it, the recorded against the
-/// policy's actions, and ρ and the weight with the flags, on one screen.
-fn blueprint(attention: &[Variant]) -> rerun::blueprint::Blueprint {
+/// What a recording's blueprint shows besides the frame and its attention overlays.
+pub(crate) struct Layout<'a> {
+    /// Drawn over the frame in every image view (e.g. a box).
+    pub on_frame: &'a [&'a str],
+    /// The time-series views of the right-hand column: name and entities.
+    pub series: &'a [(&'a str, &'a [&'a str])],
+    /// A text view of the flagged segments below them.
+    pub segments: bool,
+}
+
+/// A dataset's layout: the recorded against the policy's actions, the policy's spread, and ρ
+/// and the weight with the flags.
+const DATASET: Layout = Layout {
+    on_frame: &[],
+    series: &[
+        (
+            "actions: recorded and policy",
+            &[entity::ACTION, entity::POLICY_MEAN],
+        ),
+        ("policy std", &[entity::POLICY_STD]),
+        ("q-weight", &[entity::RHO, entity::WEIGHT, entity::FLAGGED]),
+    ],
+    segments: true,
+};
+
+/// The blueprint: the frame with each attention overlay beside it and `layout`'s series, on
+/// one screen.
+fn blueprint(attention: &[Variant], layout: &Layout) -> rerun::blueprint::Blueprint {
     use rerun::blueprint::{
         Blueprint, ContainerLike, Horizontal, Spatial2DView, TextLogView, TimeSeriesView, Vertical,
     };
     let image = format!("/{}", entity::IMAGE);
+    let with_frame = |more: Option<String>| -> Vec<String> {
+        let mut contents = vec![image.clone()];
+        contents.extend(more);
+        contents.extend(layout.on_frame.iter().map(|p| format!("/{p}")));
+        contents
+    };
     let mut frames: Vec<ContainerLike> = vec![
         Spatial2DView::new("frame")
             .with_origin(image.as_str())
-            .with_contents([image.clone()])
+            .with_contents(with_frame(None))
             .into(),
     ];
     for v in attention {
@@ -141,37 +172,35 @@ fn blueprint(attention: &[Variant]) -> rerun::blueprint::Blueprint {
         frames.push(
             Spatial2DView::new(format!("attention: {}", v.name()))
                 .with_origin(image.as_str())
-                .with_contents([image.clone(), overlay])
+                .with_contents(with_frame(Some(overlay)))
                 .into(),
         );
     }
-    let series = |name: &str, paths: &[&str]| -> ContainerLike {
-        TimeSeriesView::new(name)
-            .with_origin("/")
-            .with_contents(paths.iter().map(|p| format!("/{p}")))
-            .into()
-    };
-    Blueprint::new(Horizontal::new([
-        Vertical::new(frames).into(),
-        Vertical::new([
-            series(
-                "actions: recorded and policy",
-                &[entity::ACTION, entity::POLICY_MEAN],
-            ),
-            series("policy std", &[entity::POLICY_STD]),
-            series("q-weight", &[entity::RHO, entity::WEIGHT, entity::FLAGGED]),
+    let mut column: Vec<ContainerLike> = (layout.series.iter())
+        .map(|(name, paths)| {
+            TimeSeriesView::new(*name)
+                .with_origin("/")
+                .with_contents(paths.iter().map(|p| format!("/{p}")))
+                .into()
+        })
+        .collect();
+    if layout.segments {
+        column.push(
             TextLogView::new("flagged segments")
                 .with_origin(format!("/{}", entity::SEGMENTS))
                 .into(),
-        ])
-        .into(),
+        );
+    }
+    Blueprint::new(Horizontal::new([
+        Vertical::new(frames).into(),
+        Vertical::new(column).into(),
     ]))
     .with_auto_views(false)
 }
 
 /// Logs the static parts of a recording: the blueprint and the series styles.
-fn start(rec: &rerun::RecordingStream, attention: &[Variant]) -> Result<()> {
-    blueprint(attention).send(rec, rerun::blueprint::BlueprintActivation::default())?;
+fn start(rec: &rerun::RecordingStream, attention: &[Variant], layout: &Layout) -> Result<()> {
+    blueprint(attention, layout).send(rec, rerun::blueprint::BlueprintActivation::default())?;
     let lines = |names: [&str; 2]| rerun::SeriesLines::new().with_names(names);
     rec.log_static(entity::ACTION, &lines(col::ACTION_NAMES))?;
     rec.log_static(
@@ -391,7 +420,11 @@ pub fn log_dataset(
         saved: None,
     };
     for e in &episodes {
-        let rec = recordings.open(&format!("episode {}", e.episode_index), &o.attention)?;
+        let rec = recordings.open(
+            &format!("episode {}", e.episode_index),
+            &o.attention,
+            &DATASET,
+        )?;
         let (frames, maps) = log_episode(&rec, ds, e, model.as_ref(), curation, &o)?;
         rec.flush_blocking()?;
         summary.frames += frames;
@@ -418,11 +451,12 @@ impl<'a> Recordings<'a> {
         }
     }
 
-    /// A new recording named `name`, with the blueprint and series styles sent.
+    /// A new recording named `name`, with the blueprint of `layout` and the series styles sent.
     pub(crate) fn open(
         &mut self,
         name: &str,
         attention: &[Variant],
+        layout: &Layout,
     ) -> Result<rerun::RecordingStream> {
         let builder = rerun::RecordingStreamBuilder::new(APPLICATION).recording_name(name);
         let rec = match self.sink {
@@ -434,7 +468,7 @@ impl<'a> Recordings<'a> {
             Sink::Connect(url) => builder.connect_grpc_opts(url.clone())?,
             Sink::Spawn => builder.spawn()?,
         };
-        start(&rec, attention)?;
+        start(&rec, attention, layout)?;
         Ok(rec)
     }
 
