@@ -2,16 +2,17 @@
 //! states, every dataset frame known to the truth.
 
 use std::collections::HashMap;
+use std::path::PathBuf;
 
 use qbc_schemas::Dataset;
 use qbc_schemas::truth::{DriveKind, LogTruth, truth_path};
 
 use crate::util::{Dir, json, qbc, qbc_ok};
 
-#[test]
-fn simulated_logs_ingest_into_the_episodes_their_truth_states() {
-    let tmp = Dir::new();
-    let logs = tmp.path("logs");
+/// Four simulated drives (one zigzag, one no-stop) in `tmp/logs`, ingested into `tmp/ds`;
+/// with what `qbc sim --json` said of them.
+fn four_drives(tmp: &Dir) -> (PathBuf, PathBuf, serde_json::Value) {
+    let (logs, ds) = (tmp.path("logs"), tmp.path("ds"));
     let written = json(&qbc_ok(&[
         &"sim",
         &"-o",
@@ -24,10 +25,16 @@ fn simulated_logs_ingest_into_the_episodes_their_truth_states() {
         &"3",
         &"--json",
     ]));
+    qbc_ok(&[&"ingest", &logs, &"-o", &ds]);
+    (logs, ds, written)
+}
+
+#[test]
+fn simulated_logs_ingest_into_the_episodes_their_truth_states() {
+    let tmp = Dir::new();
+    let (_, ds, written) = four_drives(&tmp);
     let written = written.as_array().expect("logs");
     assert_eq!(written.len(), 4);
-    let ds = tmp.path("ds");
-    qbc_ok(&[&"ingest", &logs, &"-o", &ds]);
     let ds = Dataset::open(&ds).expect("dataset");
     assert_eq!(ds.episodes.len(), 4, "one episode per drive");
 
@@ -135,22 +142,8 @@ fn sim_refuses_more_bad_drives_than_drives_and_unknown_kinds() {
 #[test]
 fn score_checks_its_flags_against_the_simulators_truth() {
     let tmp = Dir::new();
-    let (logs, ds, run, scores) = (
-        tmp.path("logs"),
-        tmp.path("ds"),
-        tmp.path("run"),
-        tmp.path("scores"),
-    );
-    qbc_ok(&[
-        &"sim",
-        &"-o",
-        &logs,
-        &"--drives",
-        &"4",
-        &"--bad",
-        &"zigzag:1,no-stop:1",
-    ]);
-    qbc_ok(&[&"ingest", &logs, &"-o", &ds]);
+    let (logs, ds, _) = four_drives(&tmp);
+    let (run, scores) = (tmp.path("run"), tmp.path("scores"));
     qbc_ok(&[
         &"train",
         &ds,

@@ -18,7 +18,7 @@ use qbc_ingest::image::{compressed_to_rgb, resize_area};
 use qbc_ingest::msg::CompressedImageMsg;
 use qbc_schemas::encode_png;
 use qbc_train::attention::{Backprojection, Variant, attention_maps, attention_mass, box_mask};
-use qbc_train::{Policy, Run};
+use qbc_train::{Policy, Run, hwc_to_chw};
 use qbc_viz::drive::DriveFrame;
 
 use crate::chair::{Chair, Pose, RATE_HZ};
@@ -107,13 +107,9 @@ impl Controller for PolicyController<'_> {
         };
         let (w, h) = self.image_size();
         let (w, h) = (w as usize, h as usize);
-        // HWC to CHW bytes, as the dataset's frames are batched for the policy.
-        let mut chw = vec![0u8; 3 * w * h];
-        for (p, px) in image.chunks_exact(3).enumerate() {
-            for c in 0..3 {
-                chw[c * w * h + p] = px[c];
-            }
-        }
+        // Planar bytes, as the dataset's frames are batched for the policy.
+        let mut chw = vec![0u8; image.len()];
+        hwc_to_chw(image, &mut chw);
         let x = Tensor::from_vec(chw, (1, 3, h, w), &Device::Cpu)?;
         let mean: Vec<f32> = self.policy.forward(&x)?.mean.flatten_all()?.to_vec1()?;
         let [forward, turn] = mean

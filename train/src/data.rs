@@ -8,6 +8,17 @@ use qbc_schemas::{Dataset, FrameRow, decode_png};
 
 use crate::error::{Error, Result};
 
+/// Interleaved RGB (`h × w × 3`, as a PNG decodes) to planar CHW (`3 × h × w`), the layout
+/// the convolutions take; `chw` has the same length as `rgb`.
+pub fn hwc_to_chw(rgb: &[u8], chw: &mut [u8]) {
+    let plane = rgb.len() / 3;
+    for (p, px) in rgb.chunks_exact(3).enumerate() {
+        for c in 0..3 {
+            chw[c * plane + p] = px[c];
+        }
+    }
+}
+
 /// Decoded frames of a dataset.
 #[derive(Debug)]
 pub struct Frames {
@@ -94,13 +105,7 @@ impl Frames {
                     ),
                 )));
             }
-            // HWC to CHW, the layout convolutions take.
-            let chw = &mut images[k * 3 * h * w..(k + 1) * 3 * h * w];
-            for (p, px) in rgb.chunks_exact(3).enumerate() {
-                for c in 0..3 {
-                    chw[c * h * w + p] = px[c];
-                }
-            }
+            hwc_to_chw(&rgb, &mut images[k * 3 * h * w..(k + 1) * 3 * h * w]);
             actions.extend(row.action);
         }
         Ok(Frames {

@@ -50,7 +50,7 @@ mod trunk;
 pub use adam::{Adam, AdamConfig};
 pub use checkpoint::{CONFIG, LEARNING_CURVE, METRICS, MODEL, Run, RunConfig};
 pub use conv::ConvSpec;
-pub use data::Frames;
+pub use data::{Frames, hwc_to_chw};
 pub use error::{Error, Result};
 pub use kernels::Kernels;
 pub use metrics::{Curves, EpochMetrics, StepMetrics, learning_curve};
