@@ -15,8 +15,20 @@ const MS: i64 = 1_000_000;
 /// A log of 10 s: camera at 10 Hz (rgb8 16x12, or `short` bytes per image), joystick at 50 Hz
 /// whose every fifth message carries `bad_axis`.
 fn write_log(path: &Path, image_bytes: Option<usize>, bad_axis: Option<f32>, with_joy: bool) {
+    write_log_with(path, image_bytes, bad_axis, with_joy, 10, 100);
+}
+
+/// As [`write_log`], over `seconds` with a camera frame every `camera_ms`.
+fn write_log_with(
+    path: &Path,
+    image_bytes: Option<usize>,
+    bad_axis: Option<f32>,
+    with_joy: bool,
+    seconds: i64,
+    camera_ms: i64,
+) {
     let mut w = Ros2McapWriter::create(path).expect("create");
-    for k in 0..500i64 {
+    for k in 0..seconds * 50 {
         let t = T0 + k * 20 * MS;
         if with_joy {
             let forward = if k % 5 == 0 {
@@ -27,13 +39,38 @@ fn write_log(path: &Path, image_bytes: Option<usize>, bad_axis: Option<f32>, wit
             w.joy("/whill/states/joy", t, t, &[0.1, forward])
                 .expect("joy");
         }
-        if k % 5 == 1 {
+        if (k * 20) % camera_ms == 20 {
             let px = vec![128u8; image_bytes.unwrap_or(16 * 12 * 3)];
             w.rgb8_image("/camera/color/image_raw", t, t, 16, 12, &px)
                 .expect("image");
         }
     }
     w.finish().expect("finish");
+}
+
+/// A camera slower than 1 Hz (LeRobot's fps is a whole number): the error's advice, `--fps 1`,
+/// works, stores one frame per row and says so.
+#[test]
+fn a_camera_slower_than_one_hertz_is_ingested_with_the_fps_the_error_advises() {
+    let tmp = Dir::new();
+    let log = tmp.path("slow.mcap");
+    write_log_with(&log, None, None, true, 30, 2000);
+    let out = qbc(&[&"ingest", &log, &"-o", &tmp.path("ds")]);
+    assert_eq!(out.status.code(), Some(1), "{}", text(&out.stdout));
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("slow.mcap (0.50 Hz)") && err.contains("--fps"),
+        "{err}"
+    );
+    let ok = qbc_ok(&[&"ingest", &log, &"-o", &tmp.path("ds"), &"--fps", &"1"]);
+    assert!(ok.contains("slower than 1 fps"), "{ok}");
+    let ds = Dataset::open(&tmp.path("ds")).expect("open");
+    assert_eq!(ds.info.fps, 1);
+    assert_eq!(
+        ds.info.total_frames, 15,
+        "every frame of the 30 s, one per row"
+    );
+    ds.validate().expect("a valid dataset");
 }
 
 #[test]
@@ -141,6 +178,30 @@ fn empty_and_garbage_files_fail_alone() {
     let err = text(&out.stderr);
     assert!(err.contains("empty.mcap: empty file"), "{err}");
     assert!(err.contains("junk.bag"), "{err}");
+    assert_eq!(
+        Dataset::open(&tmp.path("ds")).expect("open").episodes.len(),
+        1
+    );
+}
+
+/// In a folder, a file named like a log that is not one (a recorder that died before writing
+/// its magic) is a failed log, named, with exit code 3; other files stay ignored.
+#[test]
+fn a_damaged_log_in_a_folder_fails_by_name() {
+    let tmp = Dir::new();
+    let logs = tmp.path("logs");
+    std::fs::create_dir(&logs).expect("mkdir");
+    example(&logs.join("good.mcap"), &[Drive::Clean]);
+    std::fs::write(logs.join("damaged.mcap"), b"\0\0\0\0 half a header").expect("write");
+    std::fs::write(logs.join("notes.txt"), b"driven on Tuesday").expect("write");
+    let out = qbc(&[&"ingest", &logs, &"-o", &tmp.path("ds")]);
+    assert_eq!(out.status.code(), Some(3), "{}", text(&out.stderr));
+    let stdout = text(&out.stdout);
+    assert!(
+        stdout.contains("FAILED") && stdout.contains("damaged.mcap"),
+        "{stdout}"
+    );
+    assert!(!stdout.contains("notes.txt"), "{stdout}");
     assert_eq!(
         Dataset::open(&tmp.path("ds")).expect("open").episodes.len(),
         1

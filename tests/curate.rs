@@ -261,3 +261,42 @@ fn render_in_chromium(html: &Path, png: &Path) {
         "the page shows flagged (red) bars: {red} red pixels"
     );
 }
+
+/// At q = 1 every weight is exactly 1: the episodes are ranked by mean logp instead, and the
+/// summary and the report say so.
+#[test]
+fn at_q_one_the_ranking_follows_mean_logp() {
+    let tmp = Dir::new();
+    let (_, ds, run) = scored_drives(&tmp);
+    let scores = tmp.path("scores-q1");
+    let summary = json(&qbc_ok(&[
+        &"score", &ds, &"--model", &run, &"-o", &scores, &"--q", &"1", &"--json",
+    ]));
+    assert_eq!(summary["ranked_by"], "mean_logp", "{summary}");
+    // The mean logp per episode, from the frames' scores.
+    let samples = read_samples(&scores.join("samples.parquet")).expect("samples");
+    assert!(samples.iter().all(|s| s.weight == 1.0 && s.rho == 1.0));
+    let mut sums = vec![(0.0f64, 0usize); DRIVES.len()];
+    for s in &samples {
+        let e = &mut sums[s.episode_index as usize];
+        (e.0, e.1) = (e.0 + s.logp as f64, e.1 + 1);
+    }
+    let mut expected: Vec<u64> = (0..DRIVES.len() as u64).collect();
+    let mean = |e: &u64| sums[*e as usize].0 / sums[*e as usize].1 as f64;
+    expected.sort_by(|a, b| mean(a).total_cmp(&mean(b)));
+    let ranking: Vec<u64> = summary["ranking"]
+        .as_array()
+        .expect("ranking")
+        .iter()
+        .filter_map(|v| v.as_u64())
+        .collect();
+    assert_eq!(ranking, expected);
+    assert_ne!(
+        ranking,
+        (0..DRIVES.len() as u64).collect::<Vec<_>>(),
+        "not the dataset order"
+    );
+    let report = std::fs::read_to_string(scores.join("report.md")).expect("report");
+    assert!(report.contains("Episodes by mean logp"), "{report}");
+    assert!(report.contains("every weight is exactly 1"), "{report}");
+}

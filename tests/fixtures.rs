@@ -2,6 +2,7 @@
 //! episode boundaries by the ingest rule, every action, and the image content.
 
 use std::collections::HashMap;
+use std::os::unix::fs::PermissionsExt;
 use std::path::Path;
 
 use qbc_schemas::{Dataset, decode_png};
@@ -272,6 +273,99 @@ fn rosbag2_db3_rgb8_twist_matches_truth() {
     );
 }
 
+/// rosbag2 folders live wherever users put them: a `.db3` under a folder whose name holds the
+/// characters that end or escape a URI path reads like any other.
+#[test]
+fn a_db3_under_a_folder_named_with_uri_characters_reads() {
+    let Some(dir) = fixtures() else { return };
+    let tmp = tempfile::tempdir().expect("tmp");
+    let odd = tmp.path().join("we#ird?dir %41").join("ros2_rgb8_twist");
+    std::fs::create_dir_all(&odd).expect("mkdir");
+    for e in std::fs::read_dir(dir.join("ros2_rgb8_twist")).expect("fixture") {
+        let e = e.expect("entry");
+        std::fs::copy(e.path(), odd.join(e.file_name())).expect("copy");
+    }
+    let topics = |log: &Path| json(&qbc_ok(&[&"inspect", &log, &"--json"]))[0]["topics"].clone();
+    assert_eq!(topics(&odd), topics(&dir.join("ros2_rgb8_twist")));
+}
+
+/// rosbag2's two zstd compression modes, made from the plain fixture bag as `ros2 bag record
+/// --compression-mode file|message` lays them out: both ingest into the same frames as the
+/// plain bag.
+#[test]
+fn rosbag2_file_and_message_compression_read_like_the_plain_bag() {
+    let Some(dir) = fixtures() else { return };
+    let plain = dir.join("ros2_rgb8_twist");
+    let tmp = tempfile::tempdir().expect("tmp");
+    let metadata = std::fs::read_to_string(plain.join("metadata.yaml")).expect("metadata");
+    let declare = |mode: &str, file: &str| {
+        metadata
+            .replace("compression_format: ''", "compression_format: zstd")
+            .replace("compression_mode: ''", &format!("compression_mode: {mode}"))
+            .replace("- ros2_rgb8_twist.db3", &format!("- {file}"))
+    };
+    // FILE: the storage file is one zstd stream.
+    let file_mode = tmp.path().join("file_mode");
+    std::fs::create_dir(&file_mode).expect("mkdir");
+    let db3 = std::fs::File::open(plain.join("ros2_rgb8_twist.db3")).expect("db3");
+    let out = std::fs::File::create(file_mode.join("ros2_rgb8_twist.db3.zstd")).expect("create");
+    zstd::stream::copy_encode(db3, out, 3).expect("compress");
+    std::fs::write(
+        file_mode.join("metadata.yaml"),
+        declare("FILE", "ros2_rgb8_twist.db3.zstd"),
+    )
+    .expect("write");
+    // MESSAGE: every payload is a zstd frame inside a plain .db3.
+    let message_mode = tmp.path().join("message_mode");
+    std::fs::create_dir(&message_mode).expect("mkdir");
+    let copy = message_mode.join("ros2_rgb8_twist.db3");
+    std::fs::copy(plain.join("ros2_rgb8_twist.db3"), &copy).expect("copy");
+    std::fs::set_permissions(&copy, std::fs::Permissions::from_mode(0o644)).expect("chmod");
+    let db = rusqlite::Connection::open(&copy).expect("sqlite");
+    let payloads: Vec<(i64, Vec<u8>)> = db
+        .prepare("SELECT id, data FROM messages")
+        .expect("select")
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?)))
+        .expect("rows")
+        .collect::<Result<_, _>>()
+        .expect("rows");
+    for (id, data) in payloads {
+        let packed = zstd::bulk::compress(&data, 3).expect("compress");
+        db.execute(
+            "UPDATE messages SET data = ?1 WHERE id = ?2",
+            rusqlite::params![packed, id],
+        )
+        .expect("update");
+    }
+    drop(db);
+    std::fs::write(
+        message_mode.join("metadata.yaml"),
+        declare("MESSAGE", "ros2_rgb8_twist.db3"),
+    )
+    .expect("write");
+
+    let rows = |log: &Path, name: &str| {
+        let ds = tmp.path().join(name);
+        qbc_ok(&[&"ingest", &log, &"-o", &ds, &"--max-linear", &"0.8"]);
+        let ds = Dataset::open(&ds).expect("dataset");
+        let mut all = Vec::new();
+        for e in 0..ds.episodes.len() as u64 {
+            all.extend(ds.frames(e).expect("frames"));
+        }
+        all
+    };
+    let want = rows(&plain, "plain");
+    assert!(!want.is_empty());
+    assert!(
+        rows(&file_mode, "file") == want,
+        "FILE mode differs from the plain bag"
+    );
+    assert!(
+        rows(&message_mode, "message") == want,
+        "MESSAGE mode differs from the plain bag"
+    );
+}
+
 #[test]
 fn ros1_bag_bgr8_lz4_matches_truth() {
     let Some(dir) = fixtures() else { return };
@@ -353,4 +447,74 @@ fn garbage_fails_alone_with_a_clear_error() {
             .len(),
         2
     );
+}
+
+/// The MCAP project's conformance files (171 writer-feature combinations, with and without
+/// chunks, indexes and summary): every message of every channel is counted with its log-time
+/// range, and a valid file gets no fault at all.
+#[test]
+fn the_mcap_conformance_suite_reads_every_message_without_a_fault() {
+    let Some(dir) = fixtures() else { return };
+    let mut files: Vec<std::path::PathBuf> = std::fs::read_dir(dir.join("mcap-conformance"))
+        .expect("suite")
+        .flat_map(|group| {
+            std::fs::read_dir(group.expect("group").path())
+                .into_iter()
+                .flatten()
+        })
+        .map(|e| e.expect("entry").path())
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    files.sort();
+    assert_eq!(files.len(), 171, "the suite's files");
+    let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![&"inspect", &"--json"];
+    args.extend(files.iter().map(|f| f as &dyn AsRef<std::ffi::OsStr>));
+    let report = json(&qbc_ok(&args));
+    let report = report.as_array().expect("one inspection per file");
+    assert_eq!(report.len(), files.len());
+    for (file, got) in files.iter().zip(report) {
+        let expected: Value =
+            serde_json::from_slice(&std::fs::read(file.with_extension("json")).expect("json"))
+                .expect("records");
+        let field = |r: &Value, name: &str| -> Value {
+            r["fields"]
+                .as_array()
+                .and_then(|f| f.iter().find(|kv| kv[0] == name))
+                .map_or(Value::Null, |kv| kv[1].clone())
+        };
+        let records = expected["records"].as_array().expect("records");
+        let topic_of: HashMap<String, String> = records
+            .iter()
+            .filter(|r| r["type"] == "Channel")
+            .map(|r| (field(r, "id").to_string(), field(r, "topic").to_string()))
+            .collect();
+        // topic -> (count, first, last log time)
+        let mut want: HashMap<String, (u64, i64, i64)> = HashMap::new();
+        for m in records.iter().filter(|r| r["type"] == "Message") {
+            let t: i64 = field(m, "log_time")
+                .as_str()
+                .expect("time")
+                .parse()
+                .expect("int");
+            let e = want
+                .entry(topic_of[&field(m, "channel_id").to_string()].clone())
+                .or_insert((0, t, t));
+            *e = (e.0 + 1, e.1.min(t), e.2.max(t));
+        }
+        let have: HashMap<String, (u64, i64, i64)> = got["topics"]
+            .as_array()
+            .expect("topics")
+            .iter()
+            .filter(|t| t["count"].as_u64() > Some(0))
+            .map(|t| {
+                let n = |k: &str| t[k].as_i64().expect(k);
+                (
+                    t["name"].to_string(),
+                    (n("count") as u64, n("first_ns"), n("last_ns")),
+                )
+            })
+            .collect();
+        assert_eq!(have, want, "{}", file.display());
+        assert_eq!(got["faults"], serde_json::json!([]), "{}", file.display());
+    }
 }

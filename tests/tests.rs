@@ -8,6 +8,7 @@ mod dataset;
 mod demo;
 mod fixtures;
 mod python;
+mod reliability;
 mod sim;
 mod train;
 mod viz;

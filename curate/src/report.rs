@@ -12,7 +12,7 @@ use qbc_train::plot::{self, BarChart, Chart, LineChart, Series};
 use qbc_train::{Frames, Policy};
 
 use crate::error::Result;
-use crate::score::Scores;
+use crate::score::{RankedBy, Scores};
 
 /// A PNG image of the report, with the file name it gets beside `report.md`.
 #[derive(Debug, Clone)]
@@ -227,10 +227,17 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
          z-score of its logp, (logp − median) / (1.4826·MAD), is below −{fz} (--flag-z); with \
          median {med:.3} and robust SD {sd:.3} that is logp < {thr:.3}. Low frames at most {gap} \
          frames apart are merged (--merge-gap), and runs of at least {min} frames (--min-segment) \
-         become flagged segments. Episodes are ranked by mean weight (rank 1 = lowest). An \
-         episode is flagged when the robust z-score of its mean weight among the episodes is \
-         below −{ez} (--episode-z; mean weight < {ethr:.3}) or when more than {frac:.0} % of its \
+         become flagged segments. Episodes are ranked by {by} (rank 1 = lowest){why_by}. An \
+         episode is flagged when the robust z-score of its {by} among the episodes is \
+         below −{ez} (--episode-z; {by} < {ethr:.3}) or when more than {frac:.0} % of its \
          frames are in flagged segments (--episode-fraction).",
+        by = s.ranked_by.words(),
+        why_by = match s.ranked_by {
+            RankedBy::MeanWeight => "",
+            RankedBy::MeanLogp =>
+                ": at q = 1 every weight is exactly 1, so the policy's \
+                log-likelihood of the recorded actions ranks them",
+        },
         q = s.q,
         mean_rho = s.mean_rho,
         fz = o.flag_z,
@@ -240,7 +247,7 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
         gap = o.merge_gap,
         min = o.min_segment,
         ez = o.episode_z,
-        ethr = s.episode_threshold_weight,
+        ethr = s.episode_threshold,
         frac = 100.0 * o.episode_fraction,
     )));
 
@@ -279,22 +286,25 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
     // Episodes, worst first.
     let mut ranked = scores.episodes.clone();
     ranked.sort_by_key(|e| e.rank);
-    blocks.push(Block::Heading("Episodes by mean weight".into()));
+    let by = s.ranked_by.words();
+    blocks.push(Block::Heading(format!("Episodes by {by}")));
     let bars = BarChart {
-        title: "Episodes sorted by mean weight (red: flagged)".into(),
-        x_label: "rank (1 = lowest mean weight)".into(),
-        y_label: "mean weight".into(),
+        title: format!("Episodes sorted by {by}, labelled with their number (red: flagged)"),
+        x_label: format!("rank (1 = lowest {by})"),
+        y_label: by.into(),
         bars: ranked
             .iter()
             .map(|e| {
                 let x = e.rank as f64;
-                (x - 0.9, x - 0.1, e.mean_weight as f64, e.flagged)
+                (x - 0.9, x - 0.1, s.ranked_by.of(e), e.flagged)
             })
             .collect(),
+        labels: ranked.iter().map(|e| e.episode_index.to_string()).collect(),
+        integer_x: true,
     };
     blocks.push(Block::Pictures(vec![Picture {
         file: "plots/episodes.png".into(),
-        caption: "Mean weight per episode, lowest first; flagged episodes in red".into(),
+        caption: format!("{by} per episode, lowest first; flagged episodes in red"),
         png: plot::png(900, 360, &[Chart::Bar(bars)])?,
     }]));
     blocks.push(Block::Table {
@@ -517,6 +527,7 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
                     )
                 })
                 .collect(),
+            ..BarChart::default()
         };
         blocks.push(Block::Pictures(vec![Picture {
             file: "plots/logp_histogram.png".into(),

@@ -30,7 +30,8 @@ pub struct ScoreOptions {
     pub merge_gap: usize,
     /// Segments shorter than this many frames are not flagged.
     pub min_segment: usize,
-    /// An episode is flagged when the robust z-score of its mean weight is below `−episode_z`…
+    /// An episode is flagged when the robust z-score of its mean weight (at q = 1, of its
+    /// mean `logp`) is below `−episode_z`…
     pub episode_z: f64,
     /// …or when more than this fraction of its frames is flagged.
     pub episode_fraction: f64,
@@ -49,6 +50,44 @@ impl Default for ScoreOptions {
             episode_z: 3.5,
             episode_fraction: 0.3,
             thumbnails: 8,
+        }
+    }
+}
+
+/// What the episodes are ranked and flagged by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RankedBy {
+    /// The mean weight ρ / mean ρ: what q-BC gave the episode (q < 1).
+    #[default]
+    MeanWeight,
+    /// The mean `logp`: at q = 1 every weight is exactly 1, so the log-likelihood ranks.
+    MeanLogp,
+}
+
+impl RankedBy {
+    /// The rule for q: weights where they differ, log-likelihood at q = 1.
+    pub fn for_q(q: f64) -> RankedBy {
+        if q < 1.0 {
+            RankedBy::MeanWeight
+        } else {
+            RankedBy::MeanLogp
+        }
+    }
+
+    /// The episode's value under this rule.
+    pub fn of(self, e: &EpisodeScore) -> f64 {
+        match self {
+            RankedBy::MeanWeight => e.mean_weight as f64,
+            RankedBy::MeanLogp => e.mean_logp as f64,
+        }
+    }
+
+    /// In words, for the report and the console (`mean weight`, `mean logp`).
+    pub fn words(self) -> &'static str {
+        match self {
+            RankedBy::MeanWeight => "mean weight",
+            RankedBy::MeanLogp => "mean logp",
         }
     }
 }
@@ -78,15 +117,19 @@ pub struct Summary {
     pub logp_scale: f64,
     /// Frames with `logp` below this are low (`median − flag_z × scale`).
     pub frame_threshold_logp: f64,
-    /// Episodes with a mean weight below this are outliers.
-    pub episode_threshold_weight: f64,
+    /// What the episodes are ranked and flagged by.
+    #[serde(default)]
+    pub ranked_by: RankedBy,
+    /// Episodes whose value (`ranked_by`) is below this are outliers.
+    #[serde(alias = "episode_threshold_weight")]
+    pub episode_threshold: f64,
     /// Frames in flagged segments.
     pub flagged_frames: usize,
     /// Flagged segments.
     pub segments: usize,
     /// Flagged episodes, worst first.
     pub flagged_episodes: Vec<i64>,
-    /// Every episode, lowest mean weight first.
+    /// Every episode, lowest `ranked_by` first.
     pub ranking: Vec<i64>,
     /// The options used.
     pub options: ScoreOptions,
@@ -264,25 +307,29 @@ pub fn score_predictions(
         });
     }
 
-    // Rank by mean weight; equal weights (q = 1 makes every ρ 1) fall back to mean logp.
+    // Rank by mean weight; at q = 1 every weight is 1 and the mean logp ranks instead.
+    let by = RankedBy::for_q(q);
     let mut order: Vec<usize> = (0..episodes.len()).collect();
     order.sort_by(|&a, &b| {
         let (a, b) = (&episodes[a], &episodes[b]);
-        a.mean_weight
-            .total_cmp(&b.mean_weight)
+        by.of(a)
+            .total_cmp(&by.of(b))
             .then(a.mean_logp.total_cmp(&b.mean_logp))
     });
-    let weights: Vec<f64> = episodes.iter().map(|e| e.mean_weight as f64).collect();
-    let episode_stats = robust_location_scale(&weights);
+    let values: Vec<f64> = episodes.iter().map(|e| by.of(e)).collect();
+    let episode_stats = robust_location_scale(&values);
     for (rank, &i) in order.iter().enumerate() {
         let e = &mut episodes[i];
         e.rank = rank as i64 + 1;
-        e.robust_z = z(e.mean_weight as f64, episode_stats) as f32;
+        e.robust_z = z(by.of(e), episode_stats) as f32;
         let mut reasons = Vec::new();
         if (e.robust_z as f64) < -o.episode_z {
             reasons.push(format!(
-                "mean weight {:.3} is {:.1} robust SDs below the median episode's {:.3}",
-                e.mean_weight, -e.robust_z, episode_stats.0
+                "{} {:.3} is {:.1} robust SDs below the median episode's {:.3}",
+                by.words(),
+                by.of(e),
+                -e.robust_z,
+                episode_stats.0
             ));
         }
         if (e.flagged_fraction as f64) > o.episode_fraction {
@@ -308,7 +355,8 @@ pub fn score_predictions(
         logp_median: frame_stats.0,
         logp_scale: frame_stats.1,
         frame_threshold_logp: frame_stats.0 - o.flag_z * frame_stats.1,
-        episode_threshold_weight: episode_stats.0 - o.episode_z * episode_stats.1,
+        ranked_by: by,
+        episode_threshold: episode_stats.0 - o.episode_z * episode_stats.1,
         flagged_frames: samples.iter().filter(|s| s.flagged).count(),
         segments: segments.len(),
         flagged_episodes: ranking

@@ -6,9 +6,8 @@
 //! over-allocates on the truncated bags a crashed recorder leaves; the record format is small.
 
 use std::collections::HashMap;
-use std::io::Read;
 
-use crate::container::{BAG_MAGIC as MAGIC, Scan, Topic, Visit};
+use crate::container::{BAG_MAGIC as MAGIC, Scan, Topic, Visit, inflate};
 use crate::error::{Fault, FaultKind, Result};
 use crate::msg::Wire;
 
@@ -16,8 +15,6 @@ const OP_MSG_DATA: u8 = 0x02;
 const OP_BAG_HEADER: u8 = 0x03;
 const OP_CHUNK: u8 = 0x05;
 const OP_CONNECTION: u8 = 0x07;
-/// Largest decompressed chunk accepted.
-const MAX_CHUNK: u64 = 1 << 32;
 
 /// One record: its header fields and data.
 struct BagRecord<'a> {
@@ -88,41 +85,31 @@ fn records(
     })
 }
 
+/// Decompresses a chunk's records, bounded by its declared size.
 fn decompress<'a>(rec: &BagRecord<'a>) -> std::result::Result<std::borrow::Cow<'a, [u8]>, String> {
     let compression = rec
         .field("compression")
         .ok_or("chunk without compression field")?;
-    let size = rec.u32("size").ok_or("chunk without size field")? as u64;
-    if size > MAX_CHUNK {
-        return Err(format!("chunk claims {size} bytes"));
-    }
-    let bounded = |r: &mut dyn Read| -> std::result::Result<Vec<u8>, String> {
-        let mut out = Vec::with_capacity(size.min(64 << 20) as usize);
-        r.take(size + 1)
-            .read_to_end(&mut out)
-            .map_err(|e| e.to_string())?;
-        Ok(out)
-    };
-    let out = match compression {
-        b"none" => std::borrow::Cow::Borrowed(rec.data),
-        b"bz2" => std::borrow::Cow::Owned(bounded(&mut bzip2::read::BzDecoder::new(rec.data))?),
-        b"lz4" => std::borrow::Cow::Owned(bounded(
+    let size = u64::from(rec.u32("size").ok_or("chunk without size field")?);
+    let present = rec.data.len();
+    match compression {
+        b"none" if present as u64 == size => Ok(std::borrow::Cow::Borrowed(rec.data)),
+        b"none" => Err(format!(
+            "uncompressed chunk holds {present} bytes, header says {size}"
+        )),
+        b"bz2" => inflate(&mut bzip2::read::BzDecoder::new(rec.data), size, present)
+            .map(std::borrow::Cow::Owned),
+        b"lz4" => inflate(
             &mut lz4::Decoder::new(rec.data).map_err(|e| e.to_string())?,
-        )?),
-        other => {
-            return Err(format!(
-                "unsupported chunk compression {:?}",
-                String::from_utf8_lossy(other)
-            ));
-        }
-    };
-    if out.len() as u64 != size {
-        return Err(format!(
-            "chunk decompressed to {} bytes, header says {size}",
-            out.len()
-        ));
+            size,
+            present,
+        )
+        .map(std::borrow::Cow::Owned),
+        other => Err(format!(
+            "unsupported chunk compression {:?}",
+            String::from_utf8_lossy(other)
+        )),
     }
-    Ok(out)
 }
 
 #[derive(Default)]

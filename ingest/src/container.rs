@@ -5,10 +5,44 @@
 //! it and not on each other.
 
 use std::collections::BTreeMap;
+use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Fault, Result};
 use crate::msg::{MsgKind, Wire};
+
+/// Largest decompressed chunk accepted from a chunk header (MCAP or ROS 1 bag). Recorders
+/// write small chunks (rosbag 768 KiB, rosbag2/MCAP 4 MiB by default); a forged header must
+/// not make a reader hold gigabytes, and a ROS 1 bag's `u32` size could never exceed 4 GiB.
+pub const MAX_CHUNK: u64 = 1 << 30;
+
+/// Inflates a compressed chunk of `compressed` bytes that claims `size` bytes: refuses a
+/// claim over [`MAX_CHUNK`], reserves no more than the compressed bytes present can
+/// plausibly explain (the buffer grows with what the decoder really produces) and checks
+/// the produced length against the claim.
+pub fn inflate(
+    decoder: &mut dyn Read,
+    size: u64,
+    compressed: usize,
+) -> std::result::Result<Vec<u8>, String> {
+    if size > MAX_CHUNK {
+        return Err(format!(
+            "chunk claims {size} decompressed bytes (limit {MAX_CHUNK})"
+        ));
+    }
+    let mut out = Vec::with_capacity(size.min(8 * compressed as u64 + 4096) as usize);
+    decoder
+        .take(size + 1)
+        .read_to_end(&mut out)
+        .map_err(|e| e.to_string())?;
+    if out.len() as u64 != size {
+        return Err(format!(
+            "chunk decompressed to {} bytes, header says {size}",
+            out.len()
+        ));
+    }
+    Ok(out)
+}
 
 /// A log container format, detected by magic bytes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -115,8 +149,23 @@ impl Scan {
 pub struct LogFile {
     /// What the user named (file or rosbag2 folder).
     pub path: PathBuf,
-    /// The storage files to read, in order.
+    /// The storage files to read, in order, with the format they hold.
     pub parts: Vec<(PathBuf, Format)>,
+    /// How rosbag2 compressed them (`metadata.yaml`'s `compression_mode`, zstd).
+    pub compression: Compression,
+}
+
+/// rosbag2's compression modes (with `compression_format: zstd`, the only format it ships).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Compression {
+    /// Storage files and messages as they are.
+    #[default]
+    None,
+    /// Each storage file is one zstd stream (`x_0.db3.zstd`).
+    File,
+    /// Each message's payload is a zstd frame inside a plain storage file.
+    Message,
 }
 
 /// The first bytes of an MCAP file.
@@ -127,7 +176,6 @@ const SQLITE_MAGIC: &[u8] = b"SQLite format 3\0";
 
 /// Detects a file's format from its first bytes (read from the file, which is not mapped).
 pub fn detect(path: &Path) -> Result<Format> {
-    use std::io::Read;
     let mut head = Vec::with_capacity(16);
     std::fs::File::open(path)
         .and_then(|f| f.take(16).read_to_end(&mut head))

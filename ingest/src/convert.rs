@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use qbc_schemas::{EpisodeBuilder, Source, StagedLog};
+use qbc_schemas::{EpisodeBuilder, Source, SplitReason, StagedLog};
 
 use crate::container::{Format, LogFile, Topic};
 use crate::episode::{self, ActionSample, Drops, ImageStamp, Protocol};
@@ -131,7 +131,7 @@ fn image_stamp(kind: MsgKind, wire: Wire, data: &[u8]) -> std::result::Result<i6
 }
 
 /// Decodes one image message and resizes it to the dataset size.
-fn render(
+pub(crate) fn render(
     kind: MsgKind,
     wire: Wire,
     data: &[u8],
@@ -298,15 +298,9 @@ pub fn convert(log: &LogFile, key: &str, o: &IngestOptions) -> Result<(StagedLog
     let (w, h) = o.size;
     let options_json = o.to_json();
     let mut episodes = Vec::new();
-    for p in &planned {
-        let mut b = EpisodeBuilder::new((h, w));
-        for f in &p.frames {
-            if let Some(rgb) = rendered[f.image.seq].take() {
-                b.push(&rgb, f.action, f.image.log_time_ns)?;
-            }
-        }
+    let mut finish = |b: EpisodeBuilder, split_reason: SplitReason| {
         let Some((start, end)) = b.time_range() else {
-            continue;
+            return;
         };
         let source = Source {
             file: log.path.display().to_string(),
@@ -317,10 +311,26 @@ pub fn convert(log: &LogFile, key: &str, o: &IngestOptions) -> Result<(StagedLog
             action_type: act.topic.msg_type.clone(),
             start_log_time_ns: start,
             end_log_time_ns: end,
-            split_reason: p.reason,
+            split_reason,
             options_json: options_json.clone(),
         };
         episodes.push(b.finish(source));
+    };
+    for p in &planned {
+        let mut b = EpisodeBuilder::new((h, w));
+        for f in &p.frames {
+            match rendered[f.image.seq].take() {
+                Some(rgb) => b.push(&rgb, f.action, f.image.log_time_ns)?,
+                // An image that did not decode is a lost frame: the episode ends before it,
+                // as in `episode::plan`, so the later frames keep their true timestamps.
+                None if o.split && !b.is_empty() => finish(
+                    std::mem::replace(&mut b, EpisodeBuilder::new((h, w))),
+                    SplitReason::LostFrames,
+                ),
+                None => {}
+            }
+        }
+        finish(b, p.reason);
     }
     if episodes.is_empty() {
         return Err(Error::Image {

@@ -10,13 +10,26 @@ use crate::container::{Scan, Topic, TopicCount, Visit};
 use crate::error::{Error, Result};
 use crate::msg::Wire;
 
+/// What a path in an SQLite URI carries escaped: all but the unreserved characters and `/`.
+const URI_PATH: &percent_encoding::AsciiSet = &percent_encoding::NON_ALPHANUMERIC
+    .remove(b'/')
+    .remove(b'-')
+    .remove(b'_')
+    .remove(b'.')
+    .remove(b'~');
+
 fn open(path: &Path) -> Result<Connection> {
     let sql = |source| Error::Sqlite {
         path: path.into(),
         source,
     };
     // Read-only and immutable: never touch (or create journals beside) a user's recording.
-    let uri = format!("file:{}?immutable=1", path.display());
+    // Only a URI can say `immutable`, so the path is percent-encoded: a `?`, `#` or `%` in a
+    // folder name would otherwise end or garble it.
+    let uri = format!(
+        "file:{}?immutable=1",
+        percent_encoding::percent_encode(path.as_os_str().as_encoded_bytes(), URI_PATH)
+    );
     let flags = OpenFlags::SQLITE_OPEN_READ_ONLY
         | OpenFlags::SQLITE_OPEN_URI
         | OpenFlags::SQLITE_OPEN_NO_MUTEX;

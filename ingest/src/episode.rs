@@ -154,15 +154,25 @@ pub fn plan(
         vec![(i64::MIN, i64::MAX, SplitReason::EndOfLog)]
     };
     let mut episodes: Vec<PlannedEpisode> = Vec::new();
-    let mut current: Option<(usize, i64)> = None; // (interval, time of the previous frame)
+    let mut current: Option<usize> = None; // the interval of the episode being filled
+    // Gaps are measured on the camera stream itself, from the previous frame of the grid
+    // whether it was kept or not; a frame of the grid dropped inside a drive (no fresh
+    // action) ends the episode there, so its timestamps (frame index / fps) stay true.
+    let mut previous_frame: Option<i64> = None;
+    let mut lost = false;
     for im in kept {
+        let gap = previous_frame
+            .is_some_and(|prev| p.split && (im.time_ns - prev) as f64 > 2.5 * expected as f64);
+        previous_frame = Some(im.time_ns);
         let i = actions.partition_point(|a| a.time_ns <= im.time_ns);
         let Some(a) = i.checked_sub(1).map(|i| actions[i]) else {
             drops.no_action += 1;
+            lost = true;
             continue;
         };
         if im.time_ns - a.time_ns > max_age {
             drops.stale_action += 1;
+            lost = true;
             continue;
         }
         let Some(k) = intervals
@@ -172,12 +182,15 @@ pub fn plan(
             drops.idle += 1;
             continue;
         };
-        let gap = current
-            .is_some_and(|(_, prev)| p.split && (im.time_ns - prev) as f64 > 2.5 * expected as f64);
-        let new_episode = current.is_none_or(|(ck, _)| ck != k) || gap;
-        if new_episode {
-            if let Some(last) = episodes.last_mut().filter(|_| gap) {
-                last.reason = SplitReason::CameraGap;
+        let broken = p.split && (gap || lost);
+        lost = false;
+        if current != Some(k) || broken {
+            if let Some(last) = episodes.last_mut().filter(|_| current == Some(k)) {
+                last.reason = if gap {
+                    SplitReason::CameraGap
+                } else {
+                    SplitReason::LostFrames
+                };
             }
             episodes.push(PlannedEpisode {
                 frames: Vec::new(),
@@ -190,7 +203,7 @@ pub fn plan(
                 action: a.action,
             });
         }
-        current = Some((k, im.time_ns));
+        current = Some(k);
     }
     (episodes, drops)
 }
@@ -285,6 +298,23 @@ mod tests {
             };
             assert_eq!(f.action[0], expected);
         }
+    }
+
+    #[test]
+    fn frames_lost_for_a_stale_action_split_the_drive_without_a_camera_gap() {
+        // A joystick silent from 0.98 to 1.6 s of a 3 s drive: the camera frames from 1.2 s
+        // (their action older than --max-age 0.2 s) to 1.5 s are lost; the drive splits there.
+        let mut a = actions(&[(3000, [0.5, 0.0])]);
+        a.retain(|s| !(1000 * MS..1600 * MS).contains(&s.time_ns));
+        let (eps, drops) = plan(&camera(3000, 100), &a, &P);
+        assert_eq!(drops.stale_action, 4);
+        assert_eq!(eps.len(), 2);
+        assert_eq!(eps[0].reason, SplitReason::LostFrames);
+        assert_eq!(eps[0].frames.len(), 12);
+        assert_eq!(eps[1].frames[0].image.time_ns, 1600 * MS);
+        // Without splitting they stay one episode.
+        let (eps, _) = plan(&camera(3000, 100), &a, &Protocol { split: false, ..P });
+        assert_eq!(eps.len(), 1);
     }
 
     #[test]

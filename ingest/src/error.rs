@@ -152,8 +152,6 @@ pub enum FaultKind {
     Truncated,
     /// A chunk failed its CRC or decompression and was skipped.
     BadChunk,
-    /// An MCAP without a readable summary, read by a linear scan.
-    NoSummary,
     /// A record that could not be parsed was skipped.
     BadRecord,
     /// A message on a channel or connection never declared.
@@ -174,7 +172,6 @@ impl FaultKind {
         match self {
             FaultKind::Truncated => "truncated",
             FaultKind::BadChunk => "bad_chunk",
-            FaultKind::NoSummary => "no_summary",
             FaultKind::BadRecord => "bad_record",
             FaultKind::UnknownChannel => "unknown_channel",
             FaultKind::Decode => "decode",
@@ -189,7 +186,7 @@ impl FaultKind {
     pub fn is_warning(self) -> bool {
         matches!(
             self,
-            FaultKind::Truncated | FaultKind::BadChunk | FaultKind::NoSummary
+            FaultKind::Truncated | FaultKind::BadChunk
         )
     }
 }

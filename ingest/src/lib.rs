@@ -36,6 +36,44 @@ mod select;
 mod testutil;
 mod write;
 
+/// Byte-level entry points of the readers for the cargo-fuzz targets in `fuzz/` (which build
+/// with `--cfg fuzzing`); not part of the API.
+#[cfg(fuzzing)]
+#[doc(hidden)]
+pub mod fuzzing {
+    use crate::container::Scan;
+    use crate::msg::{MsgKind, Wire};
+
+    /// An MCAP file's bytes through the indexed or linear walk, and its topics.
+    pub fn mcap(data: &[u8]) {
+        let mut s = Scan::default();
+        let _ = crate::mcap::scan(data, &mut s, &|_| true, &mut |_, _, _| Ok(()));
+        let _ = crate::mcap::topics(data);
+    }
+
+    /// A ROS 1 bag's bytes through the record walk, and its topics.
+    pub fn bag(data: &[u8]) {
+        let mut s = Scan::default();
+        let _ = crate::bag::scan(data, &mut s, &|_| true, &mut |_, _, _| Ok(()));
+        let _ = crate::bag::topics(data);
+    }
+
+    /// The text of a rosbag2 `metadata.yaml`.
+    pub fn rosbag2_metadata(text: &str) {
+        let _ = crate::rosbag2::metadata(std::path::Path::new("metadata.yaml"), text);
+    }
+
+    /// One message payload decoded as ingest decodes it: an action to its values, an image
+    /// to RGB resized to 96×96.
+    pub fn message(kind: MsgKind, wire: Wire, data: &[u8]) {
+        if kind.is_image() {
+            let _ = crate::convert::render(kind, wire, data, (96, 96));
+        } else {
+            let _ = crate::msg::action(data, wire, kind);
+        }
+    }
+}
+
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
@@ -44,12 +82,12 @@ use sha2::{Digest, Sha256};
 
 use qbc_schemas::{DatasetSpec, DatasetWriter, Progress, WriteSummary};
 
-pub use container::{Format, LogFile, Scan, Topic, TopicCount, Visit, detect};
+pub use container::{Compression, Format, LogFile, Scan, Topic, TopicCount, Visit, detect};
 pub use convert::{ChosenTopic, LogReport};
 pub use episode::Drops;
 pub use error::{Error, Fault, FaultKind, MsgError, Result};
 pub use inspect::{Inspection, TopicInfo, inspect};
-pub use log::{discover, open, scan};
+pub use log::{Discovered, Skipped, discover, open, scan};
 pub use options::{IngestOptions, Stamp};
 pub use write::Ros2McapWriter;
 
@@ -85,6 +123,8 @@ pub struct IngestReport {
     pub logs: Vec<LogOutcome>,
     /// The dataset written, if anything new was added.
     pub dataset: Option<WriteSummary>,
+    /// Paths not visited twice (links to files or folders already searched).
+    pub skipped: Vec<Skipped>,
 }
 
 impl IngestReport {
@@ -123,7 +163,7 @@ pub fn run(
         path: out.into(),
         message,
     })?;
-    let logs = discover(inputs)?;
+    let Discovered { logs, skipped } = discover(inputs)?;
     progress.start("ingest", logs.len() as u64, "logs");
     let (w, h) = o.size;
     let writer = DatasetWriter::open(
@@ -178,5 +218,6 @@ pub fn run(
     Ok(IngestReport {
         logs: results.into_iter().map(|(_, r)| r).collect(),
         dataset,
+        skipped,
     })
 }

@@ -2,11 +2,13 @@
 //! hands the bytes to the reader of the format (each a sans-io core over `&[u8]`, but `.db3`,
 //! which SQLite reads from its file).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
 
-use crate::container::{BAG_MAGIC, Format, LogFile, MCAP_MAGIC, Scan, Topic, Visit, detect};
-use crate::error::{Error, Result};
+use crate::container::{
+    BAG_MAGIC, Compression, Format, LogFile, MCAP_MAGIC, Scan, Topic, Visit, detect,
+};
+use crate::error::{Error, Fault, FaultKind, Result};
 use crate::{bag, db3, mcap, rosbag2};
 
 /// Resolves a path the user named into a log: a file detected by magic, or a rosbag2 folder.
@@ -17,47 +19,124 @@ pub fn open(path: &Path) -> Result<LogFile> {
     Ok(LogFile {
         path: path.into(),
         parts: vec![(path.into(), detect(path)?)],
+        compression: Compression::None,
     })
+}
+
+/// File name extensions that say a file is a log: such a file is taken even when its magic
+/// is wrong, so that a damaged recording fails by name instead of vanishing from the batch.
+const LOG_EXTENSIONS: [&str; 3] = ["mcap", "bag", "db3"];
+
+/// The logs [`discover`] found, and the paths it did not take twice.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Discovered {
+    /// Logs (files and rosbag2 folders), each once, in sorted order.
+    pub logs: Vec<PathBuf>,
+    /// Paths skipped because they lead to a file or folder already visited (a symbolic link,
+    /// or an input named twice).
+    pub skipped: Vec<Skipped>,
+}
+
+/// A path [`discover`] skipped.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct Skipped {
+    /// The path as found.
+    pub path: PathBuf,
+    /// The real path it leads to, already visited.
+    pub target: PathBuf,
 }
 
 /// Finds the logs under `paths`: files are taken as they are (detected by magic when read),
 /// folders are rosbag2 bags if they hold `metadata.yaml`, else searched recursively for files
-/// with a log magic. Sorted, so runs are reproducible.
-pub fn discover(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
-    fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
-        if dir.join(rosbag2::METADATA).is_file() {
-            out.push(dir.into());
-            return Ok(());
-        }
-        let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
-            .map_err(Error::io(dir))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .collect();
-        entries.sort();
-        for p in entries {
-            if p.is_dir() {
-                walk(&p, out)?;
-            } else if detect(&p).is_ok() {
-                out.push(p);
-            }
-        }
-        Ok(())
+/// with a log magic or a log extension (`.mcap`, `.bag`, `.db3`). Every file and folder is
+/// visited once by its real path, so a link to a folder already searched (even a loop) is
+/// skipped and reported. Sorted, so runs are reproducible.
+pub fn discover(paths: &[PathBuf]) -> Result<Discovered> {
+    struct Walk {
+        seen: HashSet<PathBuf>,
+        found: Discovered,
     }
-    let mut out = Vec::new();
+    impl Walk {
+        /// Whether `p` is new; records it as skipped otherwise.
+        fn first_visit(&mut self, p: &Path) -> Result<bool> {
+            let real = std::fs::canonicalize(p).map_err(Error::io(p))?;
+            if self.seen.insert(real.clone()) {
+                return Ok(true);
+            }
+            self.found.skipped.push(Skipped {
+                path: p.into(),
+                target: real,
+            });
+            Ok(false)
+        }
+
+        fn dir(&mut self, dir: &Path) -> Result<()> {
+            if !self.first_visit(dir)? {
+                return Ok(());
+            }
+            if dir.join(rosbag2::METADATA).is_file() {
+                self.found.logs.push(dir.into());
+                return Ok(());
+            }
+            let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
+                .map_err(Error::io(dir))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .collect();
+            entries.sort();
+            for p in entries {
+                if p.is_dir() {
+                    self.dir(&p)?;
+                } else if (detect(&p).is_ok() || has_log_extension(&p)) && self.first_visit(&p)? {
+                    self.found.logs.push(p);
+                }
+            }
+            Ok(())
+        }
+    }
+    let mut w = Walk {
+        seen: HashSet::new(),
+        found: Discovered::default(),
+    };
     for p in paths {
         if p.is_dir() {
-            walk(p, &mut out)?
-        } else {
-            out.push(p.clone())
+            w.dir(p)?
+        } else if !p.exists() || w.first_visit(p)? {
+            // A missing input stays in the list: it fails by name when it is opened.
+            w.found.logs.push(p.clone())
         }
     }
-    Ok(out)
+    Ok(w.found)
+}
+
+fn has_log_extension(p: &Path) -> bool {
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| LOG_EXTENSIONS.iter().any(|l| e.eq_ignore_ascii_case(l)))
 }
 
 /// Reads every storage file of `log`, passing the wanted messages to `visit` in file order.
 pub fn scan(log: &LogFile, wanted: &dyn Fn(&Topic) -> bool, visit: &mut Visit<'_>) -> Result<Scan> {
     let mut scan = Scan::default();
+    // rosbag2's MESSAGE compression: each payload is inflated before it is decoded; one that
+    // does not inflate is a lost message, not a lost log.
+    let mut lost = Vec::new();
+    let mut payload = Vec::new();
+    let mut inflating =
+        |t: &Topic, time: i64, data: &[u8]| match inflate_message(data, &mut payload) {
+            Ok(()) => visit(t, time, &payload),
+            Err(e) => {
+                let m = format!("message at log time {time} does not inflate: {e}");
+                lost.push(Fault::new(FaultKind::Decode, m).topic(&t.name).lost(1));
+                Ok(())
+            }
+        };
+    let visit: &mut Visit<'_> = match log.compression {
+        Compression::Message => &mut inflating,
+        Compression::None | Compression::File => visit,
+    };
     for (path, format) in &log.parts {
+        let local = Local::of(path, log.compression)?;
+        let path = local.path();
         match format {
             Format::Mcap => {
                 let data = map_checked(path, MCAP_MAGIC, "MCAP")?;
@@ -70,6 +149,7 @@ pub fn scan(log: &LogFile, wanted: &dyn Fn(&Topic) -> bool, visit: &mut Visit<'_
             }
         }
     }
+    scan.faults.append(&mut lost);
     Ok(scan)
 }
 
@@ -77,6 +157,8 @@ pub fn scan(log: &LogFile, wanted: &dyn Fn(&Topic) -> bool, visit: &mut Visit<'_
 pub fn topics(log: &LogFile) -> Result<Vec<Topic>> {
     let mut out: BTreeMap<String, Topic> = BTreeMap::new();
     for (path, format) in &log.parts {
+        let local = Local::of(path, log.compression)?;
+        let path = local.path();
         let found = match format {
             Format::Mcap => mcap::topics(&map_checked(path, MCAP_MAGIC, "MCAP")?)?,
             Format::Db3 => db3::topics(path)?,
@@ -89,8 +171,61 @@ pub fn topics(log: &LogFile) -> Result<Vec<Topic>> {
     Ok(out.into_values().collect())
 }
 
-/// Memory-maps a log file read-only and checks that it starts with `magic` (a file can change
-/// between detection and reading).
+/// Largest message payload rosbag2's MESSAGE compression may inflate to (a raw 4K RGB frame
+/// is 25 MB); a forged zstd frame cannot make the reader hold more.
+const MAX_MESSAGE: u64 = 1 << 28;
+
+/// Inflates one zstd-compressed payload into `out`.
+fn inflate_message(data: &[u8], out: &mut Vec<u8>) -> std::result::Result<(), String> {
+    use std::io::Read;
+    out.clear();
+    let decoder = zstd::stream::read::Decoder::with_buffer(data).map_err(|e| e.to_string())?;
+    decoder
+        .take(MAX_MESSAGE + 1)
+        .read_to_end(out)
+        .map_err(|e| e.to_string())?;
+    if out.len() as u64 > MAX_MESSAGE {
+        return Err(format!("inflates to more than {MAX_MESSAGE} bytes"));
+    }
+    Ok(())
+}
+
+/// A storage file ready to read: the file itself, or, for rosbag2's FILE compression, its
+/// zstd stream inflated into a temporary file (removed on drop). A file, not memory: the
+/// readers map it, and SQLite can only read a `.db3` from disk.
+enum Local {
+    Plain(PathBuf),
+    Inflated(tempfile::NamedTempFile),
+}
+
+impl Local {
+    fn of(path: &Path, compression: Compression) -> Result<Local> {
+        if compression != Compression::File {
+            return Ok(Local::Plain(path.into()));
+        }
+        let zstd_error = |e: std::io::Error| Error::Container {
+            path: path.into(),
+            offset: 0,
+            message: format!("zstd: {e}"),
+        };
+        let file = std::fs::File::open(path).map_err(Error::io(path))?;
+        let mut decoder = zstd::stream::read::Decoder::new(file).map_err(zstd_error)?;
+        let mut tmp = tempfile::Builder::new()
+            .prefix("qbc-inflated-")
+            .tempfile()
+            .map_err(Error::io(std::env::temp_dir()))?;
+        std::io::copy(&mut decoder, tmp.as_file_mut()).map_err(zstd_error)?;
+        Ok(Local::Inflated(tmp))
+    }
+
+    fn path(&self) -> &Path {
+        match self {
+            Local::Plain(p) => p,
+            Local::Inflated(t) => t.path(),
+        }
+    }
+}
+
 fn map_checked(path: &Path, magic: &[u8], what: &str) -> Result<memmap2::Mmap> {
     let data = map(path)?;
     if !data.starts_with(magic) {

@@ -8,16 +8,12 @@
 
 use std::borrow::Cow;
 use std::collections::HashMap;
-use std::io::Read;
 
 use mcap::records::{ChunkHeader, Record, op};
 
-use crate::container::{MCAP_MAGIC as MAGIC, Scan, Topic, Visit};
+use crate::container::{MCAP_MAGIC as MAGIC, Scan, Topic, Visit, inflate};
 use crate::error::{Fault, FaultKind, Result};
 use crate::msg::Wire;
-
-/// Largest decompressed chunk accepted (the claimed size is otherwise untrusted).
-const MAX_CHUNK: u64 = 1 << 32;
 
 /// One framed record: opcode, body and the offset of its opcode byte.
 struct Framed<'a> {
@@ -133,38 +129,26 @@ fn decompress<'a>(
     header: &ChunkHeader,
     data: &'a [u8],
 ) -> std::result::Result<Cow<'a, [u8]>, String> {
-    if header.uncompressed_size > MAX_CHUNK {
-        return Err(format!(
-            "chunk claims {} decompressed bytes (limit {MAX_CHUNK})",
-            header.uncompressed_size
-        ));
-    }
-    let want = header.uncompressed_size;
-    let read_bounded = |mut r: Box<dyn Read + 'a>| -> std::result::Result<Vec<u8>, String> {
-        // Grows with the bytes actually produced, never by the claimed size alone.
-        let mut out = Vec::with_capacity(want.min(64 << 20) as usize);
-        r.by_ref()
-            .take(want + 1)
-            .read_to_end(&mut out)
-            .map_err(|e| format!("{} decompression failed: {e}", header.compression))?;
-        Ok(out)
-    };
+    let (want, present) = (header.uncompressed_size, data.len());
     let out: Cow<'a, [u8]> = match header.compression.as_str() {
-        "" => Cow::Borrowed(data),
-        "zstd" => Cow::Owned(read_bounded(Box::new(
-            zstd::stream::read::Decoder::with_buffer(data).map_err(|e| e.to_string())?,
-        ))?),
-        "lz4" => Cow::Owned(read_bounded(Box::new(
-            lz4::Decoder::new(data).map_err(|e| e.to_string())?,
-        ))?),
+        "" if present as u64 == want => Cow::Borrowed(data),
+        "" => {
+            return Err(format!(
+                "uncompressed chunk holds {present} bytes, header says {want}"
+            ));
+        }
+        "zstd" => Cow::Owned(inflate(
+            &mut zstd::stream::read::Decoder::with_buffer(data).map_err(|e| e.to_string())?,
+            want,
+            present,
+        )?),
+        "lz4" => Cow::Owned(inflate(
+            &mut lz4::Decoder::new(data).map_err(|e| e.to_string())?,
+            want,
+            present,
+        )?),
         other => return Err(format!("unsupported chunk compression {other:?}")),
     };
-    if out.len() as u64 != want {
-        return Err(format!(
-            "chunk decompressed to {} bytes, header says {want}",
-            out.len()
-        ));
-    }
     if header.uncompressed_crc != 0 {
         let crc = crc32fast::hash(&out);
         if crc != header.uncompressed_crc {
@@ -185,9 +169,10 @@ struct Walker<'s, 'v, 'w> {
 }
 
 impl Walker<'_, '_, '_> {
-    /// Handles one top-level or in-chunk record. Chunk failures become faults.
-    fn record(&mut self, f: &Framed<'_>, base: u64) -> Result<()> {
-        let offset = base + f.offset;
+    /// Handles one top-level record, or one inside the chunk at `chunk` (its file offset).
+    /// Chunk failures become faults.
+    fn record(&mut self, f: &Framed<'_>, chunk: Option<u64>) -> Result<()> {
+        let offset = chunk.unwrap_or(0) + f.offset;
         let record = match mcap::parse_record(f.op, f.body) {
             Ok(r) => r,
             Err(e) => {
@@ -214,6 +199,14 @@ impl Walker<'_, '_, '_> {
                 let t = i64::try_from(header.log_time).unwrap_or(i64::MAX);
                 self.scan.message(&topic, t, &data, self.wanted, self.visit)
             }
+            // The spec allows only schemas, channels and messages inside a chunk; refusing a
+            // nested chunk keeps the walk flat, so no file can make it recurse.
+            Record::Chunk { .. } if chunk.is_some() => {
+                self.scan.faults.push(
+                    Fault::new(FaultKind::BadChunk, "chunk inside a chunk skipped").at(offset),
+                );
+                Ok(())
+            }
             Record::Chunk { header, data } => match decompress(&header, &data) {
                 Ok(inner) => self.chunk(&inner, offset),
                 Err(message) => {
@@ -238,7 +231,7 @@ impl Walker<'_, '_, '_> {
     fn chunk(&mut self, inner: &[u8], offset: u64) -> Result<()> {
         for f in frames(inner, 0) {
             match f {
-                Ok(f) => self.record(&f, offset)?,
+                Ok(f) => self.record(&f, Some(offset))?,
                 Err((at, claimed, present)) => {
                     let m = format!(
                         "record inside chunk at +{at} claims {claimed} bytes, {present} present; rest of chunk skipped"
@@ -254,7 +247,7 @@ impl Walker<'_, '_, '_> {
     }
 }
 
-/// The summary, if the file has a readable one with chunk indexes.
+/// The summary, if the file has one with chunk indexes that reads on its own.
 fn summary(data: &[u8]) -> Option<mcap::Summary> {
     mcap::Summary::read(data)
         .ok()
@@ -290,7 +283,7 @@ pub fn scan(
                 .and_then(|f| f.ok())
                 .filter(|f| f.op == op::CHUNK && f.offset == index.chunk_start_offset);
             match framed {
-                Some(f) => w.record(&f, 0)?,
+                Some(f) => w.record(&f, None)?,
                 None => {
                     let m = format!(
                         "chunk index points at offset {} where no chunk is",
@@ -305,14 +298,14 @@ pub fn scan(
         // Messages written outside chunks are only found by a linear walk; indexed files have none.
         return Ok(());
     }
-    w.scan.faults.push(Fault::new(
-        FaultKind::NoSummary,
-        "no readable summary (recording cut short?); scanning linearly",
-    ));
+    // No usable summary: a valid file may have none (the spec makes it optional) or one that
+    // refers back to the data section (channels repeated without their schemas), and a file
+    // cut short has none. The linear walk reads all of them; only a walk that finds no footer
+    // is a fault (truncation), so a valid file gets no warning.
     for f in frames(data, MAGIC.len()) {
         match f {
             Ok(f) if f.op == op::FOOTER => return Ok(()),
-            Ok(f) => w.record(&f, 0)?,
+            Ok(f) => w.record(&f, None)?,
             Err((at, claimed, present)) => {
                 let recovered: u64 = w.scan.topics.values().map(|(_, c)| c.count).sum();
                 let m = format!(
@@ -364,5 +357,57 @@ mod tests {
             let _ = scan(&b, &mut s, &|_| true, &mut |_, _, _| Ok(()));
             let _ = topics(&b);
         }
+    }
+
+    /// 60 000 uncompressed chunks, each holding the next: the file that once overflowed the
+    /// stack. Each level is a chunk header whose records are the next level (built outside
+    /// in, so the 2.9 MB file is written once).
+    fn nested_chunks(depth: usize) -> Vec<u8> {
+        const HEADER: u64 = 8 + 8 + 8 + 4 + 4 + 8;
+        let mut out = MAGIC.to_vec();
+        for level in 0..depth {
+            let inner = (depth - level - 1) as u64 * (9 + HEADER);
+            out.push(op::CHUNK);
+            out.extend((HEADER + inner).to_le_bytes());
+            out.extend([0u8; 16]); // message start and end time
+            out.extend(inner.to_le_bytes()); // uncompressed size
+            out.extend([0u8; 8]); // no CRC, empty compression string
+            out.extend(inner.to_le_bytes());
+        }
+        out
+    }
+
+    #[test]
+    fn a_chunk_inside_a_chunk_is_skipped_without_recursing() {
+        let data = nested_chunks(60_000);
+        assert_eq!(data.len(), 8 + 60_000 * 49);
+        let mut s = Scan::default();
+        scan(&data, &mut s, &|_| true, &mut |_, _, _| Ok(())).expect("scan");
+        let nested: Vec<_> = s
+            .faults
+            .iter()
+            .filter(|f| f.message.contains("chunk inside a chunk"))
+            .collect();
+        assert_eq!(nested.len(), 1, "{:?}", s.faults);
+        assert_eq!(nested[0].kind, FaultKind::BadChunk);
+        assert_eq!(
+            nested[0].offset,
+            Some(8),
+            "reported at the chunk holding it"
+        );
+    }
+
+    #[test]
+    fn a_chunk_claiming_more_than_the_limit_is_refused_before_decoding() {
+        let header = ChunkHeader {
+            message_start_time: 0,
+            message_end_time: 0,
+            uncompressed_size: crate::container::MAX_CHUNK + 1,
+            uncompressed_crc: 0,
+            compression: "zstd".into(),
+            compressed_size: 4,
+        };
+        let e = decompress(&header, &[0; 4]).expect_err("over the limit");
+        assert!(e.contains("limit"), "{e}");
     }
 }

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::container::{Format, LogFile, detect};
+use crate::container::{Compression, Format, LogFile, detect};
 use crate::error::{Error, Result};
 
 /// The metadata file of a rosbag2 folder.
@@ -28,27 +28,10 @@ struct BagInfo {
 /// Opens a rosbag2 folder. Without `metadata.yaml`, the folder's files are taken by magic.
 pub fn open(dir: &Path) -> Result<LogFile> {
     let meta_path = dir.join(METADATA);
-    let files: Vec<PathBuf> = if meta_path.is_file() {
+    let (files, compression): (Vec<PathBuf>, Compression) = if meta_path.is_file() {
         let text = std::fs::read_to_string(&meta_path).map_err(Error::io(&meta_path))?;
-        let meta: MetadataFile = serde_norway::from_str(&text).map_err(|e| Error::Metadata {
-            path: meta_path.clone(),
-            message: e.to_string(),
-        })?;
-        let info = meta.rosbag2_bagfile_information;
-        if !info.compression_mode.is_empty() && !info.compression_mode.eq_ignore_ascii_case("none")
-        {
-            return Err(Error::Metadata {
-                path: meta_path,
-                message: format!(
-                    "{} compression of {} is not supported; run `ros2 bag decompress` first",
-                    info.compression_format, info.compression_mode
-                ),
-            });
-        }
-        info.relative_file_paths
-            .iter()
-            .map(|p| dir.join(p))
-            .collect()
+        let (names, compression) = metadata(&meta_path, &text)?;
+        (names.iter().map(|p| dir.join(p)).collect(), compression)
     } else {
         let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
             .map_err(Error::io(dir))?
@@ -56,7 +39,7 @@ pub fn open(dir: &Path) -> Result<LogFile> {
             .filter(|p| p.is_file() && detect(p).is_ok())
             .collect();
         found.sort();
-        found
+        (found, Compression::None)
     };
     if files.is_empty() {
         return Err(Error::Metadata {
@@ -67,7 +50,10 @@ pub fn open(dir: &Path) -> Result<LogFile> {
     let parts = files
         .into_iter()
         .map(|p| {
-            let f = detect(&p)?;
+            let f = match compression {
+                Compression::File => compressed_format(&p)?,
+                Compression::None | Compression::Message => detect(&p)?,
+            };
             if f == Format::Bag {
                 return Err(Error::Metadata {
                     path: p,
@@ -80,5 +66,64 @@ pub fn open(dir: &Path) -> Result<LogFile> {
     Ok(LogFile {
         path: dir.into(),
         parts,
+        compression,
     })
+}
+
+/// The storage files (relative to the folder) and the compression that the text of a
+/// `metadata.yaml` at `meta_path` declares.
+pub(crate) fn metadata(meta_path: &Path, text: &str) -> Result<(Vec<String>, Compression)> {
+    let meta: MetadataFile = serde_norway::from_str(text).map_err(|e| Error::Metadata {
+        path: meta_path.into(),
+        message: e.to_string(),
+    })?;
+    let info = meta.rosbag2_bagfile_information;
+    let compression = compression(meta_path, &info)?;
+    Ok((info.relative_file_paths, compression))
+}
+
+/// The compression `metadata.yaml` declares; zstd is the only format rosbag2 ships.
+fn compression(meta_path: &Path, info: &BagInfo) -> Result<Compression> {
+    let mode = info.compression_mode.to_ascii_lowercase();
+    let mode = match mode.as_str() {
+        "" | "none" => return Ok(Compression::None),
+        "file" => Compression::File,
+        "message" => Compression::Message,
+        _ => {
+            return Err(Error::Metadata {
+                path: meta_path.into(),
+                message: format!("unknown compression_mode {:?}", info.compression_mode),
+            });
+        }
+    };
+    if !info.compression_format.eq_ignore_ascii_case("zstd") {
+        return Err(Error::Metadata {
+            path: meta_path.into(),
+            message: format!(
+                "{} compression of {} is not supported (rosbag2 writes zstd); run `ros2 bag \
+                 decompress` first",
+                info.compression_format, info.compression_mode
+            ),
+        });
+    }
+    Ok(mode)
+}
+
+/// The storage format of a file compressed whole (`x_0.db3.zstd`, `x_0.mcap.zstd`): its name
+/// says it, as its magic is zstd's.
+fn compressed_format(p: &Path) -> Result<Format> {
+    let name = p
+        .file_name()
+        .map(|n| n.to_string_lossy())
+        .unwrap_or_default();
+    let inner = name.strip_suffix(".zstd").unwrap_or(&name);
+    match Path::new(inner).extension().and_then(|e| e.to_str()) {
+        Some("db3") => Ok(Format::Db3),
+        Some("mcap") => Ok(Format::Mcap),
+        _ => Err(Error::Metadata {
+            path: p.into(),
+            message: "a FILE-compressed storage file should be named *.db3.zstd or *.mcap.zstd"
+                .into(),
+        }),
+    }
 }

@@ -84,6 +84,13 @@ fn pick(path: &Path, topics: &[Topic], what: &'static str, tiers: &[Tier]) -> Re
                 [] => None,
                 [(t, kind)] => Some((*t, *kind, format!("the only {} topic", tier.label))),
                 many => {
+                    if let Some((t, kind, reason)) = raw_of_one_camera(many) {
+                        return Ok(Choice {
+                            topic: t.clone(),
+                            kind,
+                            reason,
+                        });
+                    }
                     let topics: Vec<Topic> = many.iter().map(|(t, _)| (*t).clone()).collect();
                     return Err(Error::AmbiguousTopic {
                         path: path.into(),
@@ -111,6 +118,38 @@ fn pick(path: &Path, topics: &[Topic], what: &'static str, tiers: &[Tier]) -> Re
         what,
         candidates: listing(topics),
     })
+}
+
+/// When `fitting` is one camera published through image_transport — a raw `sensor_msgs/Image`
+/// topic `X` and its transports `X/compressed`, `X/theora`, … — the raw one (DESIGN §4:
+/// raw before compressed), with the reason naming the others.
+fn raw_of_one_camera<'a>(fitting: &[(&'a Topic, MsgKind)]) -> Option<(&'a Topic, MsgKind, String)> {
+    let (raw, kind) = *fitting.iter().find(|(_, k)| *k == MsgKind::Image)?;
+    let transport = |t: &Topic| {
+        t.name
+            .strip_prefix(raw.name.as_str())
+            .and_then(|rest| rest.strip_prefix('/'))
+            .is_some_and(|rest| !rest.is_empty() && !rest.contains('/'))
+    };
+    let others: Vec<&str> = fitting
+        .iter()
+        .filter(|(t, _)| t.name != raw.name)
+        .map(|(t, _)| t.name.as_str())
+        .collect();
+    if !fitting
+        .iter()
+        .all(|(t, _)| t.name == raw.name || transport(t))
+    {
+        return None;
+    }
+    Some((
+        raw,
+        kind,
+        format!(
+            "the raw topic of one camera, also published through image_transport as {}",
+            others.join(", ")
+        ),
+    ))
 }
 
 /// Chooses the image topic.
@@ -207,6 +246,35 @@ mod tests {
             action(p, &topics, Some("/cmd_vel")).expect("named").kind,
             MsgKind::Twist
         );
+    }
+
+    #[test]
+    fn one_camera_through_image_transport_is_its_raw_topic() {
+        let p = Path::new("x.mcap");
+        let topics = vec![
+            t("/image/compressed", "sensor_msgs/msg/CompressedImage"),
+            t("/image", "sensor_msgs/msg/Image"),
+            t("/image/theora", "sensor_msgs/msg/CompressedImage"),
+        ];
+        let c = image(p, &topics, None).expect("one camera");
+        assert_eq!(c.topic.name, "/image");
+        assert!(
+            c.reason.contains("/image/compressed, /image/theora"),
+            "{}",
+            c.reason
+        );
+        // Two cameras, or a deeper topic that is not a transport, stay ambiguous.
+        for extra in ["/image2", "/image/left/compressed"] {
+            let mut two = topics.clone();
+            two.push(t(extra, "sensor_msgs/msg/CompressedImage"));
+            assert!(image(p, &two, None).is_err(), "{extra}");
+        }
+        // Compressed alone has no raw topic to prefer.
+        let compressed = vec![
+            t("/a/compressed", "sensor_msgs/msg/CompressedImage"),
+            t("/b/compressed", "sensor_msgs/msg/CompressedImage"),
+        ];
+        assert!(image(p, &compressed, None).is_err());
     }
 
     #[test]

@@ -94,9 +94,10 @@ pub struct EpisodeScore {
     pub flagged_fraction: f32,
     /// Flagged segments in it.
     pub segments: i64,
-    /// 1 = the lowest mean weight of the dataset.
+    /// 1 = the lowest mean weight of the dataset (mean `logp` at q = 1).
     pub rank: i64,
-    /// Robust z-score of its mean `logp` among the episodes.
+    /// Robust z-score of its ranking value (mean weight, or mean `logp` at q = 1) among the
+    /// episodes.
     pub robust_z: f32,
     /// An outlier episode.
     pub flagged: bool,

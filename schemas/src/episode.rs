@@ -129,6 +129,22 @@ pub fn decode_png(png: &[u8]) -> Result<(Vec<u8>, (u32, u32))> {
     Ok((img.into_raw(), dims))
 }
 
+/// Decodes a stored frame of a dataset whose frames are `image_size` `(height, width)` to
+/// interleaved RGB8. The size in the PNG header is checked before any pixel buffer is
+/// allocated, so a forged header (or `info.json`) cannot make a reader reserve gigabytes.
+pub fn decode_frame(png: &[u8], image_size: (u32, u32)) -> Result<Vec<u8>> {
+    let reader =
+        image::ImageReader::with_format(std::io::Cursor::new(png), image::ImageFormat::Png);
+    let (w, h) = reader.into_dimensions()?;
+    if (h, w) != image_size {
+        return Err(Error::FrameSize {
+            found: (h, w),
+            declared: image_size,
+        });
+    }
+    Ok(decode_png(png)?.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -140,6 +156,18 @@ mod tests {
         let (back, dims) = decode_png(&png).expect("decode");
         assert_eq!(dims, (4, 3));
         assert_eq!(back, rgb);
+    }
+
+    #[test]
+    fn a_frame_is_checked_against_the_declared_size_before_decoding() {
+        let png = encode_png(&[7; 4 * 3 * 3], 4, 3).expect("encode");
+        assert_eq!(decode_frame(&png, (3, 4)).expect("decode"), vec![7; 36]);
+        let e = decode_frame(&png, (40_000, 40_000)).expect_err("wrong size");
+        assert!(matches!(e, Error::FrameSize { found: (3, 4), .. }), "{e}");
+        assert_eq!(
+            e.to_string(),
+            "frame is 4x3 pixels, the dataset declares 40000x40000"
+        );
     }
 
     #[test]

@@ -46,6 +46,14 @@ pub enum Error {
     /// New episodes do not fit the dataset they are appended to.
     #[error("incompatible episodes: {0}")]
     Incompatible(String),
+    /// A stored frame's PNG header gives another size than the dataset declares.
+    #[error("frame is {}x{} pixels, the dataset declares {}x{}", found.1, found.0, declared.1, declared.0)]
+    FrameSize {
+        /// `(height, width)` in the PNG header.
+        found: (u32, u32),
+        /// `(height, width)` in `meta/info.json`.
+        declared: (u32, u32),
+    },
 }
 
 /// The result type of this crate.

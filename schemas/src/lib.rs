@@ -41,7 +41,7 @@ mod tables;
 pub mod truth;
 mod writer;
 
-pub use episode::{EncodedFrame, Episode, EpisodeBuilder, decode_png, encode_png};
+pub use episode::{EncodedFrame, Episode, EpisodeBuilder, decode_frame, decode_png, encode_png};
 pub use error::{Error, Result};
 pub use io::{create_parent, read_json, temporary, write_atomic, write_atomic_with, write_json};
 pub use meta::{

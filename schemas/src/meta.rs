@@ -210,6 +210,9 @@ pub enum SplitReason {
     Stop,
     /// The camera stream had a gap.
     CameraGap,
+    /// Camera frames inside the drive were lost (no fresh action for them, or an image that
+    /// did not decode): the episode ends before them, so its timestamps stay true.
+    LostFrames,
     /// The log ended.
     EndOfLog,
     /// `qbc export` cut the episode before a flagged segment it removed.
@@ -222,6 +225,7 @@ impl SplitReason {
         match self {
             SplitReason::Stop => "stop",
             SplitReason::CameraGap => "camera_gap",
+            SplitReason::LostFrames => "lost_frames",
             SplitReason::EndOfLog => "end_of_log",
             SplitReason::Curated => "curated",
         }
@@ -231,6 +235,7 @@ impl SplitReason {
         [
             SplitReason::Stop,
             SplitReason::CameraGap,
+            SplitReason::LostFrames,
             SplitReason::EndOfLog,
             SplitReason::Curated,
         ]

@@ -115,7 +115,7 @@ impl Dataset {
         for (i, e) in self.episodes.iter().enumerate() {
             if e.episode_index != i as u64
                 || e.dataset_from_index != next
-                || e.dataset_to_index != next + e.length
+                || next.checked_add(e.length) != Some(e.dataset_to_index)
             {
                 return fail(
                     "meta/episodes",
@@ -219,7 +219,8 @@ impl Dataset {
             .count();
         let path = self.data_path(e);
         let batches = io::read_parquet(&path, Some(vec![group]))?;
-        let mut rows = Vec::with_capacity(e.length as usize);
+        // Sized by the rows read, not by the length `meta/episodes` claims.
+        let mut rows = Vec::with_capacity(batches.iter().map(|b| b.num_rows()).sum());
         for b in &batches {
             rows.extend(tables::frame_rows(b, true)?);
         }

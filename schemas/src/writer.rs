@@ -71,6 +71,9 @@ pub struct WriteSummary {
     pub total_frames: u64,
     /// Logs that were already in the dataset and were skipped.
     pub already_present: Vec<String>,
+    /// Logs whose camera is slower than the `--fps` asked for: stored one frame per row, so
+    /// their `timestamp` runs faster than real time (`log_time_ns` keeps the real times).
+    pub slower_than_fps: Vec<String>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -97,48 +100,26 @@ pub struct DatasetWriter {
     staging: PathBuf,
     spec: DatasetSpec,
     existing: Option<Dataset>,
+    /// Held (an advisory lock on `staging/lock`) until the writer is dropped.
+    _lock: fs::File,
 }
 
 impl DatasetWriter {
     /// Opens `root` for writing: an existing dataset there is extended (its image size must
     /// match), a missing one is created. Parts staged by an interrupted run are kept.
+    ///
+    /// One writer at a time: the staging folder holds a lock file, and a second writer of
+    /// the same dataset (another `qbc ingest` or `qbc export`) fails at once, naming it,
+    /// instead of mixing its parts with the first one's.
     pub fn open(root: &Path, spec: DatasetSpec) -> Result<Self> {
-        let existing = if root.join(layout::INFO).exists() {
-            Some(Dataset::open(root)?)
-        } else {
-            None
-        };
-        if let Some(ds) = &existing {
-            if ds.info.weighted() != spec.weighted {
-                return Err(Error::Incompatible(format!(
-                    "{} {} a weight column; this run would write frames {}",
-                    root.display(),
-                    if ds.info.weighted() { "has" } else { "has no" },
-                    if spec.weighted { "with one" } else { "without" },
-                )));
-            }
-            if ds.info.image_size() != Some(spec.image_size) {
-                return Err(Error::Incompatible(format!(
-                    "{} stores {:?} images, this run makes {:?}",
-                    root.display(),
-                    ds.info.image_size(),
-                    spec.image_size
-                )));
-            }
-        } else if root.exists()
-            && fs::read_dir(root)
-                .map_err(Error::io(root))?
-                .next()
-                .is_some()
-        {
-            return Err(Error::layout(
-                root,
-                "exists, is not empty and is not a dataset",
-            ));
-        }
+        // Checked before anything is created, so a refused root gets no staging folder...
+        Self::existing(root, &spec)?;
         let staging = layout::staging_dir(root);
         let parts = staging.join("parts");
         fs::create_dir_all(&parts).map_err(Error::io(&staging))?;
+        let lock = lock(root, &staging)?;
+        // ...and again under the lock: another writer may have finished meanwhile.
+        let existing = Self::existing(root, &spec)?;
         // Parts a killed run left half-written (still under their temporary names) are useless.
         for entry in fs::read_dir(&parts).map_err(Error::io(&parts))?.flatten() {
             if entry.file_name().to_string_lossy().contains(".tmp-") {
@@ -150,7 +131,45 @@ impl DatasetWriter {
             staging,
             spec,
             existing,
+            _lock: lock,
         })
+    }
+
+    /// The dataset at `root`, if there is one, after checking that `spec` can extend it; an
+    /// error if `root` is something else.
+    fn existing(root: &Path, spec: &DatasetSpec) -> Result<Option<Dataset>> {
+        if !root.join(layout::INFO).exists() {
+            let occupied = root.exists()
+                && fs::read_dir(root)
+                    .map_err(Error::io(root))?
+                    .next()
+                    .is_some();
+            if occupied {
+                return Err(Error::layout(
+                    root,
+                    "exists, is not empty and is not a dataset",
+                ));
+            }
+            return Ok(None);
+        }
+        let ds = Dataset::open(root)?;
+        if ds.info.weighted() != spec.weighted {
+            return Err(Error::Incompatible(format!(
+                "{} {} a weight column; this run would write frames {}",
+                root.display(),
+                if ds.info.weighted() { "has" } else { "has no" },
+                if spec.weighted { "with one" } else { "without" },
+            )));
+        }
+        if ds.info.image_size() != Some(spec.image_size) {
+            return Err(Error::Incompatible(format!(
+                "{} stores {:?} images, this run makes {:?}",
+                root.display(),
+                ds.info.image_size(),
+                spec.image_size
+            )));
+        }
+        Ok(Some(ds))
     }
 
     /// The log with this key is already part of the dataset.
@@ -245,7 +264,7 @@ impl DatasetWriter {
                 parts.push((path, meta));
             }
         }
-        let fps = self.choose_fps(&parts, fps)?;
+        let (fps, slower_than_fps) = self.choose_fps(&parts, fps)?;
         let new_root = self.staging.join("dataset");
         if new_root.exists() {
             fs::remove_dir_all(&new_root).map_err(Error::io(&new_root))?;
@@ -347,12 +366,17 @@ impl DatasetWriter {
             total_episodes: episodes.len() as u64,
             total_frames: next_index,
             already_present,
+            slower_than_fps,
         })
     }
 
     /// The dataset's fps: the existing one, the override, or the median log rate rounded; every
     /// new log must be within 10% of it.
-    fn choose_fps(&self, parts: &[(PathBuf, PartMeta)], fps: Option<u32>) -> Result<u32> {
+    fn choose_fps(
+        &self,
+        parts: &[(PathBuf, PartMeta)],
+        fps: Option<u32>,
+    ) -> Result<(u32, Vec<String>)> {
         let mut rates: Vec<f64> = parts
             .iter()
             .filter(|(_, m)| !m.episodes.is_empty())
@@ -366,20 +390,26 @@ impl DatasetWriter {
                 .get(rates.len() / 2)
                 .map_or(1, |r| r.round().max(1.0) as u32),
         };
-        let off: Vec<String> = parts
+        let describe = |m: &PartMeta| format!("{} ({:.2} Hz)", m.file, m.rate_hz);
+        let off = |m: &PartMeta| (m.rate_hz - chosen as f64).abs() > 0.1 * chosen as f64;
+        // A rate the user asked for takes cameras slower than it as they are (LeRobot's fps
+        // is a whole number, so a camera under 1 Hz has no other way in); faster ones were
+        // subsampled to it by ingest.
+        let (slower, off): (Vec<&PartMeta>, Vec<&PartMeta>) = parts
             .iter()
-            .filter(|(_, m)| {
-                !m.episodes.is_empty() && (m.rate_hz - chosen as f64).abs() > 0.1 * chosen as f64
-            })
-            .map(|(_, m)| format!("{} ({:.2} Hz)", m.file, m.rate_hz))
-            .collect();
+            .map(|(_, m)| m)
+            .filter(|m| !m.episodes.is_empty() && off(m))
+            .partition(|m| fps.is_some() && m.rate_hz < chosen as f64);
         if !off.is_empty() {
+            let names: Vec<String> = off.iter().map(|m| describe(m)).collect();
             return Err(Error::Incompatible(format!(
-                "image rates differ by more than 10% from {chosen} fps: {}; pass --fps to subsample to a common rate",
-                off.join(", ")
+                "image rates differ by more than 10% from {chosen} fps: {}; pass --fps to \
+                 subsample faster cameras to a common rate (slower ones are then stored one \
+                 frame per row)",
+                names.join(", ")
             )));
         }
-        Ok(chosen)
+        Ok((chosen, slower.iter().map(|m| describe(m)).collect()))
     }
 
     fn write_meta(
@@ -425,6 +455,46 @@ impl DatasetWriter {
 }
 
 /// Statistics of the numeric columns of one episode's batch.
+/// Takes the writer's lock in `staging`; fails at once when another writer holds it.
+fn lock(root: &Path, staging: &Path) -> Result<fs::File> {
+    use std::os::unix::fs::MetadataExt;
+    let path = staging.join("lock");
+    // A writer that finishes removes the staging folder with its lock file; one that had
+    // opened the old file before then locks a file no one else can see, so it checks that its
+    // file is still the one at `path`, and tries again if not.
+    for _ in 0..3 {
+        let file = fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(Error::io(&path))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(fs::TryLockError::WouldBlock) => {
+                return Err(Error::layout(
+                    root,
+                    format!(
+                        "another qbc run is writing this dataset (it holds {}); wait for it to end",
+                        path.display()
+                    ),
+                ));
+            }
+            Err(fs::TryLockError::Error(e)) => return Err(Error::io(&path)(e)),
+        }
+        let same = fs::metadata(&path)
+            .ok()
+            .zip(file.metadata().ok())
+            .is_some_and(|(a, b)| (a.dev(), a.ino()) == (b.dev(), b.ino()));
+        if same {
+            return Ok(file);
+        }
+        let parts = staging.join("parts");
+        fs::create_dir_all(&parts).map_err(Error::io(&parts))?;
+    }
+    Err(Error::layout(&path, "the lock file keeps being replaced"))
+}
+
 fn frame_stats(batch: &arrow::array::RecordBatch) -> Result<BTreeMap<String, FeatureStats>> {
     let rows = tables::frame_rows(batch, false)?;
     let mut out = BTreeMap::new();
@@ -520,6 +590,23 @@ mod tests {
             rate_hz: 10.0,
             episodes: vec![b.finish(source)],
         }
+    }
+
+    #[test]
+    fn a_second_writer_of_the_same_dataset_is_refused_until_the_first_ends() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let root = tmp.path().join("ds");
+        let spec = || DatasetSpec::new((4, 4), "t");
+        let first = DatasetWriter::open(&root, spec()).expect("first");
+        first.stage(&staged("a", 3)).expect("stage");
+        let e = DatasetWriter::open(&root, spec()).expect_err("second");
+        assert!(e.to_string().contains("another qbc run is writing"), "{e}");
+        assert!(first.is_staged("a"), "the refused writer removed nothing");
+        first.finish(&["a".into()], None).expect("finish");
+        let second = DatasetWriter::open(&root, spec()).expect("after the first");
+        assert!(second.contains("a"));
+        second.close_unchanged().expect("close");
+        assert!(!layout::staging_dir(&root).exists());
     }
 
     #[test]

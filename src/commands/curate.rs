@@ -59,7 +59,12 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
             pr(&t.segments)
         )?;
     }
-    writeln!(w, "episodes, lowest mean weight first: {:?}", s.ranking)?;
+    writeln!(
+        w,
+        "episodes, lowest {} first: {:?}",
+        s.ranked_by.words(),
+        s.ranking
+    )?;
     writeln!(
         w,
         "report: {}",

@@ -46,6 +46,14 @@ pub fn ingest(
 /// Prints a report as text.
 pub fn print_report(r: &IngestReport, out: &Path) -> anyhow::Result<()> {
     let mut w = std::io::stdout().lock();
+    for s in &r.skipped {
+        writeln!(
+            w,
+            "not visited twice: {} leads to {}, already searched",
+            s.path.display(),
+            s.target.display()
+        )?;
+    }
     for log in &r.logs {
         match log {
             LogOutcome::Converted(c) => {
@@ -83,16 +91,26 @@ pub fn print_report(r: &IngestReport, out: &Path) -> anyhow::Result<()> {
         }
     }
     match &r.dataset {
-        Some(s) => writeln!(
-            w,
-            "{}: +{} episodes, +{} frames; now {} episodes, {} frames at {} fps",
-            out.display(),
-            s.new_episodes,
-            s.new_frames,
-            s.total_episodes,
-            s.total_frames,
-            s.fps
-        )?,
+        Some(s) => {
+            writeln!(
+                w,
+                "{}: +{} episodes, +{} frames; now {} episodes, {} frames at {} fps",
+                out.display(),
+                s.new_episodes,
+                s.new_frames,
+                s.total_episodes,
+                s.total_frames,
+                s.fps
+            )?;
+            for log in &s.slower_than_fps {
+                writeln!(
+                    w,
+                    "  warning: {log} is slower than {} fps: one frame per row, so its \
+                     timestamps run fast; log_time_ns keeps the real times",
+                    s.fps
+                )?;
+            }
+        }
         None => writeln!(w, "{}: unchanged", out.display())?,
     }
     Ok(())

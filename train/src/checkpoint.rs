@@ -177,6 +177,7 @@ pub(crate) fn save_epoch(
     vm: &VarMap,
     adam: &Adam,
     metrics: &[EpochMetrics],
+    q: f64,
 ) -> Result<()> {
     write_atomic_with(&dir.join(MODEL), |p| vm.save(p).map_err(in_file(p)))?;
     write_atomic_with(&dir.join(OPTIMIZER), |p| adam.save(p).map_err(in_file(p)))?;
@@ -187,6 +188,6 @@ pub(crate) fn save_epoch(
         },
     )?;
     write_atomic(&dir.join(METRICS), metrics_csv(metrics).as_bytes())?;
-    write_atomic(&dir.join(LEARNING_CURVE), &learning_curve(metrics)?)?;
+    write_atomic(&dir.join(LEARNING_CURVE), &learning_curve(metrics, q)?)?;
     Ok(())
 }

@@ -4,7 +4,7 @@
 use candle_core::{Device, Tensor};
 use rayon::prelude::*;
 
-use qbc_schemas::{Dataset, FrameRow, decode_png};
+use qbc_schemas::{Dataset, FrameRow, decode_frame};
 
 use crate::error::{Error, Result};
 
@@ -35,10 +35,14 @@ pub struct Frames {
 }
 
 impl Frames {
-    /// Bytes the decoded frames of `ds` take.
+    /// Bytes the decoded frames of `ds` take (`u64::MAX` when `info.json` claims more than
+    /// that, so the memory check refuses it instead of wrapping).
     pub fn bytes_needed(ds: &Dataset) -> u64 {
         let (h, w) = ds.info.image_size().unwrap_or((0, 0));
-        ds.info.total_frames * 3 * h as u64 * w as u64
+        [3, u64::from(h), u64::from(w)]
+            .iter()
+            .try_fold(ds.info.total_frames, |n, k| n.checked_mul(*k))
+            .unwrap_or(u64::MAX)
     }
 
     /// Decodes every frame of `ds`; refuses when they would take more than `max_bytes`.
@@ -64,9 +68,7 @@ impl Frames {
             .map(|e| Self::from_rows(ds, e, &ds.frames(e.episode_index)?))
             .collect::<Result<_>>()?;
         let mut out = Frames {
-            images: Vec::with_capacity(
-                episodes.iter().map(|e| e.length as usize).sum::<usize>() * 3 * h * w,
-            ),
+            images: Vec::with_capacity(per_episode.iter().map(|f| f.images.len()).sum()),
             actions: Vec::new(),
             episodes: Vec::new(),
             log_time_ns: Vec::new(),
@@ -91,21 +93,20 @@ impl Frames {
         let (h, w) = ds.info.image_size().ok_or_else(|| {
             Error::Dataset(qbc_schemas::Error::layout(&ds.root, "no image feature"))
         })?;
-        let (h, w) = (h as usize, w as usize);
-        let mut images = vec![0u8; rows.len() * 3 * h * w];
+        // Grown frame by frame, each after its PNG header matched the declared size: the
+        // buffer is bounded by the frames really stored, not by `info.json`.
+        let mut images: Vec<u8> = Vec::new();
         let mut actions = Vec::with_capacity(rows.len() * 2);
         for (k, row) in rows.iter().enumerate() {
-            let (rgb, dims) = decode_png(&row.png)?;
-            if dims != (w as u32, h as u32) {
-                return Err(Error::Dataset(qbc_schemas::Error::layout(
+            let rgb = decode_frame(&row.png, (h, w)).map_err(|err| {
+                Error::Dataset(qbc_schemas::Error::layout(
                     ds.data_path(e),
-                    format!(
-                        "frame {k} of episode {} is {dims:?}, expected {w}x{h}",
-                        e.episode_index
-                    ),
-                )));
-            }
-            hwc_to_chw(&rgb, &mut images[k * 3 * h * w..(k + 1) * 3 * h * w]);
+                    format!("frame {k} of episode {}: {err}", e.episode_index),
+                ))
+            })?;
+            let at = images.len();
+            images.resize(at + rgb.len(), 0);
+            hwc_to_chw(&rgb, &mut images[at..]);
             actions.extend(row.action);
         }
         Ok(Frames {
@@ -113,7 +114,7 @@ impl Frames {
             actions,
             episodes: vec![e.episode_index; rows.len()],
             log_time_ns: rows.iter().map(|r| r.log_time_ns).collect(),
-            size: (h, w),
+            size: (h as usize, w as usize),
         })
     }
 

@@ -77,8 +77,9 @@ pub(crate) fn metrics_csv(metrics: &[EpochMetrics]) -> String {
     csv
 }
 
-/// The learning curves as a PNG: losses per epoch on the left, mean ρ on the right.
-pub fn learning_curve(metrics: &[EpochMetrics]) -> Result<Vec<u8>> {
+/// The learning curves of a run at `q` as a PNG: losses per epoch on the left, mean ρ on the
+/// right.
+pub fn learning_curve(metrics: &[EpochMetrics], q: f64) -> Result<Vec<u8>> {
     let series = |name: &str, color, y: &dyn Fn(&EpochMetrics) -> Option<f64>| plot::Series {
         name: name.into(),
         points: metrics
@@ -87,15 +88,24 @@ pub fn learning_curve(metrics: &[EpochMetrics]) -> Result<Vec<u8>> {
             .collect(),
         color,
     };
+    // Under q < 1 the NLL of all training frames may rise while L_q falls: the noisy frames'
+    // weight ρ shrinks, so the policy stops paying for them and their NLL grows. The legend
+    // says so, as a reader of the curve would otherwise suspect a bug.
+    let nll = if q < 1.0 {
+        "train NLL, every frame (may rise: q < 1 lets noisy frames go)"
+    } else {
+        "train NLL"
+    };
     let losses = plot::LineChart {
         title: "Learning curves".into(),
         x_label: "epoch".into(),
         y_label: "nats per frame".into(),
         series: vec![
             series("train loss L_q", plot::PALETTE[0], &|m| Some(m.train_loss)),
-            series("train NLL", plot::PALETTE[1], &|m| Some(m.train_nll)),
+            series(nll, plot::PALETTE[1], &|m| Some(m.train_nll)),
             series("test NLL", plot::PALETTE[2], &|m| m.test_nll),
         ],
+        integer_x: true,
         ..Default::default()
     };
     let rho = plot::LineChart {
@@ -103,6 +113,7 @@ pub fn learning_curve(metrics: &[EpochMetrics]) -> Result<Vec<u8>> {
         x_label: "epoch".into(),
         y_label: "mean ρ".into(),
         series: vec![series("mean ρ", plot::PALETTE[4], &|m| Some(m.mean_rho))],
+        integer_x: true,
         ..Default::default()
     };
     plot::png(

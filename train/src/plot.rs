@@ -10,6 +10,7 @@ use std::sync::Once;
 use plotters::coord::Shift;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use crate::error::{Error, Result};
 
@@ -53,6 +54,8 @@ pub struct LineChart {
     pub error_bars: Vec<(f64, f64, f64)>,
     /// Points drawn as large red dots with a label (e.g. the best q).
     pub marks: Vec<(f64, f64, String)>,
+    /// The x axis counts (epochs, ranks): ticks only at whole numbers.
+    pub integer_x: bool,
 }
 
 /// A bar chart: one bar per value, highlighted bars in red.
@@ -66,6 +69,11 @@ pub struct BarChart {
     pub y_label: String,
     /// (left edge, right edge, height, highlighted).
     pub bars: Vec<(f64, f64, f64, bool)>,
+    /// A label above each bar (e.g. its episode), drawn when there are few enough bars to
+    /// read them; empty for none.
+    pub labels: Vec<String>,
+    /// The x axis counts (ranks): ticks only at whole numbers.
+    pub integer_x: bool,
 }
 
 /// One panel of a figure.
@@ -126,25 +134,44 @@ fn span(values: impl Iterator<Item = f64>) -> Range<f64> {
 type Axes<'a, 'b> =
     ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
-/// A captioned panel with labelled axes over `xs` × `ys`.
+/// A captioned panel with labelled axes over `xs` × `ys`; with `integer_x` the x ticks sit
+/// on whole numbers only (a count has no epoch 2.5).
 fn axes<'a, 'b>(
     area: &'a DrawingArea<BitMapBackend<'b>, Shift>,
     [title, x_label, y_label]: [&str; 3],
     xs: Range<f64>,
     ys: Range<f64>,
+    integer_x: bool,
 ) -> std::result::Result<Axes<'a, 'b>, Box<dyn StdError>> {
+    let whole = |x: &f64| {
+        if (x - x.round()).abs() < 1e-6 {
+            format!("{:.0}", x.round())
+        } else {
+            String::new()
+        }
+    };
+    // plotters picks 1-2-5 steps, so asking for about one label per unit (at most 12)
+    // puts them on whole numbers.
+    let x_labels = if integer_x {
+        ((xs.end - xs.start).ceil() as usize).clamp(2, 12)
+    } else {
+        10
+    };
     let mut chart = ChartBuilder::on(area)
         .caption(title, (FAMILY, 18))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(60)
         .build_cartesian_2d(xs, ys)?;
-    chart
-        .configure_mesh()
-        .x_desc(x_label)
+    let mut mesh = chart.configure_mesh();
+    mesh.x_desc(x_label)
         .y_desc(y_label)
         .label_style((FAMILY, 13))
-        .draw()?;
+        .x_labels(x_labels);
+    if integer_x {
+        mesh.x_label_formatter(&whole);
+    }
+    mesh.draw()?;
     Ok(chart)
 }
 
@@ -158,13 +185,25 @@ fn draw_line(c: &LineChart, area: &DrawingArea<BitMapBackend, Shift>) -> DrawRes
     let marks = || c.marks.iter().map(|(x, y, _)| (*x, *y));
     let xs = span(points().chain(bars()).chain(marks()).map(|p| p.0));
     let ys = span(points().chain(bars()).chain(marks()).map(|p| p.1));
-    let mut chart = axes(area, [&c.title, &c.x_label, &c.y_label], xs, ys.clone())?;
+    let mut chart = axes(
+        area,
+        [&c.title, &c.x_label, &c.y_label],
+        xs,
+        ys.clone(),
+        c.integer_x,
+    )?;
     chart.draw_series(
         c.spans
             .iter()
             .map(|&(a, b)| Rectangle::new([(a, ys.start), (b, ys.end)], RED.mix(0.18).filled())),
     )?;
-    for s in &c.series {
+    // A series with no point (a test NLL when nothing is held out) gets no legend entry.
+    let drawn = || {
+        c.series
+            .iter()
+            .filter(|s| s.points.iter().any(|p| p.0.is_finite() && p.1.is_finite()))
+    };
+    for s in drawn() {
         let color = s.color;
         let line = s
             .points
@@ -187,7 +226,7 @@ fn draw_line(c: &LineChart, area: &DrawingArea<BitMapBackend, Shift>) -> DrawRes
         chart.draw_series([Circle::new((*x, *y), 6, RED.filled())])?;
         chart.draw_series([Text::new(label.clone(), (*x, *y), (FAMILY, 14))])?;
     }
-    if c.series.iter().any(|s| !s.name.is_empty()) {
+    if drawn().any(|s| !s.name.is_empty()) {
         chart
             .configure_series_labels()
             .label_font((FAMILY, 13))
@@ -198,10 +237,32 @@ fn draw_line(c: &LineChart, area: &DrawingArea<BitMapBackend, Shift>) -> DrawRes
     Ok(())
 }
 
+/// More bars than this and their labels would overlap: they are left out.
+const MAX_BAR_LABELS: usize = 40;
+
 fn draw_bar(c: &BarChart, area: &DrawingArea<BitMapBackend, Shift>) -> DrawResult {
     let xs = span(c.bars.iter().flat_map(|b| [b.0, b.1]));
     let ys = span(c.bars.iter().map(|b| b.2).chain([0.0]));
-    let mut chart = axes(area, [&c.title, &c.x_label, &c.y_label], xs, ys)?;
+    let mut chart = axes(
+        area,
+        [&c.title, &c.x_label, &c.y_label],
+        xs,
+        ys,
+        c.integer_x,
+    )?;
+    if c.bars.len() <= MAX_BAR_LABELS {
+        let style =
+            TextStyle::from((FAMILY, 12).into_font()).pos(Pos::new(HPos::Center, VPos::Bottom));
+        chart.draw_series(
+            c.bars
+                .iter()
+                .zip(&c.labels)
+                .filter(|(b, _)| b.2.is_finite())
+                .map(|(&(a, b, h, _), label)| {
+                    Text::new(label.clone(), ((a + b) / 2.0, h.max(0.0)), style.clone())
+                }),
+        )?;
+    }
     chart.draw_series(
         c.bars
             .iter()
@@ -232,10 +293,13 @@ mod tests {
             spans: vec![(1.5, 2.5)],
             error_bars: vec![(2.0, 2.0, 0.3)],
             marks: vec![(4.0, 1.0, "best".into())],
+            integer_x: false,
         };
         let bar = BarChart {
             title: "bars".into(),
             bars: vec![(0.0, 1.0, 2.0, false), (1.0, 2.0, 1.0, true)],
+            labels: vec!["7".into(), "3".into()],
+            integer_x: true,
             ..BarChart::default()
         };
         let bytes = png(640, 240, &[Chart::Line(line), Chart::Bar(bar)])?;

@@ -248,7 +248,7 @@ pub fn train(
             seconds: start.elapsed().as_secs_f64(),
         };
         metrics.push(m);
-        checkpoint::save_epoch(dir, &learner.vm, &learner.adam, &metrics)?;
+        checkpoint::save_epoch(dir, &learner.vm, &learner.adam, &metrics, o.q)?;
         curves.epoch(&m);
         progress.finish(&m.to_string());
     }
