@@ -93,3 +93,142 @@ fn a_forged_image_size_is_an_error_not_an_abort() {
     assert_eq!(pred.status.code(), Some(1), "{}", text(&pred.stderr));
     assert!(!tmp.path("p.parquet").exists());
 }
+
+/// Every file under `root`, by relative path, with its bytes.
+fn tree(root: &std::path::Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).expect("read dir").flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p
+                    .strip_prefix(root)
+                    .expect("under root")
+                    .display()
+                    .to_string();
+                out.insert(rel, std::fs::read(&p).expect("read"));
+            }
+        }
+    }
+    out
+}
+
+/// `qbc ingest` of a batch killed (SIGKILL) at several moments: the dataset the batch extends
+/// stays readable every time, and the rerun ends in byte for byte the dataset an uninterrupted
+/// run writes.
+#[test]
+fn a_killed_ingest_leaves_a_readable_dataset_and_resumes_to_the_same_bytes() {
+    let tmp = Dir::new();
+    let logs = tmp.path("logs");
+    std::fs::create_dir(&logs).expect("mkdir");
+    for (k, drive) in [Drive::Clean, Drive::Zigzag, Drive::NoStop, Drive::Clean]
+        .into_iter()
+        .enumerate()
+    {
+        example(&logs.join(format!("log{k}.mcap")), &[drive, Drive::Clean]);
+    }
+    let first = logs.join("log0.mcap");
+    let (killed, clean) = (tmp.path("killed"), tmp.path("clean"));
+    for ds in [&killed, &clean] {
+        qbc_ok(&[&"ingest", &first, &"-o", ds]);
+    }
+    let before = Dataset::open(&killed).expect("open").episodes.len();
+    for delay_ms in [30, 120, 300, 600] {
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_qbc"))
+            .args([
+                &"ingest" as &dyn AsRef<std::ffi::OsStr>,
+                &logs,
+                &"-o",
+                &killed,
+            ])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("spawn");
+        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+        let _ = child.kill();
+        child.wait().expect("wait");
+        let ds = Dataset::open(&killed).expect("readable after a kill");
+        ds.validate().expect("valid after a kill");
+        assert!(ds.episodes.len() >= before);
+    }
+    qbc_ok(&[&"ingest", &logs, &"-o", &killed]);
+    qbc_ok(&[&"ingest", &logs, &"-o", &clean]);
+    let (a, b) = (tree(&killed), tree(&clean));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (name, bytes) in &a {
+        assert!(bytes == &b[name], "{name} differs after the kills");
+    }
+    assert!(!qbc_schemas::layout::staging_dir(&killed).exists());
+}
+
+/// `qbc train` killed (SIGKILL) at several moments and resumed each time ends with the weights
+/// of an uninterrupted run, bit for bit.
+#[test]
+fn a_killed_training_resumes_to_bit_identical_weights() {
+    let tmp = Dir::new();
+    let ds = tmp.path("bars");
+    crate::train::bar_dataset(&ds, 8, 24);
+    let args = |run: &std::path::Path, resume: bool| {
+        let mut a: Vec<std::ffi::OsString> = [
+            "train",
+            "--epochs",
+            "8",
+            "--lr",
+            "1e-3",
+            "--batch-size",
+            "8",
+            "-o",
+        ]
+        .map(Into::into)
+        .to_vec();
+        a.push(run.into());
+        a.push(ds.clone().into());
+        if resume {
+            a.push("--resume".into());
+        }
+        a
+    };
+    let (full, killed) = (tmp.path("full"), tmp.path("killed"));
+    let out = qbc(&args(&full, false)
+        .iter()
+        .map(|a| a as &dyn AsRef<std::ffi::OsStr>)
+        .collect::<Vec<_>>());
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    for delay_ms in [400, 900, 1500, 2500] {
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_qbc"))
+            .args(args(&killed, true))
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("spawn");
+        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+        let _ = child.kill();
+        child.wait().expect("wait");
+    }
+    let resume = args(&killed, true);
+    let out = qbc(&resume
+        .iter()
+        .map(|a| a as &dyn AsRef<std::ffi::OsStr>)
+        .collect::<Vec<_>>());
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    for file in ["model.safetensors", "metrics.csv"] {
+        let a = std::fs::read(full.join(file)).expect("full");
+        let b = std::fs::read(killed.join(file)).expect("killed");
+        if file == "metrics.csv" {
+            // Seconds per epoch differ; every other column must not.
+            let strip = |b: &[u8]| -> Vec<String> {
+                String::from_utf8_lossy(b)
+                    .lines()
+                    .map(|l| l.rsplit_once(',').map_or(l, |(a, _)| a).to_string())
+                    .collect()
+            };
+            assert_eq!(strip(&a), strip(&b));
+        } else {
+            assert!(a == b, "{file} differs from the uninterrupted run");
+        }
+    }
+}

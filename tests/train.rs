@@ -222,7 +222,17 @@ fn sweep_scores_every_q_and_names_the_best() {
     );
     assert_eq!(summary["scores"].as_array().map(Vec::len), Some(2));
     let best = summary["best_q"].as_f64().expect("best q");
-    assert!(best == 1.0 || best == 0.5);
+    let scores = summary["scores"].as_array().expect("scores");
+    let median = |q: f64| {
+        let s = scores.iter().find(|s| s["q"] == q).expect("q");
+        assert_eq!(s["per_seed"].as_array().map(Vec::len), Some(2), "{s}");
+        s["median"].as_f64().expect("median")
+    };
+    let other = if best == 1.0 { 0.5 } else { 1.0 };
+    assert!(
+        median(best) <= median(other),
+        "best q by the median: {summary}"
+    );
     let md = std::fs::read_to_string(out.join("sweep.md")).expect("sweep.md");
     assert!(md.contains("**best**") && md.lines().count() == 4, "{md}");
     assert!(out.join("q0.50-seed1/model.safetensors").is_file());

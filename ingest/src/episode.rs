@@ -347,4 +347,79 @@ mod tests {
         );
         assert_eq!(eps[0].frames.len(), 40);
     }
+
+    /// A log of actions (with still stretches) and a jittery camera.
+    fn log() -> impl proptest::strategy::Strategy<Value = (Vec<ActionSample>, Vec<ImageStamp>)> {
+        use proptest::prelude::*;
+        let action = prop_oneof![
+            Just([0.0f32, 0.0]),
+            (-1.0f32..1.0, -1.0f32..1.0).prop_map(|(f, t)| [f, t])
+        ];
+        (
+            proptest::collection::vec((1i64..300, action, 1usize..40), 1..40),
+            proptest::collection::vec(1i64..500, 1..300),
+        )
+            .prop_map(|(runs, gaps)| {
+                let mut actions = Vec::new();
+                let mut t = 0;
+                for (dt, a, n) in runs {
+                    for _ in 0..n {
+                        t += dt * MS;
+                        actions.push(ActionSample {
+                            time_ns: t,
+                            action: a,
+                        });
+                    }
+                }
+                let mut images = Vec::new();
+                let mut t = 0;
+                for (seq, dt) in gaps.into_iter().enumerate() {
+                    t += dt * MS;
+                    images.push(ImageStamp {
+                        seq,
+                        time_ns: t,
+                        log_time_ns: t,
+                    });
+                }
+                (actions, images)
+            })
+    }
+
+    proptest::proptest! {
+        /// Pairing and splitting, on any log: no frame takes a later action or one older than
+        /// `max_age`; every kept frame lies in a motion interval; episodes never overlap and
+        /// are in time order; every camera frame is kept or counted as dropped, once.
+        #[test]
+        fn pairing_and_episodes_keep_their_invariants(
+            (actions, images) in log(),
+            fps in proptest::option::of(1u32..30),
+            split in proptest::bool::ANY,
+        ) {
+            let p = Protocol { fps, split, ..P };
+            let (eps, drops) = plan(&images, &actions, &p);
+            let max_age = (p.max_age_s * 1e9).round() as i64;
+            let intervals = motion_intervals(&actions, p.still, p.split_on_stop_s);
+            let mut last = i64::MIN;
+            let mut kept = 0u64;
+            for e in &eps {
+                proptest::prop_assert!(!e.frames.is_empty());
+                for f in &e.frames {
+                    let t = f.image.time_ns;
+                    proptest::prop_assert!(t > last, "frames in time order, episodes apart");
+                    last = t;
+                    let i = actions.partition_point(|a| a.time_ns <= t);
+                    proptest::prop_assert!(i > 0);
+                    let a = actions[i - 1];
+                    proptest::prop_assert_eq!(f.action, a.action);
+                    proptest::prop_assert!(t - a.time_ns <= max_age);
+                    if split {
+                        proptest::prop_assert!(intervals.iter().any(|(s, e, _)| *s <= a.time_ns && a.time_ns <= *e));
+                    }
+                    kept += 1;
+                }
+            }
+            let dropped = drops.no_action + drops.stale_action + drops.idle + drops.subsampled;
+            proptest::prop_assert_eq!(kept + dropped, images.len() as u64);
+        }
+    }
 }

@@ -184,10 +184,7 @@ impl FaultKind {
     /// Whether the user should hear of each one: the log itself is damaged (lost data), rather
     /// than single messages being dropped, which the counts already report.
     pub fn is_warning(self) -> bool {
-        matches!(
-            self,
-            FaultKind::Truncated | FaultKind::BadChunk
-        )
+        matches!(self, FaultKind::Truncated | FaultKind::BadChunk)
     }
 }
 

@@ -118,6 +118,7 @@ impl DatasetWriter {
         let parts = staging.join("parts");
         fs::create_dir_all(&parts).map_err(Error::io(&staging))?;
         let lock = lock(root, &staging)?;
+        recover_swap(root)?;
         // ...and again under the lock: another writer may have finished meanwhile.
         let existing = Self::existing(root, &spec)?;
         // Parts a killed run left half-written (still under their temporary names) are useless.
@@ -538,15 +539,33 @@ fn link_data_files(ds: &Dataset, new_root: &Path) -> Result<()> {
 
 /// Replaces `root` by `new_root`: the old tree is moved aside, the new one renamed in, the old
 /// one removed, so a reader sees either the old or the new dataset, never a mixture.
+/// Where [`swap_into_place`]'s fallback parks the old dataset for a moment.
+fn displaced(root: &Path) -> PathBuf {
+    let mut name = root
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    name.push(".qbc-old");
+    root.with_file_name(name)
+}
+
+/// Puts the dataset at `new_root` in the place of the one at `root`. Both are exchanged in one
+/// `renameat2(RENAME_EXCHANGE)`, so a process killed at any moment leaves a complete dataset
+/// at `root`; where the file system cannot exchange, the old one is moved aside first and
+/// [`recover_swap`] puts it back if the process dies before the new one is in.
 fn swap_into_place(new_root: &Path, root: &Path) -> Result<()> {
-    let old = {
-        let mut name = root
-            .file_name()
-            .map(|n| n.to_os_string())
-            .unwrap_or_default();
-        name.push(".qbc-old");
-        root.with_file_name(name)
-    };
+    use rustix::fs::{CWD, RenameFlags, renameat_with};
+    if root.exists() {
+        match renameat_with(CWD, new_root, CWD, root, RenameFlags::EXCHANGE) {
+            Ok(()) => {
+                // `new_root` now holds the old dataset.
+                return fs::remove_dir_all(new_root).map_err(Error::io(new_root));
+            }
+            Err(e) if e == rustix::io::Errno::INVAL || e == rustix::io::Errno::NOSYS => {}
+            Err(e) => return Err(Error::io(root)(e.into())),
+        }
+    }
+    let old = displaced(root);
     if root.exists() {
         if old.exists() {
             fs::remove_dir_all(&old).map_err(Error::io(&old))?;
@@ -556,6 +575,16 @@ fn swap_into_place(new_root: &Path, root: &Path) -> Result<()> {
     fs::rename(new_root, root).map_err(Error::io(root))?;
     if old.exists() {
         fs::remove_dir_all(&old).map_err(Error::io(&old))?;
+    }
+    Ok(())
+}
+
+/// Undoes a fallback swap that was killed between its two renames: the old dataset is moved
+/// back to `root` (the new one is still staged and is assembled again).
+fn recover_swap(root: &Path) -> Result<()> {
+    let old = displaced(root);
+    if !root.exists() && old.join(layout::INFO).exists() {
+        fs::rename(&old, root).map_err(Error::io(&old))?;
     }
     Ok(())
 }
@@ -590,6 +619,24 @@ mod tests {
             rate_hz: 10.0,
             episodes: vec![b.finish(source)],
         }
+    }
+
+    #[test]
+    fn a_swap_killed_between_its_renames_is_undone_by_the_next_writer() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let root = tmp.path().join("ds");
+        let spec = || DatasetSpec::new((4, 4), "t");
+        let w = DatasetWriter::open(&root, spec()).expect("open");
+        w.stage(&staged("a", 3)).expect("stage");
+        w.finish(&["a".into()], None).expect("finish");
+        // The fallback's first rename done, the second not: no dataset at `root`.
+        fs::rename(&root, displaced(&root)).expect("rename");
+        let w = DatasetWriter::open(&root, spec()).expect("reopen");
+        assert!(w.contains("a"), "the old dataset is back");
+        w.stage(&staged("b", 2)).expect("stage");
+        let summary = w.finish(&["b".into()], None).expect("finish");
+        assert_eq!(summary.total_episodes, 2);
+        assert!(!displaced(&root).exists());
     }
 
     #[test]

@@ -90,7 +90,7 @@ pub fn sweep(a: &SweepArgs) -> anyhow::Result<Outcome> {
         match summary.best_q {
             Some(q) => writeln!(
                 w,
-                "best q: {q} (lowest mean test NLL); table in {}",
+                "best q: {q} (lowest median test NLL over the seeds); table in {}",
                 a.out.join("sweep.md").display()
             )?,
             None => writeln!(w, "no run had held-out episodes: no best q")?,

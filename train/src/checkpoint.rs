@@ -4,11 +4,14 @@
 //! ```text
 //! RUN/config.json          options, dataset, episode split, code version (RunConfig)
 //! RUN/model.safetensors    the weights, PyTorch state_dict names
-//! RUN/optimizer.safetensors, RUN/state.json   what --resume needs (state.json last: it says the epoch is complete)
+//! RUN/optimizer.safetensors, RUN/state.json   what --resume needs (state.json says which epoch is complete)
 //! RUN/metrics.csv, RUN/learning_curve.png     derived from state.json, rewritten whole
 //! ```
-//! Every file is replaced atomically (`qbc_schemas::write_atomic`), so a run killed at any
-//! moment keeps its last complete epoch.
+//! Every file is replaced atomically (`qbc_schemas::write_atomic`), and an epoch's weights and
+//! optimiser state are written as `NAME.epoch-N` first, then `state.json` (the commit), then
+//! renamed into place; a resume finishes or discards what a killed run left, so a run killed
+//! at any moment keeps its last complete epoch whole, never the weights of one epoch with the
+//! optimiser or metrics of another.
 
 use std::path::{Path, PathBuf};
 
@@ -104,7 +107,7 @@ impl Run {
             &config.options.policy,
             VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu),
         )?;
-        let model = dir.join(MODEL);
+        let model = committed_model(dir)?;
         vm.load(&model).map_err(in_file(&model))?;
         Ok(Run {
             dir: dir.into(),
@@ -137,6 +140,53 @@ pub(crate) fn has_epochs(dir: &Path) -> bool {
     dir.join(STATE).exists()
 }
 
+/// The complete epochs `state.json` records (0 without one).
+fn committed_epochs(dir: &Path) -> Result<usize> {
+    if !has_epochs(dir) {
+        return Ok(0);
+    }
+    let state: State = read_json(&dir.join(STATE))?;
+    Ok(state.metrics.len())
+}
+
+/// `NAME.epoch-N`: a checkpoint file of epoch `n` before it is renamed into place.
+fn pending(dir: &Path, name: &str, epoch: usize) -> PathBuf {
+    dir.join(format!("{name}.epoch-{epoch}"))
+}
+
+/// The weights file of the last complete epoch: still under its pending name when the run
+/// was killed between its commit and the rename.
+fn committed_model(dir: &Path) -> Result<PathBuf> {
+    let p = pending(dir, MODEL, committed_epochs(dir)?);
+    Ok(if p.exists() { p } else { dir.join(MODEL) })
+}
+
+/// Finishes what a killed run left: the pending files of the committed epoch are renamed into
+/// place, any other pending file (an epoch never committed) is removed.
+fn settle(dir: &Path) -> Result<()> {
+    let epochs = committed_epochs(dir)?;
+    let entries = std::fs::read_dir(dir).map_err(Error::io(dir))?;
+    for entry in entries.flatten() {
+        let file = entry.file_name().to_string_lossy().into_owned();
+        for name in [MODEL, OPTIMIZER] {
+            let Some(epoch) = file
+                .strip_prefix(name)
+                .and_then(|rest| rest.strip_prefix(".epoch-"))
+                .and_then(|n| n.parse::<usize>().ok())
+            else {
+                continue;
+            };
+            let path = entry.path();
+            if epoch == epochs {
+                std::fs::rename(&path, dir.join(name)).map_err(Error::io(&path))?;
+            } else {
+                std::fs::remove_file(&path).map_err(Error::io(&path))?;
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Starts a fresh run in `dir`: writes its configuration.
 pub(crate) fn start(dir: &Path, config: &RunConfig) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(Error::io(dir))?;
@@ -162,6 +212,7 @@ pub(crate) fn resume(
         });
     }
     config.write(dir)?;
+    settle(dir)?;
     let (model, optimizer) = (dir.join(MODEL), dir.join(OPTIMIZER));
     vm.clone().load(&model).map_err(in_file(&model))?;
     adam.load(&optimizer).map_err(in_file(&optimizer))?;
@@ -169,9 +220,9 @@ pub(crate) fn resume(
     Ok(state.metrics)
 }
 
-/// Saves a complete epoch: weights and optimiser first, then the state that says the epoch is
-/// done, then the files derived from it (`metrics.csv` and the learning curve, which takes
-/// about 4 ms to draw).
+/// Saves a complete epoch: weights and optimiser under their pending names first, then the
+/// state that says the epoch is done (the commit), the renames into place, then the files
+/// derived from it (`metrics.csv` and the learning curve, which takes about 4 ms to draw).
 pub(crate) fn save_epoch(
     dir: &Path,
     vm: &VarMap,
@@ -179,14 +230,21 @@ pub(crate) fn save_epoch(
     metrics: &[EpochMetrics],
     q: f64,
 ) -> Result<()> {
-    write_atomic_with(&dir.join(MODEL), |p| vm.save(p).map_err(in_file(p)))?;
-    write_atomic_with(&dir.join(OPTIMIZER), |p| adam.save(p).map_err(in_file(p)))?;
+    let epoch = metrics.len();
+    write_atomic_with(&pending(dir, MODEL, epoch), |p| {
+        vm.save(p).map_err(in_file(p))
+    })?;
+    write_atomic_with(&pending(dir, OPTIMIZER, epoch), |p| {
+        adam.save(p).map_err(in_file(p))
+    })?;
+    // The commit: from here on the pending files are this run's last complete epoch.
     write_json(
         &dir.join(STATE),
         &State {
             metrics: metrics.to_vec(),
         },
     )?;
+    settle(dir)?;
     write_atomic(&dir.join(METRICS), metrics_csv(metrics).as_bytes())?;
     write_atomic(&dir.join(LEARNING_CURVE), &learning_curve(metrics, q)?)?;
     Ok(())

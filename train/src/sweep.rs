@@ -1,5 +1,10 @@
 //! The q sweep of the paper (Fig. 6): every q of a grid with several seeds, scored by the
-//! ordinary NLL of the held-out episodes, summarised as mean ± std per q and the best q.
+//! ordinary NLL of the held-out episodes, summarised per q as mean ± std, median and each
+//! seed's value, and the best q.
+//!
+//! The best q is the one with the lowest *median*: each seed holds out other episodes, and one
+//! seed whose held-out set happens to contain a bad drive (a no-stop drive's NLL is in the
+//! hundreds where clean drives score about −3) would otherwise decide the mean alone.
 
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
@@ -58,6 +63,10 @@ pub struct QScore {
     pub mean: f64,
     /// Population standard deviation over the seeds.
     pub std: f64,
+    /// Median test NLL over the seeds (what the best q is chosen by).
+    pub median: f64,
+    /// Each seed's test NLL, in seed order.
+    pub per_seed: Vec<(u64, f64)>,
     /// Seeds with a test NLL.
     pub runs: usize,
 }
@@ -69,23 +78,33 @@ pub struct SweepSummary {
     pub runs: Vec<SweepRun>,
     /// Per q, in grid order.
     pub scores: Vec<QScore>,
-    /// The q with the lowest mean test NLL.
+    /// The q with the lowest median test NLL.
     pub best_q: Option<f64>,
 }
 
 impl SweepSummary {
     /// The table as Markdown.
     pub fn markdown(&self) -> String {
-        let mut md = String::from("| q | test NLL (mean ± std) | seeds |\n|---|---|---|\n");
+        let mut md =
+            String::from("| q | test NLL (mean ± std) | median | per seed |\n|---|---|---|---|\n");
         for s in &self.scores {
             let best = if Some(s.q) == self.best_q {
                 " **best**"
             } else {
                 ""
             };
+            let seeds: Vec<String> = s
+                .per_seed
+                .iter()
+                .map(|(seed, v)| format!("{seed}: {v:.4}"))
+                .collect();
             md.push_str(&format!(
-                "| {} | {:.4} ± {:.4}{best} | {} |\n",
-                s.q, s.mean, s.std, s.runs
+                "| {} | {:.4} ± {:.4} | {:.4}{best} | {} |\n",
+                s.q,
+                s.mean,
+                s.std,
+                s.median,
+                seeds.join(", ")
             ));
         }
         md
@@ -115,6 +134,17 @@ impl SweepSummary {
             ..Default::default()
         };
         plot::png(720, 480, &[plot::Chart::Line(chart)])
+    }
+}
+
+/// The median of finite values (the mean of the middle two for an even count).
+fn median(values: &[f64]) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
     }
 }
 
@@ -155,11 +185,12 @@ pub fn sweep(
         .qs
         .iter()
         .filter_map(|&q| {
-            let nll: Vec<f64> = runs
+            let per_seed: Vec<(u64, f64)> = runs
                 .iter()
                 .filter(|r| r.q == q)
-                .filter_map(|r| r.test_nll)
+                .filter_map(|r| Some((r.seed, r.test_nll?)))
                 .collect();
+            let nll: Vec<f64> = per_seed.iter().map(|(_, v)| *v).collect();
             let n = nll.len();
             (n > 0).then(|| {
                 let mean = nll.iter().sum::<f64>() / n as f64;
@@ -168,6 +199,8 @@ pub fn sweep(
                     q,
                     mean,
                     std,
+                    median: median(&nll),
+                    per_seed,
                     runs: n,
                 }
             })
@@ -175,7 +208,7 @@ pub fn sweep(
         .collect();
     let best_q = scores
         .iter()
-        .min_by(|a, b| a.mean.total_cmp(&b.mean))
+        .min_by(|a, b| a.median.total_cmp(&b.median))
         .map(|s| s.q);
     let summary = SweepSummary {
         runs,
@@ -196,4 +229,16 @@ pub fn sweep(
     write_atomic(&out.join("sweep.md"), summary.markdown().as_bytes())?;
     write_atomic(&out.join("sweep.png"), &summary.plot()?)?;
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_median_ignores_one_seeds_unlucky_split() {
+        assert_eq!(median(&[-2.8, 110.0, -3.4]), -2.8);
+        assert_eq!(median(&[1.0, 2.0, 4.0, 10.0]), 3.0);
+        assert!(median(&[]).is_nan());
+    }
 }
