@@ -12,9 +12,10 @@ use crate::error::{Error, Fault, Result};
 use crate::msg::{MsgKind, Wire};
 
 /// Largest decompressed chunk accepted from a chunk header (MCAP or ROS 1 bag). Recorders
-/// write small chunks (rosbag 768 KiB, rosbag2/MCAP 4 MiB by default); a forged header must
-/// not make a reader hold gigabytes, and a ROS 1 bag's `u32` size could never exceed 4 GiB.
-pub const MAX_CHUNK: u64 = 1 << 30;
+/// write small chunks (rosbag and the MCAP writers 768 KiB by default, a few MiB when tuned);
+/// a forged header must not make a reader hold gigabytes (a ROS 1 bag's `u32` size alone
+/// allows 4 GiB). 256 MiB keeps a whole batch of logs within a few GB.
+pub const MAX_CHUNK: u64 = 1 << 28;
 
 /// Inflates a compressed chunk of `compressed` bytes that claims `size` bytes: refuses a
 /// claim over [`MAX_CHUNK`], reserves no more than the compressed bytes present can
