@@ -54,6 +54,80 @@ fn frames(
     })
 }
 
+/// A field of a record body, for [`claims_fit`].
+#[derive(Clone, Copy)]
+enum Field {
+    /// So many bytes of fixed-size fields.
+    Fixed(usize),
+    /// A `u32`-length-prefixed string or byte array.
+    Str,
+    /// A `u32`-byte-length-prefixed run of entries of this many bytes (a map of `u16` to
+    /// `u64` has 10-byte entries; the crate reads whole entries, so the length must be a
+    /// multiple or it reads past the map).
+    Entries(usize),
+    /// A `u32`-byte-length-prefixed map of string to string.
+    StrMap,
+}
+
+/// Whether every length prefix in the body of a record with opcode `op` fits in the bytes
+/// present. The `mcap` crate reserves a string's or map's claimed length before it reads it
+/// (cargo-fuzz found records of a few hundred bytes making it ask for 4 GiB), so a record whose claims do not
+/// fit never reaches it. Records without such fields pass.
+fn claims_fit(op: u8, body: &[u8]) -> bool {
+    use Field::{Entries, Fixed, Str, StrMap};
+    const INT_MAP: Field = Entries(10);
+    let layout: &[Field] = match op {
+        op::HEADER => &[Str, Str],
+        op::SCHEMA => &[Fixed(2), Str, Str, Str],
+        op::CHANNEL => &[Fixed(4), Str, Str, StrMap],
+        op::CHUNK => &[Fixed(28), Str],
+        op::MESSAGE_INDEX => &[Fixed(2), Entries(16)],
+        op::CHUNK_INDEX => &[Fixed(32), INT_MAP, Fixed(8), Str],
+        op::ATTACHMENT => &[Fixed(16), Str, Str],
+        op::ATTACHMENT_INDEX => &[Fixed(40), Str, Str],
+        op::STATISTICS => &[Fixed(42), INT_MAP],
+        op::METADATA => &[Str, StrMap],
+        op::METADATA_INDEX => &[Fixed(16), Str],
+        _ => &[],
+    };
+    /// The `u32` length at the front of `rest` and what follows it, if it fits.
+    fn prefixed(rest: &[u8]) -> Option<(&[u8], &[u8])> {
+        let len = u32::from_le_bytes(rest.get(..4)?.try_into().ok()?) as usize;
+        let rest = &rest[4..];
+        (len <= rest.len()).then(|| rest.split_at(len))
+    }
+    let mut rest = body;
+    for field in layout {
+        rest = match field {
+            Fixed(n) => match rest.get(*n..) {
+                Some(r) => r,
+                None => return false,
+            },
+            Str => match prefixed(rest) {
+                Some((_, r)) => r,
+                None => return false,
+            },
+            Entries(size) => match prefixed(rest) {
+                Some((entries, r)) if entries.len() % size == 0 => r,
+                _ => return false,
+            },
+            StrMap => {
+                let Some((mut map, r)) = prefixed(rest) else {
+                    return false;
+                };
+                while !map.is_empty() {
+                    match prefixed(map).and_then(|(_, m)| prefixed(m)) {
+                        Some((_, m)) => map = m,
+                        None => return false,
+                    }
+                }
+                r
+            }
+        };
+    }
+    true
+}
+
 #[derive(Default)]
 struct Channels {
     schemas: HashMap<u16, String>,
@@ -173,6 +247,20 @@ impl Walker<'_, '_, '_> {
     /// Chunk failures become faults.
     fn record(&mut self, f: &Framed<'_>, chunk: Option<u64>) -> Result<()> {
         let offset = chunk.unwrap_or(0) + f.offset;
+        // Only these records carry what ingest reads; the rest are never parsed.
+        if ![op::SCHEMA, op::CHANNEL, op::MESSAGE, op::CHUNK].contains(&f.op) {
+            return Ok(());
+        }
+        if !claims_fit(f.op, f.body) {
+            self.scan.faults.push(
+                Fault::new(
+                    FaultKind::BadRecord,
+                    format!("record 0x{:02x}: a length runs past its end", f.op),
+                )
+                .at(offset),
+            );
+            return Ok(());
+        }
         let record = match mcap::parse_record(f.op, f.body) {
             Ok(r) => r,
             Err(e) => {
@@ -247,8 +335,35 @@ impl Walker<'_, '_, '_> {
     }
 }
 
-/// The summary, if the file has one with chunk indexes that reads on its own.
+/// The summary, if the file has one with chunk indexes that reads on its own. Its records'
+/// kinds and length prefixes are checked first ([`claims_fit`]); a summary that fails is not
+/// used (the linear walk reads the file instead).
 fn summary(data: &[u8]) -> Option<mcap::Summary> {
+    // The footer: opcode, length, summary_start u64, summary_offset_start u64, crc u32; magic.
+    let footer = data.len().checked_sub(MAGIC.len() + 29)?;
+    let start = usize::try_from(u64::from_le_bytes(
+        data.get(footer + 9..footer + 17)?.try_into().ok()?,
+    ))
+    .ok()?;
+    // Only the summary's own record kinds (a chunk there would be read as one, records and
+    // all), each with its claims inside the record.
+    const SUMMARY: [u8; 7] = [
+        op::SCHEMA,
+        op::CHANNEL,
+        op::CHUNK_INDEX,
+        op::ATTACHMENT_INDEX,
+        op::METADATA_INDEX,
+        op::STATISTICS,
+        op::SUMMARY_OFFSET,
+    ];
+    if start != 0 {
+        for f in frames(data.get(..footer)?, start) {
+            match f {
+                Ok(f) if SUMMARY.contains(&f.op) && claims_fit(f.op, f.body) => {}
+                _ => return None,
+            }
+        }
+    }
     mcap::Summary::read(data)
         .ok()
         .flatten()
@@ -395,6 +510,41 @@ mod tests {
             Some(8),
             "reported at the chunk holding it"
         );
+    }
+
+    /// Inputs cargo-fuzz found (`fuzz/artifacts`): a schema or string that claims 4 GiB made
+    /// the `mcap` crate ask for 4 GiB. They now read with a fault and no such allocation.
+    #[test]
+    fn fuzz_findings_claim_no_memory_they_do_not_hold() {
+        for input in [
+            &include_bytes!("../testdata/fuzz/mcap-oom-903fc72c.mcap")[..],
+            &include_bytes!("../testdata/fuzz/db3-oom-b790d04f.mcap")[..],
+            &include_bytes!("../testdata/fuzz/mcap-oom-a879db2e.mcap")[..],
+            &include_bytes!("../testdata/fuzz/mcap-oom-2f4ebb37.mcap")[..],
+        ] {
+            let mut s = Scan::default();
+            scan(input, &mut s, &|_| true, &mut |_, _, _| Ok(())).expect("scan");
+            let _ = topics(input);
+        }
+        let mut schema = 1u16.to_le_bytes().to_vec();
+        schema.extend(u32::MAX.to_le_bytes());
+        schema.extend(b"abc");
+        assert!(!claims_fit(op::SCHEMA, &schema));
+        let mut channel = vec![1, 0, 1, 0];
+        for s in [&b"/t"[..], b"cdr"] {
+            channel.extend((s.len() as u32).to_le_bytes());
+            channel.extend(s);
+        }
+        let map = [&4u32.to_le_bytes()[..], &u32::MAX.to_le_bytes()].concat();
+        assert!(!claims_fit(
+            op::CHANNEL,
+            &[&channel[..], &(map.len() as u32).to_le_bytes(), &map].concat()
+        ));
+        let ok_map = [&1u32.to_le_bytes()[..], b"k", &1u32.to_le_bytes(), b"v"].concat();
+        assert!(claims_fit(
+            op::CHANNEL,
+            &[&channel[..], &(ok_map.len() as u32).to_le_bytes(), &ok_map].concat()
+        ));
     }
 
     #[test]
