@@ -94,6 +94,19 @@ fn a_forged_image_size_is_an_error_not_an_abort() {
     assert!(!tmp.path("p.parquet").exists());
 }
 
+/// Runs `qbc` with `args` and kills it (SIGKILL) after `delay_ms`, finished or not.
+fn kill_after<I: IntoIterator<Item = S>, S: AsRef<std::ffi::OsStr>>(args: I, delay_ms: u64) {
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_qbc"))
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("spawn");
+    std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+    let _ = child.kill();
+    child.wait().expect("wait");
+}
+
 /// Every file under `root`, by relative path, with its bytes.
 fn tree(root: &std::path::Path) -> std::collections::BTreeMap<String, Vec<u8>> {
     let mut out = std::collections::BTreeMap::new();
@@ -137,20 +150,15 @@ fn a_killed_ingest_leaves_a_readable_dataset_and_resumes_to_the_same_bytes() {
     }
     let before = Dataset::open(&killed).expect("open").episodes.len();
     for delay_ms in [30, 120, 300, 600] {
-        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_qbc"))
-            .args([
-                &"ingest" as &dyn AsRef<std::ffi::OsStr>,
-                &logs,
-                &"-o",
-                &killed,
-            ])
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .expect("spawn");
-        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
-        let _ = child.kill();
-        child.wait().expect("wait");
+        kill_after(
+            [
+                std::ffi::OsStr::new("ingest"),
+                logs.as_os_str(),
+                "-o".as_ref(),
+                killed.as_os_str(),
+            ],
+            delay_ms,
+        );
         let ds = Dataset::open(&killed).expect("readable after a kill");
         ds.validate().expect("valid after a kill");
         assert!(ds.episodes.len() >= before);
@@ -199,15 +207,7 @@ fn a_killed_training_resumes_to_bit_identical_weights() {
         .collect::<Vec<_>>());
     assert!(out.status.success(), "{}", text(&out.stderr));
     for delay_ms in [400, 900, 1500, 2500] {
-        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_qbc"))
-            .args(args(&killed, true))
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .expect("spawn");
-        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
-        let _ = child.kill();
-        child.wait().expect("wait");
+        kill_after(args(&killed, true), delay_ms);
     }
     let resume = args(&killed, true);
     let out = qbc(&resume
