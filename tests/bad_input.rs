@@ -288,3 +288,76 @@ fn truncating_a_log_anywhere_never_panics() {
         );
     }
 }
+
+/// Parameters no input can make valid, missing or foreign files and a dataset from a newer
+/// LeRobot: each fails at once with a message naming the flag or the file, and writes nothing.
+#[test]
+fn bad_parameters_are_refused_naming_the_flag_or_the_file() {
+    let tmp = Dir::new();
+    let ds = tmp.path("bars");
+    crate::train::bar_dataset(&ds, 4, 8);
+    let log = tmp.path("a.mcap");
+    example(&log, &[Drive::Clean]);
+    let newer = tmp.path("newer");
+    crate::train::bar_dataset(&newer, 2, 8);
+    let info = newer.join(qbc_schemas::layout::INFO);
+    let text_of_info = std::fs::read_to_string(&info).expect("info.json");
+    std::fs::write(&info, text_of_info.replace("\"v3.0\"", "\"v9.0\"")).expect("write");
+    let (ds, log, newer) = (
+        ds.display().to_string(),
+        log.display().to_string(),
+        newer.display().to_string(),
+    );
+    let out = tmp.path("out").display().to_string();
+    let train = |extra: &[&str]| -> Vec<String> {
+        let mut a = vec![
+            "train",
+            &ds,
+            "-o",
+            &out,
+            "--epochs",
+            "1",
+            "--batch-size",
+            "8",
+        ];
+        a.extend_from_slice(extra);
+        a.into_iter().map(String::from).collect()
+    };
+    let s = |a: &[&str]| -> Vec<String> { a.iter().map(|x| x.to_string()).collect() };
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (train(&["--q", "0"]), "--q"),
+        (train(&["--q=-0.5"]), "--q"),
+        (train(&["--q", "1.5"]), "--q"),
+        (train(&["--epochs", "0"]), "--epochs"),
+        (train(&["--batch-size", "0"]), "--batch-size"),
+        (train(&["--batch-size", "33"]), "--batch-size"),
+        (train(&["--lr", "0"]), "--lr"),
+        (train(&["--test-fraction", "1"]), "--test-fraction"),
+        (s(&["sweep", &ds, "-o", &out, "--q", "0.8,1.2"]), "--q"),
+        (s(&["ingest", &log, "-o", &out, "--fps", "0"]), "--fps"),
+        (s(&["ingest", &log, "-o", &out, "--size", "0x0"]), "--size"),
+        (
+            s(&["train", "no-such-dataset", "-o", &out]),
+            "no-such-dataset",
+        ),
+        (s(&["train", &log, "-o", &out]), &log),
+        (s(&["ingest", "no-such.mcap", "-o", &out]), "no-such.mcap"),
+        (s(&["score", &ds, "--model", &ds, "-o", &out]), &ds),
+        (s(&["train", &newer, "-o", &out]), "codebase_version v9.0"),
+    ];
+    for (args, named) in &cases {
+        let refs: Vec<&dyn AsRef<std::ffi::OsStr>> = args
+            .iter()
+            .map(|a| a as &dyn AsRef<std::ffi::OsStr>)
+            .collect();
+        let o = qbc(&refs);
+        let err = text(&o.stderr);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert!(
+            err.contains(named),
+            "{args:?}: the error does not name {named}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        assert!(!Path::new(&out).exists(), "{args:?} wrote {out}");
+    }
+}

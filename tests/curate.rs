@@ -104,8 +104,18 @@ fn injected_bad_drives_rank_lowest_and_their_segments_cover_the_wrong_parts() {
                 );
             }
             None => {
+                // Starts from rest and the stop are flagged in clean drives too (the image does
+                // not say when the driver sets off; issue 10 is open on it): bounded loosely
+                // over the whole drive, tightly over its driving between them.
                 let share = flagged_share(&|_| true);
-                assert!(share <= 0.2, "clean drive {i}: {share:.2} flagged");
+                assert!(share <= 0.3, "clean drive {i}: {share:.2} flagged");
+                let (first, last) = (frames[0].log_time_ns, frames[frames.len() - 1].log_time_ns);
+                let edge = 4_000_000_000;
+                let driving = flagged_share(&|t| t > first + edge && t < last - edge);
+                assert!(
+                    driving <= 0.05,
+                    "clean drive {i}: {driving:.2} of its driving flagged"
+                );
             }
         }
     }

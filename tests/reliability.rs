@@ -75,7 +75,16 @@ fn a_forged_image_size_is_an_error_not_an_abort() {
         serde_json::from_slice(&std::fs::read(&info).expect("read")).expect("json");
     meta["features"]["observation.image"]["shape"] = serde_json::json!([u32::MAX, u32::MAX, 3]);
     std::fs::write(&info, serde_json::to_vec(&meta).expect("json")).expect("write");
-    let out = qbc(&[&"train", &ds, &"-o", &tmp.path("run2"), &"--epochs", &"1"]);
+    let out = qbc(&[
+        &"train",
+        &ds,
+        &"-o",
+        &tmp.path("run2"),
+        &"--epochs",
+        &"1",
+        &"--batch-size",
+        &"8",
+    ]);
     assert_eq!(out.status.code(), Some(1), "{}", text(&out.stderr));
     assert!(
         text(&out.stderr).contains("memory"),
@@ -230,5 +239,101 @@ fn a_killed_training_resumes_to_bit_identical_weights() {
         } else {
             assert!(a == b, "{file} differs from the uninterrupted run");
         }
+    }
+}
+
+/// `args` as `qbc` takes them.
+fn as_args(a: &[std::ffi::OsString]) -> Vec<&dyn AsRef<std::ffi::OsStr>> {
+    a.iter().map(|a| a as &dyn AsRef<std::ffi::OsStr>).collect()
+}
+
+/// Runs `qbc` with `args` to the end and returns how long it took.
+fn timed(args: &[&dyn AsRef<std::ffi::OsStr>]) -> std::time::Duration {
+    let start = std::time::Instant::now();
+    qbc_ok(args);
+    start.elapsed()
+}
+
+/// `qbc score` and `qbc export` killed (SIGKILL) at moments spread over an uninterrupted run:
+/// their output is either absent or complete (the same files, the same tables), and a rerun
+/// after a kill ends like an uninterrupted run.
+#[test]
+fn a_killed_score_or_export_leaves_nothing_or_a_complete_output() {
+    let tmp = Dir::new();
+    let (ds, run) = (tmp.path("bars"), tmp.path("run"));
+    crate::train::bar_dataset(&ds, 8, 24);
+    qbc_ok(&[
+        &"train",
+        &ds,
+        &"-o",
+        &run,
+        &"--epochs",
+        &"2",
+        &"--lr",
+        &"1e-3",
+        &"--batch-size",
+        &"8",
+    ]);
+    let full = tmp.path("full");
+    let score_time = timed(&[&"score", &ds, &"--model", &run, &"-o", &full]);
+    let complete = tree(&full);
+    let tables = ["samples.parquet", "segments.parquet", "episodes.parquet"];
+    let scores = tmp.path("scores");
+    for tenth in [1, 3, 5, 7, 9] {
+        let args = [
+            "score".as_ref(),
+            ds.as_os_str(),
+            "--model".as_ref(),
+            run.as_os_str(),
+            "-o".as_ref(),
+            scores.as_os_str(),
+        ];
+        kill_after(args, score_time.as_millis() as u64 * tenth / 10);
+        if scores.exists() {
+            let got = tree(&scores);
+            assert_eq!(
+                got.keys().collect::<Vec<_>>(),
+                complete.keys().collect::<Vec<_>>()
+            );
+            for t in tables {
+                assert!(got[t] == complete[t], "{t} differs after a kill");
+            }
+        }
+    }
+    qbc_ok(&[&"score", &ds, &"--model", &run, &"-o", &scores]);
+    assert_eq!(
+        tree(&scores).keys().collect::<Vec<_>>(),
+        complete.keys().collect::<Vec<_>>()
+    );
+    assert!(!qbc_schemas::layout::staging_dir(&scores).exists());
+
+    let export = |out: &std::path::Path| -> Vec<std::ffi::OsString> {
+        vec![
+            "export".into(),
+            ds.clone().into(),
+            "--scores".into(),
+            full.clone().into(),
+            "-o".into(),
+            out.into(),
+        ]
+    };
+    let exported = tmp.path("exported");
+    let export_time = timed(&as_args(&export(&exported)));
+    let reference = tree(&exported);
+    assert!(reference.contains_key(qbc_schemas::layout::CURATION));
+    for tenth in [1, 3, 5, 7, 9] {
+        let out = tmp.path(&format!("killed-{tenth}"));
+        kill_after(export(&out), export_time.as_millis() as u64 * tenth / 10);
+        if out.exists() {
+            assert_eq!(
+                tree(&out),
+                reference,
+                "a killed export left an incomplete dataset"
+            );
+            continue;
+        }
+        qbc_ok(&as_args(&export(&out)));
+        assert_eq!(tree(&out), reference, "the rerun after a kill differs");
+        assert!(!qbc_schemas::layout::staging_dir(&out).exists());
     }
 }

@@ -226,23 +226,27 @@ pub fn export(ds: &Dataset, scores: &Path, out: &Path, o: &ExportOptions) -> Res
     for log in &staged {
         writer.stage(log)?;
     }
-    let written = writer.finish(&keys, Some(ds.info.fps))?;
-    let result = ExportSummary {
-        from_dataset: dataset.display().to_string(),
-        scores: scores.display().to_string(),
-        run: summary.run.clone(),
-        q: summary.q,
-        options: o.clone(),
-        episodes: Kept {
-            before: ds.info.total_episodes,
-            after: written.total_episodes,
-        },
-        frames: Kept {
-            before: ds.info.total_frames,
-            after: frames_out,
-        },
-        removed,
-    };
-    write_json(&out.join(layout::CURATION), &result)?;
+    // The curation record goes into the new dataset before it is swapped in: a killed export
+    // leaves no dataset, or one with its record.
+    let (_, result) = writer.finish_with(&keys, Some(ds.info.fps), |root, written| {
+        let summary = ExportSummary {
+            from_dataset: dataset.display().to_string(),
+            scores: scores.display().to_string(),
+            run: summary.run.clone(),
+            q: summary.q,
+            options: o.clone(),
+            episodes: Kept {
+                before: ds.info.total_episodes,
+                after: written.total_episodes,
+            },
+            frames: Kept {
+                before: ds.info.total_frames,
+                after: frames_out,
+            },
+            removed,
+        };
+        write_json(&root.join(layout::CURATION), &summary)?;
+        Ok(summary)
+    })?;
     Ok(result)
 }

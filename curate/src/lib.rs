@@ -31,7 +31,7 @@ pub mod truth;
 use std::path::Path;
 
 use qbc_schemas::curation::{self, files};
-use qbc_schemas::{Dataset, write_atomic, write_json};
+use qbc_schemas::{Dataset, layout, recover_replaced, replace_dir, write_atomic, write_json};
 use qbc_train::Policy;
 
 pub use error::{Error, Result};
@@ -46,24 +46,45 @@ pub const REPORT_MD: &str = "report.md";
 /// `report.html`.
 pub const REPORT_HTML: &str = "report.html";
 
-/// Writes the scores of `ds`, the summary and the report into `dir`, each file atomically; the
-/// tables first, the report (which reads frames of the dataset) last. With the `policy` that
-/// was scored, the report shows its attention maps at the worst moments.
+/// Writes the scores of `ds`, the summary and the report into `dir`; the tables first, the
+/// report (which reads frames of the dataset) last. With the `policy` that was scored, the
+/// report shows its attention maps at the worst moments.
+///
+/// All or nothing: the files are written into a sibling folder that then replaces `dir` in
+/// one exchange, so a killed `qbc score` leaves the previous scores or the new ones, never a
+/// mixture. A `dir` that holds something other than scores is refused, not replaced.
 pub fn write_scores(
     dir: &Path,
     scores: &Scores,
     ds: &Dataset,
     policy: Option<&Policy>,
 ) -> Result<()> {
-    curation::write_samples(&dir.join(files::SAMPLES), &scores.samples)?;
-    curation::write_segments(&dir.join(files::SEGMENTS), &scores.segments)?;
-    curation::write_episode_scores(&dir.join(files::EPISODES), &scores.episodes)?;
-    write_json(&dir.join(files::SUMMARY), &scores.summary)?;
+    recover_replaced(dir, files::SUMMARY)?;
+    let occupied = dir.is_dir()
+        && std::fs::read_dir(dir)
+            .map_err(qbc_schemas::Error::io(dir))?
+            .next()
+            .is_some();
+    if occupied && !dir.join(files::SUMMARY).exists() {
+        return Err(Error::Options(format!(
+            "{} exists, is not empty and holds no {}: not a scores folder to replace",
+            dir.display(),
+            files::SUMMARY
+        )));
+    }
+    let staging = layout::staging_dir(dir);
+    if staging.exists() {
+        std::fs::remove_dir_all(&staging).map_err(qbc_schemas::Error::io(&staging))?;
+    }
+    curation::write_samples(&staging.join(files::SAMPLES), &scores.samples)?;
+    curation::write_segments(&staging.join(files::SEGMENTS), &scores.segments)?;
+    curation::write_episode_scores(&staging.join(files::EPISODES), &scores.episodes)?;
+    write_json(&staging.join(files::SUMMARY), &scores.summary)?;
     let report = report::build(scores, ds, policy)?;
     for p in report.pictures() {
-        write_atomic(&dir.join(&p.file), &p.png)?;
+        write_atomic(&staging.join(&p.file), &p.png)?;
     }
-    write_atomic(&dir.join(REPORT_MD), report.markdown().as_bytes())?;
-    write_atomic(&dir.join(REPORT_HTML), report.html().as_bytes())?;
-    Ok(())
+    write_atomic(&staging.join(REPORT_MD), report.markdown().as_bytes())?;
+    write_atomic(&staging.join(REPORT_HTML), report.html().as_bytes())?;
+    Ok(replace_dir(&staging, dir)?)
 }

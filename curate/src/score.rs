@@ -205,9 +205,7 @@ pub fn merge_runs(low: &[bool], gap: usize, min_len: usize) -> Vec<Range<usize>>
 /// Scores `ds` with the policy of `run`; `progress` counts the frames scored.
 pub fn score(ds: &Dataset, run: &Run, o: &ScoreOptions, progress: &dyn Progress) -> Result<Scores> {
     let q = o.q.unwrap_or(run.q());
-    if !(q.is_finite() && q > 0.0 && q <= 1.0) {
-        return Err(Error::Options(format!("q must be in (0, 1], not {q}")));
-    }
+    qbc_train::check_q(q).map_err(Error::Options)?;
     let predictions = qbc_train::predict(ds, run, o.batch_size, progress)?;
     Ok(score_predictions(ds, &run.dir, &predictions, q, o))
 }

@@ -1,15 +1,15 @@
 //! One log to staged episodes: choose topics, read actions and image times (pass 1), plan the
 //! episodes, then decode and resize only the frames that will be kept (pass 2, in parallel).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 
 use rayon::prelude::*;
 use serde::Serialize;
 
-use qbc_schemas::{EpisodeBuilder, Source, SplitReason, StagedLog};
+use qbc_schemas::{DatasetWriter, PartWriter, Progress, Source, SplitReason};
 
 use crate::container::{Format, LogFile, Topic};
-use crate::episode::{self, ActionSample, Drops, ImageStamp, Protocol};
+use crate::episode::{self, ActionSample, Drops, ImageStamp, PlannedEpisode, Protocol};
 use crate::error::{Error, Fault, FaultKind, Result};
 use crate::image::{self, Rgb};
 use crate::log;
@@ -150,8 +150,15 @@ fn wire_of(c: &Choice) -> Wire {
     c.topic.wire.unwrap_or(Wire::Cdr)
 }
 
-/// Converts one log. `key` is its resume key.
-pub fn convert(log: &LogFile, key: &str, o: &IngestOptions) -> Result<(StagedLog, LogReport)> {
+/// Converts one log into a part staged by `writer`. `key` is its resume key; `progress`
+/// grows by the frames planned and advances as they are staged.
+pub fn convert(
+    log: &LogFile,
+    key: &str,
+    o: &IngestOptions,
+    writer: &DatasetWriter,
+    progress: &dyn Progress,
+) -> Result<LogReport> {
     let topics = log::topics(log)?;
     let img = select::image(&log.path, &topics, o.image_topic.as_deref())?;
     let act = select::action(&log.path, &topics, o.action_topic.as_deref())?;
@@ -254,56 +261,19 @@ pub fn convert(log: &LogFile, key: &str, o: &IngestOptions) -> Result<(StagedLog
         });
     }
 
-    // Pass 2: decode and resize the kept frames, a batch at a time in parallel.
+    // Pass 2: decode and resize the kept frames, a batch at a time in parallel, and stage them
+    // in time order as they come: a log of any length holds about a batch of frames.
     let mut needed = vec![false; seq];
     for f in planned.iter().flat_map(|e| &e.frames) {
         needed[f.image.seq] = true;
     }
-    let mut rendered: Vec<Option<Vec<u8>>> = vec![None; seq];
-    let mut batch: Vec<(usize, Vec<u8>)> = Vec::with_capacity(BATCH);
-    let mut first_error: Option<String> = None;
-    let mut flush = |batch: &mut Vec<(usize, Vec<u8>)>,
-                     rendered: &mut Vec<Option<Vec<u8>>>,
-                     faults: &mut Faults| {
-        let out: Vec<(usize, std::result::Result<Rgb, String>)> = batch
-            .par_drain(..)
-            .map(|(s, data)| (s, render(img.kind, img_wire, &data, o.size)))
-            .collect();
-        for (s, r) in out {
-            match r {
-                Ok(rgb) => rendered[s] = Some(rgb.data),
-                Err(e) => {
-                    first_error.get_or_insert_with(|| e.clone());
-                    faults.push(
-                        Fault::new(FaultKind::BadImage, format!("image #{s}: {e}"))
-                            .topic(&img.topic.name),
-                    );
-                }
-            }
-        }
-    };
-    let mut k = 0usize;
-    log::scan(log, &|t| t.name == img.topic.name, &mut |_, _, data| {
-        if needed.get(k).copied().unwrap_or(false) {
-            batch.push((k, data.to_vec()));
-            if batch.len() == BATCH {
-                flush(&mut batch, &mut rendered, &mut faults);
-            }
-        }
-        k += 1;
-        Ok(())
-    })?;
-    flush(&mut batch, &mut rendered, &mut faults);
-
-    let (w, h) = o.size;
+    let rate_hz = o.fps.map_or(rate_hz, |f| rate_hz.min(f as f64));
+    let file = log.path.display().to_string();
     let options_json = o.to_json();
-    let mut episodes = Vec::new();
-    let mut finish = |b: EpisodeBuilder, split_reason: SplitReason| {
-        let Some((start, end)) = b.time_range() else {
-            return;
-        };
-        let source = Source {
-            file: log.path.display().to_string(),
+    let source = |range: Option<(i64, i64)>, split_reason: SplitReason| {
+        let (start, end) = range.unwrap_or_default();
+        Source {
+            file: file.clone(),
             key: key.into(),
             image_topic: img.topic.name.clone(),
             image_type: img.topic.msg_type.clone(),
@@ -313,51 +283,130 @@ pub fn convert(log: &LogFile, key: &str, o: &IngestOptions) -> Result<(StagedLog
             end_log_time_ns: end,
             split_reason,
             options_json: options_json.clone(),
-        };
-        episodes.push(b.finish(source));
+        }
     };
-    for p in &planned {
-        let mut b = EpisodeBuilder::new((h, w));
-        for f in &p.frames {
-            match rendered[f.image.seq].take() {
-                Some(rgb) => b.push(&rgb, f.action, f.image.log_time_ns)?,
-                // An image that did not decode is a lost frame: the episode ends before it,
-                // as in `episode::plan`, so the later frames keep their true timestamps.
-                None if o.split && !b.is_empty() => finish(
-                    std::mem::replace(&mut b, EpisodeBuilder::new((h, w))),
-                    SplitReason::LostFrames,
-                ),
-                None => {}
+    let mut stager = Stager {
+        planned: &planned,
+        next: (0, 0),
+        decoded: HashMap::new(),
+        part: writer.stage_part(key, &file, rate_hz)?,
+        split: o.split,
+        source: &source,
+        progress,
+    };
+    progress.grow(planned.iter().map(|e| e.frames.len() as u64).sum());
+    let mut batch: Vec<(usize, Vec<u8>)> = Vec::with_capacity(BATCH);
+    let mut first_error: Option<String> = None;
+    let mut flush = |batch: &mut Vec<(usize, Vec<u8>)>,
+                     stager: &mut Stager<'_, _>,
+                     faults: &mut Faults|
+     -> Result<()> {
+        let out: Vec<(usize, std::result::Result<Rgb, String>)> = batch
+            .par_drain(..)
+            .map(|(s, data)| (s, render(img.kind, img_wire, &data, o.size)))
+            .collect();
+        for (s, r) in out {
+            if let Err(e) = &r {
+                first_error.get_or_insert_with(|| e.clone());
+                faults.push(
+                    Fault::new(FaultKind::BadImage, format!("image #{s}: {e}"))
+                        .topic(&img.topic.name),
+                );
+            }
+            stager.decoded.insert(s, r.map(|rgb| rgb.data).ok());
+        }
+        stager.stage_ready()
+    };
+    let mut k = 0usize;
+    log::scan(log, &|t| t.name == img.topic.name, &mut |_, _, data| {
+        if needed.get(k).copied().unwrap_or(false) {
+            batch.push((k, data.to_vec()));
+            if batch.len() == BATCH {
+                flush(&mut batch, &mut stager, &mut faults)?;
             }
         }
-        finish(b, p.reason);
+        k += 1;
+        Ok(())
+    })?;
+    flush(&mut batch, &mut stager, &mut faults)?;
+    // A frame pass 2 never saw (the log changed under us) is a lost frame like a bad image.
+    for s in needed
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| **n)
+        .map(|(s, _)| s)
+    {
+        stager.decoded.entry(s).or_insert(None);
     }
-    if episodes.is_empty() {
+    stager.stage_ready()?;
+    let (episodes, frames) = (stager.part.episodes(), stager.part.frames());
+    if episodes == 0 {
         return Err(Error::Image {
             path: log.path.clone(),
             topic: img.topic.name.clone(),
             message: first_error.unwrap_or_else(|| "no image could be decoded".into()),
         });
     }
-    let report = LogReport {
-        file: log.path.display().to_string(),
+    stager.part.finish()?;
+    Ok(LogReport {
+        file,
         formats: log.parts.iter().map(|(_, f)| *f).collect(),
         image_topic: (&img).into(),
         action_topic: (&act).into(),
-        rate_hz: o.fps.map_or(rate_hz, |f| rate_hz.min(f as f64)),
+        rate_hz,
         image_messages,
         action_messages: actions.len() as u64,
-        episodes: episodes.len() as u64,
-        frames: episodes.iter().map(|e| e.frames.len() as u64).sum(),
+        episodes: episodes as u64,
+        frames,
         drops,
         fault_counts: faults.counts,
         faults: faults.kept,
-    };
-    let staged = StagedLog {
-        key: key.into(),
-        file: report.file.clone(),
-        rate_hz: report.rate_hz,
-        episodes,
-    };
-    Ok((staged, report))
+    })
+}
+
+/// Stages the planned frames in their time order as their images are decoded (pass 2 decodes
+/// in file order, which header stamps may make differ a little).
+struct Stager<'a, S: Fn(Option<(i64, i64)>, SplitReason) -> Source> {
+    planned: &'a [PlannedEpisode],
+    /// The next planned frame to stage: (episode, frame).
+    next: (usize, usize),
+    /// Decoded images by message number, waiting for their turn; `None` did not decode.
+    decoded: HashMap<usize, Option<Vec<u8>>>,
+    part: PartWriter,
+    split: bool,
+    /// The provenance of an episode with this time range and end.
+    source: &'a S,
+    /// Advanced by every planned frame staged (or lost).
+    progress: &'a dyn Progress,
+}
+
+impl<S: Fn(Option<(i64, i64)>, SplitReason) -> Source> Stager<'_, S> {
+    /// Stages every planned frame whose image is decoded, up to the first still missing.
+    fn stage_ready(&mut self) -> Result<()> {
+        while let Some(p) = self.planned.get(self.next.0) {
+            let Some(f) = p.frames.get(self.next.1) else {
+                self.end_episode(p.reason)?;
+                self.next = (self.next.0 + 1, 0);
+                continue;
+            };
+            let Some(rgb) = self.decoded.remove(&f.image.seq) else {
+                return Ok(());
+            };
+            match rgb {
+                Some(rgb) => self.part.push(&rgb, f.action, f.image.log_time_ns)?,
+                // An image that did not decode is a lost frame: the episode ends before it,
+                // as in `episode::plan`, so the later frames keep their true timestamps.
+                None if self.split => self.end_episode(SplitReason::LostFrames)?,
+                None => {}
+            }
+            self.progress.advance(1);
+            self.next.1 += 1;
+        }
+        Ok(())
+    }
+
+    fn end_episode(&mut self, reason: SplitReason) -> Result<()> {
+        let source = (self.source)(self.part.open_time_range(), reason);
+        Ok(self.part.end_episode(source)?)
+    }
 }

@@ -126,13 +126,13 @@ pub fn plan(
 ) -> (Vec<PlannedEpisode>, Drops) {
     let mut drops = Drops::default();
     let median = median_interval(images).unwrap_or(1_000_000_000);
-    // Subsample to a grid of 1/fps: keep the first frame in each slot.
+    // Subsample to a grid of 1/fps: keep the first frame in each slot. The grid is laid on
+    // the clock, not on the log's first frame, so a log cut in two keeps the same frames.
     let mut kept = Vec::with_capacity(images.len());
     let mut last_slot = None;
     for im in images {
         if let Some(fps) = p.fps {
-            let t0 = images.first().map_or(0, |i| i.time_ns);
-            let slot = ((im.time_ns - t0) as i128 * fps as i128 / 1_000_000_000) as i64;
+            let slot = (im.time_ns as i128 * fps as i128).div_euclid(1_000_000_000) as i64;
             if last_slot == Some(slot) {
                 drops.subsampled += 1;
                 continue;
@@ -420,6 +420,56 @@ mod tests {
             }
             let dropped = drops.no_action + drops.stale_action + drops.idle + drops.subsampled;
             proptest::prop_assert_eq!(kept + dropped, images.len() as u64);
+        }
+
+        /// A log cut in two at any message: the first half keeps exactly the frames the whole
+        /// log keeps before the cut, with the same actions; the second half keeps the whole's
+        /// frames after it but for those in the first moments after the cut, where it cannot
+        /// know the action or the stop that came before (at most `max(split_on_stop, max_age)`).
+        #[test]
+        fn a_log_cut_in_two_keeps_the_same_frames(
+            (actions, images) in log(),
+            cut in 0.0f64..1.0,
+            fps in proptest::option::of(1u32..30),
+            split in proptest::bool::ANY,
+        ) {
+            let p = Protocol { fps, split, ..P };
+            let mut sorted: Vec<i64> = actions.iter().map(|a| a.time_ns)
+                .chain(images.iter().map(|i| i.time_ns)).collect();
+            sorted.sort_unstable();
+            let t_cut = sorted[((sorted.len() - 1) as f64 * cut) as usize];
+            let frames = |images: &[ImageStamp], actions: &[ActionSample]| -> Vec<(i64, [f32; 2])> {
+                plan(images, actions, &p).0.iter()
+                    .flat_map(|e| e.frames.iter().map(|f| (f.image.time_ns, f.action)))
+                    .collect()
+            };
+            let (a_first, a_second): (Vec<ActionSample>, Vec<ActionSample>) =
+                actions.iter().partition(|a| a.time_ns < t_cut);
+            let (i_first, i_second): (Vec<ImageStamp>, Vec<ImageStamp>) =
+                images.iter().partition(|i| i.time_ns < t_cut);
+            let whole = frames(&images, &actions);
+            let first = frames(&i_first, &a_first);
+            let second = frames(&i_second, &a_second);
+            let before: Vec<_> = whole.iter().copied().filter(|f| f.0 < t_cut).collect();
+            proptest::prop_assert_eq!(&first, &before);
+            let blind = (p.split_on_stop_s.max(p.max_age_s) * 1e9).round() as i64;
+            let after: std::collections::BTreeMap<i64, [f32; 2]> =
+                whole.iter().copied().filter(|f| f.0 >= t_cut).collect();
+            // With `--fps`, the second half may keep a frame of the grid slot the cut falls in
+            // whose first frame the whole log kept before the cut.
+            let slot = |t: i64| fps.map(|f| (t as i128 * f as i128).div_euclid(1_000_000_000));
+            for f in &second {
+                if after.get(&f.0) != Some(&f.1) {
+                    proptest::prop_assert!(
+                        slot(f.0).is_some() && slot(f.0) == slot(t_cut - 1),
+                        "{:?} is not a frame of the whole log", f
+                    );
+                }
+            }
+            let kept: std::collections::BTreeSet<i64> = second.iter().map(|f| f.0).collect();
+            for (t, _) in after.iter().filter(|(t, _)| !kept.contains(t)) {
+                proptest::prop_assert!(t - t_cut <= blind, "frame at {} lost {} ns after the cut", t, t - t_cut);
+            }
         }
     }
 }

@@ -149,7 +149,8 @@ pub fn log_key(log: &LogFile, o: &IngestOptions) -> Result<String> {
 }
 
 /// Converts the logs under `inputs` into the dataset at `out` (created or extended);
-/// `progress` counts logs.
+/// `progress` counts frames, its total growing as each log is planned (one long log moves the
+/// bar as its frames are decoded).
 ///
 /// Errors only when the dataset itself cannot be opened or written; a log that cannot be
 /// converted is a [`LogOutcome::Failed`] and the others go on.
@@ -164,7 +165,7 @@ pub fn run(
         message,
     })?;
     let Discovered { logs, skipped } = discover(inputs)?;
-    progress.start("ingest", logs.len() as u64, "logs");
+    progress.start("ingest", 0, "frames");
     let (w, h) = o.size;
     let writer = DatasetWriter::open(
         out,
@@ -186,8 +187,7 @@ pub fn run(
                 if writer.is_staged(&key) {
                     return Ok((key, LogOutcome::Resumed { file: file.clone() }));
                 }
-                let (staged, report) = convert::convert(&log, &key, o)?;
-                writer.stage(&staged)?;
+                let report = convert::convert(&log, &key, o, &writer, progress)?;
                 Ok((key, LogOutcome::Converted(Box::new(report))))
             })();
             let result = match outcome {
@@ -200,7 +200,6 @@ pub fn run(
                     },
                 ),
             };
-            progress.advance(1);
             result
         })
         .collect();

@@ -25,7 +25,7 @@ pub struct EncodedFrame {
 pub struct Episode {
     /// Where it came from.
     pub source: Source,
-    /// Its frames in time order.
+    /// Its frames in time order (of a streamed episode, those not yet written).
     pub frames: Vec<EncodedFrame>,
     /// Statistics of its images (computed from the pixels before encoding).
     pub image_stats: FeatureStats,
@@ -36,7 +36,12 @@ pub struct Episode {
 #[derive(Debug)]
 pub struct EpisodeBuilder {
     size: (u32, u32),
+    /// Frames not yet taken by [`EpisodeBuilder::take_frames`].
     frames: Vec<EncodedFrame>,
+    /// Frames taken, still counted by `len` and the statistics.
+    taken: usize,
+    /// Log times of the first and the last frame pushed.
+    time_range: Option<(i64, i64)>,
     image_stats: ImageStats,
 }
 
@@ -46,18 +51,27 @@ impl EpisodeBuilder {
         EpisodeBuilder {
             size,
             frames: Vec::new(),
+            taken: 0,
+            time_range: None,
             image_stats: ImageStats::default(),
         }
     }
 
     /// Frames so far.
     pub fn len(&self) -> usize {
-        self.frames.len()
+        self.taken + self.frames.len()
     }
 
     /// No frames yet.
     pub fn is_empty(&self) -> bool {
-        self.frames.is_empty()
+        self.len() == 0
+    }
+
+    /// Hands over the frames pushed since the last call, for a writer that streams an episode
+    /// in pieces; they still count in `len`, `time_range` and the statistics.
+    pub(crate) fn take_frames(&mut self) -> Vec<EncodedFrame> {
+        self.taken += self.frames.len();
+        std::mem::take(&mut self.frames)
     }
 
     /// Appends a frame; `rgb` is interleaved RGB8 of the builder's size.
@@ -82,6 +96,8 @@ impl EpisodeBuilder {
             )));
         }
         self.image_stats.push(rgb);
+        let first = self.time_range.map_or(log_time_ns, |(first, _)| first);
+        self.time_range = Some((first, log_time_ns));
         self.frames.push(EncodedFrame {
             png: encode_png(rgb, w, h)?,
             action,
@@ -93,13 +109,10 @@ impl EpisodeBuilder {
 
     /// Log time of the first and last frame.
     pub fn time_range(&self) -> Option<(i64, i64)> {
-        Some((
-            self.frames.first()?.log_time_ns,
-            self.frames.last()?.log_time_ns,
-        ))
+        self.time_range
     }
 
-    /// Finishes the episode with its provenance.
+    /// Finishes the episode with its provenance (its `frames` are those not taken).
     pub fn finish(self, source: Source) -> Episode {
         Episode {
             source,

@@ -70,8 +70,10 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
 }
 
 /// A Parquet file being written under a temporary name; [`ParquetOut::finish`] renames it.
+/// Dropped unfinished (an error midway), it removes its temporary file.
 pub struct ParquetOut {
-    writer: ArrowWriter<File>,
+    /// `None` once closed.
+    writer: Option<ArrowWriter<File>>,
     tmp: PathBuf,
     path: PathBuf,
 }
@@ -94,32 +96,75 @@ impl ParquetOut {
             .set_compression(Compression::SNAPPY)
             .set_key_value_metadata((!kv.is_empty()).then_some(kv))
             .build();
-        let writer =
-            ArrowWriter::try_new(file, schema, Some(props)).map_err(Error::parquet(&tmp))?;
+        let writer = match ArrowWriter::try_new(file, schema, Some(props)) {
+            Ok(w) => w,
+            Err(e) => {
+                let _ = fs::remove_file(&tmp);
+                return Err(Error::parquet(&tmp)(e));
+            }
+        };
         Ok(ParquetOut {
-            writer,
+            writer: Some(writer),
             tmp,
             path: path.into(),
         })
     }
 
+    fn writer(&mut self) -> &mut ArrowWriter<File> {
+        self.writer
+            .as_mut()
+            .expect("ParquetOut is open until finish")
+    }
+
     /// Writes `batch` as one row group of its own.
     pub fn write_row_group(&mut self, batch: &RecordBatch) -> Result<()> {
-        self.writer
-            .write(batch)
-            .map_err(Error::parquet(&self.tmp))?;
-        self.writer.flush().map_err(Error::parquet(&self.tmp))
+        self.write(batch)?;
+        self.end_row_group()
+    }
+
+    /// Appends `batch` to the row group being written (held in memory until it ends).
+    pub fn write(&mut self, batch: &RecordBatch) -> Result<()> {
+        let tmp = self.tmp.clone();
+        self.writer().write(batch).map_err(Error::parquet(&tmp))
+    }
+
+    /// Ends the row group being written.
+    pub fn end_row_group(&mut self) -> Result<()> {
+        let tmp = self.tmp.clone();
+        self.writer().flush().map_err(Error::parquet(&tmp))
     }
 
     /// Bytes written so far (for rollover).
     pub fn bytes_written(&self) -> usize {
-        self.writer.bytes_written() + self.writer.in_progress_size()
+        self.writer
+            .as_ref()
+            .map_or(0, |w| w.bytes_written() + w.in_progress_size())
+    }
+
+    /// Closes the file and renames it into place, with key-value metadata known only now.
+    pub fn finish_with(mut self, metadata: Vec<(String, String)>) -> Result<()> {
+        let mut writer = self.writer.take().expect("ParquetOut is open until finish");
+        for (k, v) in metadata {
+            writer.append_key_value_metadata(KeyValue::new(k, v));
+        }
+        if let Err(e) = writer.close() {
+            let _ = fs::remove_file(&self.tmp);
+            return Err(Error::parquet(&self.tmp)(e));
+        }
+        fs::rename(&self.tmp, &self.path).map_err(Error::io(&self.path))
     }
 
     /// Closes the file and renames it into place.
     pub fn finish(self) -> Result<()> {
-        self.writer.close().map_err(Error::parquet(&self.tmp))?;
-        fs::rename(&self.tmp, &self.path).map_err(Error::io(&self.path))
+        self.finish_with(Vec::new())
+    }
+}
+
+impl Drop for ParquetOut {
+    fn drop(&mut self) {
+        if self.writer.take().is_some() {
+            let _ = fs::remove_file(&self.tmp);
+        }
     }
 }
 
@@ -181,4 +226,55 @@ pub fn parquet_shape(path: &Path) -> Result<(u64, usize)> {
         md.file_metadata().num_rows().max(0) as u64,
         md.num_row_groups(),
     ))
+}
+
+/// Where [`replace_dir`]'s fallback parks the old tree for a moment.
+pub fn displaced(root: &Path) -> PathBuf {
+    let mut name = root
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    name.push(".qbc-old");
+    root.with_file_name(name)
+}
+
+/// Puts the complete tree at `new_root` in the place of the one at `root` (a dataset, a score
+/// folder), so a reader sees the old or the new one, never a mixture. Both are exchanged in
+/// one `renameat2(RENAME_EXCHANGE)`, so a process killed at any moment leaves a complete tree
+/// at `root`; where the file system cannot exchange, the old one is moved aside first and
+/// [`recover_replaced`] puts it back if the process dies before the new one is in.
+pub fn replace_dir(new_root: &Path, root: &Path) -> Result<()> {
+    use rustix::fs::{CWD, RenameFlags, renameat_with};
+    if root.exists() {
+        match renameat_with(CWD, new_root, CWD, root, RenameFlags::EXCHANGE) {
+            Ok(()) => {
+                // `new_root` now holds the old tree.
+                return fs::remove_dir_all(new_root).map_err(Error::io(new_root));
+            }
+            Err(e) if e == rustix::io::Errno::INVAL || e == rustix::io::Errno::NOSYS => {}
+            Err(e) => return Err(Error::io(root)(e.into())),
+        }
+    }
+    let old = displaced(root);
+    if root.exists() {
+        if old.exists() {
+            fs::remove_dir_all(&old).map_err(Error::io(&old))?;
+        }
+        fs::rename(root, &old).map_err(Error::io(root))?;
+    }
+    fs::rename(new_root, root).map_err(Error::io(root))?;
+    if old.exists() {
+        fs::remove_dir_all(&old).map_err(Error::io(&old))?;
+    }
+    Ok(())
+}
+
+/// Undoes a fallback [`replace_dir`] killed between its two renames: the old tree, recognised
+/// by its `marker` file, is moved back to `root` (the new one is made again by the next run).
+pub fn recover_replaced(root: &Path, marker: &str) -> Result<()> {
+    let old = displaced(root);
+    if !root.exists() && old.join(marker).exists() {
+        fs::rename(&old, root).map_err(Error::io(&old))?;
+    }
+    Ok(())
 }

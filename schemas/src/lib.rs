@@ -43,7 +43,10 @@ mod writer;
 
 pub use episode::{EncodedFrame, Episode, EpisodeBuilder, decode_frame, decode_png, encode_png};
 pub use error::{Error, Result};
-pub use io::{create_parent, read_json, temporary, write_atomic, write_atomic_with, write_json};
+pub use io::{
+    create_parent, read_json, recover_replaced, replace_dir, temporary, write_atomic,
+    write_atomic_with, write_json,
+};
 pub use meta::{
     EpisodeMeta, Feature, Info, Source, SplitReason, features, stats_from_json, stats_to_json,
 };
@@ -51,4 +54,4 @@ pub use predictions::{Prediction, pred, read_predictions, write_predictions};
 pub use progress::{Progress, Silent};
 pub use reader::{Dataset, DatasetSummary};
 pub use tables::{FrameRow, frame_schema};
-pub use writer::{DatasetSpec, DatasetWriter, StagedLog, WriteSummary};
+pub use writer::{DatasetSpec, DatasetWriter, PartWriter, StagedLog, WriteSummary};

@@ -6,6 +6,9 @@
 pub trait Progress: Sync {
     /// A piece of work named `what` of `total` units (`unit`: "logs", "frames", "steps") starts.
     fn start(&self, _what: &str, _total: u64, _unit: &'static str) {}
+    /// The piece turned out `n` units larger (work found while doing it: the frames of a log
+    /// once it is planned).
+    fn grow(&self, _n: u64) {}
     /// `n` more units are done.
     fn advance(&self, _n: u64) {}
     /// The piece is done; `outcome` is a line worth showing the user, or empty.

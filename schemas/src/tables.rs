@@ -11,7 +11,7 @@ use arrow::buffer::OffsetBuffer;
 use arrow::datatypes::{DataType, Field, Fields, Float64Type, Int64Type, Schema, SchemaRef};
 use serde_json::{Value, json};
 
-use crate::episode::Episode;
+use crate::episode::EncodedFrame;
 use crate::error::{Error, Result};
 use crate::layout::{col, ep};
 use crate::meta::{self, EpisodeMeta, Feature, Source, SplitReason};
@@ -87,17 +87,22 @@ pub struct Placement {
     pub episode_index: i64,
     /// Global `index` of its first frame.
     pub first_index: i64,
+    /// `frame_index` of its first frame (a batch may be a later piece of its episode).
+    pub first_frame: i64,
     /// The dataset's frame rate (`timestamp = frame_index / fps`).
     pub fps: u32,
 }
 
-/// The rows of one episode as a data-file batch.
-pub fn episode_batch(schema: &SchemaRef, episode: &Episode, at: Placement) -> Result<RecordBatch> {
-    let images = BinaryArray::from_iter_values(episode.frames.iter().map(|f| f.png.as_slice()));
-    let actions = Float32Array::from_iter_values(episode.frames.iter().flat_map(|f| f.action));
-    let times = Int64Array::from_iter_values(episode.frames.iter().map(|f| f.log_time_ns));
-    let weights =
-        Float32Array::from_iter_values(episode.frames.iter().map(|f| f.weight.unwrap_or(1.0)));
+/// Frames of one episode as a data-file batch.
+pub fn frames_batch(
+    schema: &SchemaRef,
+    frames: &[EncodedFrame],
+    at: Placement,
+) -> Result<RecordBatch> {
+    let images = BinaryArray::from_iter_values(frames.iter().map(|f| f.png.as_slice()));
+    let actions = Float32Array::from_iter_values(frames.iter().flat_map(|f| f.action));
+    let times = Int64Array::from_iter_values(frames.iter().map(|f| f.log_time_ns));
+    let weights = Float32Array::from_iter_values(frames.iter().map(|f| f.weight.unwrap_or(1.0)));
     assemble(
         schema,
         Arc::new(images),
@@ -147,9 +152,10 @@ fn assemble(
     let paths: ArrayRef = Arc::new(StringArray::new_null(n));
     let image = StructArray::try_new(image_fields(), vec![png, paths], None)?;
     let action = FixedSizeListArray::try_new(action_item(), 2, action_values, None)?;
-    let frame = |k: usize| k as i64;
-    let timestamp =
-        Float32Array::from_iter_values((0..n).map(|k| (k as f64 / at.fps.max(1) as f64) as f32));
+    let frame = |k: usize| at.first_frame + k as i64;
+    let timestamp = Float32Array::from_iter_values(
+        (0..n).map(|k| (frame(k) as f64 / at.fps.max(1) as f64) as f32),
+    );
     let mut columns: Vec<ArrayRef> = vec![
         Arc::new(image),
         Arc::new(action),
@@ -157,7 +163,7 @@ fn assemble(
         Arc::new(Int64Array::from_iter_values((0..n).map(frame))),
         Arc::new(Int64Array::from_value(at.episode_index, n)),
         Arc::new(Int64Array::from_iter_values(
-            (0..n).map(|k| at.first_index + frame(k)),
+            (0..n).map(|k| at.first_index + k as i64),
         )),
         Arc::new(Int64Array::from_value(0, n)),
         log_times,

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use crate::episode::Episode;
+use crate::episode::{EncodedFrame, Episode, EpisodeBuilder};
 use crate::error::{Error, Result};
 use crate::io::{self, ParquetOut};
 use crate::layout::{self, col};
@@ -54,6 +54,121 @@ pub struct StagedLog {
     pub rate_hz: f64,
     /// Its episodes, in time order.
     pub episodes: Vec<Episode>,
+}
+
+/// Frames of an open episode written to the part at a time: bounds the PNGs held before they
+/// go to the Parquet writer (which keeps the episode's row group until it ends).
+const PART_BATCH: usize = 256;
+
+/// One log being staged by [`DatasetWriter::stage_part`]: frames are pushed in order, each
+/// episode ends with its provenance, and [`PartWriter::finish`] moves the part into place.
+/// Dropped unfinished (the log failed midway), it leaves nothing behind.
+pub struct PartWriter {
+    out: ParquetOut,
+    schema: arrow::datatypes::SchemaRef,
+    path: PathBuf,
+    meta: PartMeta,
+    fps: u32,
+    image_size: (u32, u32),
+    /// Rows of the episodes already ended.
+    rows: i64,
+    /// The open episode (its frames up to the last `PART_BATCH` are already written).
+    open: EpisodeBuilder,
+}
+
+impl PartWriter {
+    /// Appends a frame to the open episode; `rgb` is interleaved RGB8 of the dataset's size.
+    pub fn push(&mut self, rgb: &[u8], action: [f32; 2], log_time_ns: i64) -> Result<()> {
+        self.open.push(rgb, action, log_time_ns)?;
+        if self.open.len() % PART_BATCH == 0 {
+            let frames = self.open.take_frames();
+            self.write_frames(&frames, self.open.len() - frames.len())?;
+        }
+        Ok(())
+    }
+
+    /// Frames in the open episode.
+    pub fn open_frames(&self) -> usize {
+        self.open.len()
+    }
+
+    /// Log time of the open episode's first and last frame.
+    pub fn open_time_range(&self) -> Option<(i64, i64)> {
+        self.open.time_range()
+    }
+
+    /// Episodes ended so far.
+    pub fn episodes(&self) -> usize {
+        self.meta.episodes.len()
+    }
+
+    /// Frames of the episodes ended so far.
+    pub fn frames(&self) -> u64 {
+        self.rows as u64
+    }
+
+    /// Ends the open episode with its provenance; an empty one is not written.
+    pub fn end_episode(&mut self, source: Source) -> Result<()> {
+        let open = std::mem::replace(&mut self.open, EpisodeBuilder::new(self.image_size));
+        let length = open.len();
+        if length == 0 {
+            return Ok(());
+        }
+        let episode = open.finish(source);
+        self.write_frames(&episode.frames, length - episode.frames.len())?;
+        self.close_episode(episode.source, length, episode.image_stats)
+    }
+
+    /// Writes a whole episode held in memory (no episode may be open).
+    pub fn write_episode(&mut self, episode: &Episode) -> Result<()> {
+        self.write_frames(&episode.frames, 0)?;
+        self.close_episode(
+            episode.source.clone(),
+            episode.frames.len(),
+            episode.image_stats.clone(),
+        )
+    }
+
+    fn write_frames(&mut self, frames: &[EncodedFrame], first_frame: usize) -> Result<()> {
+        if frames.is_empty() {
+            return Ok(());
+        }
+        let at = Placement {
+            episode_index: self.meta.episodes.len() as i64,
+            first_index: self.rows + first_frame as i64,
+            first_frame: first_frame as i64,
+            fps: self.fps,
+        };
+        self.out
+            .write(&tables::frames_batch(&self.schema, frames, at)?)
+    }
+
+    /// One row group per episode: [`DatasetWriter::finish`] reads a part an episode at a time.
+    fn close_episode(
+        &mut self,
+        source: Source,
+        length: usize,
+        image_stats: FeatureStats,
+    ) -> Result<()> {
+        self.out.end_row_group()?;
+        self.rows += length as i64;
+        self.meta.episodes.push(PartEpisode {
+            source,
+            length,
+            image_stats,
+        });
+        Ok(())
+    }
+
+    /// Closes the part (its episode list in the footer) and moves it into place; an open
+    /// episode is dropped, so end it first.
+    pub fn finish(self) -> Result<()> {
+        let json = serde_json::to_string(&self.meta).map_err(|source| Error::Json {
+            path: self.path.clone(),
+            source,
+        })?;
+        self.out.finish_with(vec![(PART_META_KEY.into(), json)])
+    }
 }
 
 /// What [`DatasetWriter::finish`] did.
@@ -118,7 +233,7 @@ impl DatasetWriter {
         let parts = staging.join("parts");
         fs::create_dir_all(&parts).map_err(Error::io(&staging))?;
         let lock = lock(root, &staging)?;
-        recover_swap(root)?;
+        io::recover_replaced(root, layout::INFO)?;
         // ...and again under the lock: another writer may have finished meanwhile.
         let existing = Self::existing(root, &spec)?;
         // Parts a killed run left half-written (still under their temporary names) are useless.
@@ -189,42 +304,35 @@ impl DatasetWriter {
         self.staging.join("parts").join(format!("{key}.parquet"))
     }
 
-    /// Stages one converted log (atomically; safe to call from several threads).
-    pub fn stage(&self, log: &StagedLog) -> Result<()> {
+    /// Starts staging one log whose image rate is `rate_hz`: its episodes are written to the
+    /// part as they come ([`PartWriter`]), so a long log never has to fit in memory. Safe to
+    /// call from several threads, for different logs.
+    pub fn stage_part(&self, key: &str, file: &str, rate_hz: f64) -> Result<PartWriter> {
         let schema = tables::frame_schema(self.spec.image_size, self.spec.weighted);
-        let meta = PartMeta {
-            file: log.file.clone(),
-            rate_hz: log.rate_hz,
-            episodes: log
-                .episodes
-                .iter()
-                .map(|e| PartEpisode {
-                    source: e.source.clone(),
-                    length: e.frames.len(),
-                    image_stats: e.image_stats.clone(),
-                })
-                .collect(),
-        };
-        let json = serde_json::to_string(&meta).map_err(|source| Error::Json {
-            path: self.part_path(&log.key),
-            source,
-        })?;
-        let mut out = ParquetOut::create(
-            &self.part_path(&log.key),
-            schema.clone(),
-            vec![(PART_META_KEY.into(), json)],
-        )?;
-        let mut first = 0;
-        for (i, episode) in log.episodes.iter().enumerate() {
-            let at = Placement {
-                episode_index: i as i64,
-                first_index: first,
-                fps: log.rate_hz.round().max(1.0) as u32,
-            };
-            out.write_row_group(&tables::episode_batch(&schema, episode, at)?)?;
-            first += episode.frames.len() as i64;
+        let path = self.part_path(key);
+        Ok(PartWriter {
+            out: ParquetOut::create(&path, schema.clone(), Vec::new())?,
+            schema,
+            path,
+            meta: PartMeta {
+                file: file.into(),
+                rate_hz,
+                episodes: Vec::new(),
+            },
+            fps: rate_hz.round().max(1.0) as u32,
+            image_size: self.spec.image_size,
+            rows: 0,
+            open: EpisodeBuilder::new(self.spec.image_size),
+        })
+    }
+
+    /// Stages one converted log held in memory (atomically; safe to call from several threads).
+    pub fn stage(&self, log: &StagedLog) -> Result<()> {
+        let mut part = self.stage_part(&log.key, &log.file, log.rate_hz)?;
+        for episode in &log.episodes {
+            part.write_episode(episode)?;
         }
-        out.finish()
+        part.finish()
     }
 
     /// Leaves the dataset as it is; the staging folder goes too unless it holds parts of an
@@ -244,6 +352,17 @@ impl DatasetWriter {
     /// Assembles the staged logs, in the order of `keys`, after the existing episodes and
     /// swaps the result into place. `fps` overrides the rate taken from the logs.
     pub fn finish(self, keys: &[String], fps: Option<u32>) -> Result<WriteSummary> {
+        Ok(self.finish_with(keys, fps, |_, _| Ok(()))?.0)
+    }
+
+    /// [`DatasetWriter::finish`], with `also` writing more files into the new dataset (whose
+    /// root it is given) before it is swapped in: they arrive with it or not at all.
+    pub fn finish_with<T>(
+        self,
+        keys: &[String],
+        fps: Option<u32>,
+        also: impl FnOnce(&Path, &WriteSummary) -> Result<T>,
+    ) -> Result<(WriteSummary, T)> {
         let mut already_present = Vec::new();
         let mut parts = Vec::new();
         let mut seen = HashSet::new();
@@ -291,23 +410,29 @@ impl DatasetWriter {
         let mut next_index = episodes.last().map_or(0, |e| e.dataset_to_index);
         let (mut new_episodes, mut new_frames) = (0, 0);
         for (path, meta) in parts {
-            let batches = io::read_parquet(&path, None)?;
-            // Batches may span row groups: concatenate, then cut by the recorded episode lengths.
-            let all = arrow::compute::concat_batches(&schema, &batches)?;
-            if all.num_rows() != meta.episodes.iter().map(|e| e.length).sum::<usize>() {
+            // One episode in memory at a time: a part holds one row group per episode.
+            let (rows, groups) = io::parquet_shape(&path)?;
+            let lengths: u64 = meta.episodes.iter().map(|e| e.length as u64).sum();
+            if (rows, groups) != (lengths, meta.episodes.len()) {
                 return Err(Error::layout(
-                    &meta.file,
+                    &path,
                     "staged part does not match its episode list",
                 ));
             }
-            let mut offset = 0;
-            for part_ep in meta.episodes {
-                let batch = all.slice(offset, part_ep.length);
-                offset += part_ep.length;
+            for (group, part_ep) in meta.episodes.into_iter().enumerate() {
+                let batches = io::read_parquet(&path, Some(vec![group]))?;
+                let batch = arrow::compute::concat_batches(&schema, &batches)?;
+                if batch.num_rows() != part_ep.length {
+                    return Err(Error::layout(
+                        &path,
+                        "staged part does not match its episode list",
+                    ));
+                }
                 let episode_index = episodes.len() as u64;
                 let at = Placement {
                     episode_index: episode_index as i64,
                     first_index: next_index as i64,
+                    first_frame: 0,
                     fps,
                 };
                 let batch = tables::reindex_batch(&schema, &batch, at)?;
@@ -358,9 +483,7 @@ impl DatasetWriter {
             ));
         }
         self.write_meta(&new_root, fps, &episodes, &sources)?;
-        swap_into_place(&new_root, &self.root)?;
-        fs::remove_dir_all(&self.staging).map_err(Error::io(&self.staging))?;
-        Ok(WriteSummary {
+        let summary = WriteSummary {
             fps,
             new_episodes,
             new_frames,
@@ -368,7 +491,11 @@ impl DatasetWriter {
             total_frames: next_index,
             already_present,
             slower_than_fps,
-        })
+        };
+        let extra = also(&new_root, &summary)?;
+        io::replace_dir(&new_root, &self.root)?;
+        fs::remove_dir_all(&self.staging).map_err(Error::io(&self.staging))?;
+        Ok((summary, extra))
     }
 
     /// The dataset's fps: the existing one, the override, or the median log rate rounded; every
@@ -537,58 +664,6 @@ fn link_data_files(ds: &Dataset, new_root: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Replaces `root` by `new_root`: the old tree is moved aside, the new one renamed in, the old
-/// one removed, so a reader sees either the old or the new dataset, never a mixture.
-/// Where [`swap_into_place`]'s fallback parks the old dataset for a moment.
-fn displaced(root: &Path) -> PathBuf {
-    let mut name = root
-        .file_name()
-        .map(|n| n.to_os_string())
-        .unwrap_or_default();
-    name.push(".qbc-old");
-    root.with_file_name(name)
-}
-
-/// Puts the dataset at `new_root` in the place of the one at `root`. Both are exchanged in one
-/// `renameat2(RENAME_EXCHANGE)`, so a process killed at any moment leaves a complete dataset
-/// at `root`; where the file system cannot exchange, the old one is moved aside first and
-/// [`recover_swap`] puts it back if the process dies before the new one is in.
-fn swap_into_place(new_root: &Path, root: &Path) -> Result<()> {
-    use rustix::fs::{CWD, RenameFlags, renameat_with};
-    if root.exists() {
-        match renameat_with(CWD, new_root, CWD, root, RenameFlags::EXCHANGE) {
-            Ok(()) => {
-                // `new_root` now holds the old dataset.
-                return fs::remove_dir_all(new_root).map_err(Error::io(new_root));
-            }
-            Err(e) if e == rustix::io::Errno::INVAL || e == rustix::io::Errno::NOSYS => {}
-            Err(e) => return Err(Error::io(root)(e.into())),
-        }
-    }
-    let old = displaced(root);
-    if root.exists() {
-        if old.exists() {
-            fs::remove_dir_all(&old).map_err(Error::io(&old))?;
-        }
-        fs::rename(root, &old).map_err(Error::io(root))?;
-    }
-    fs::rename(new_root, root).map_err(Error::io(root))?;
-    if old.exists() {
-        fs::remove_dir_all(&old).map_err(Error::io(&old))?;
-    }
-    Ok(())
-}
-
-/// Undoes a fallback swap that was killed between its two renames: the old dataset is moved
-/// back to `root` (the new one is still staged and is assembled again).
-fn recover_swap(root: &Path) -> Result<()> {
-    let old = displaced(root);
-    if !root.exists() && old.join(layout::INFO).exists() {
-        fs::rename(&old, root).map_err(Error::io(&old))?;
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -630,13 +705,13 @@ mod tests {
         w.stage(&staged("a", 3)).expect("stage");
         w.finish(&["a".into()], None).expect("finish");
         // The fallback's first rename done, the second not: no dataset at `root`.
-        fs::rename(&root, displaced(&root)).expect("rename");
+        fs::rename(&root, io::displaced(&root)).expect("rename");
         let w = DatasetWriter::open(&root, spec()).expect("reopen");
         assert!(w.contains("a"), "the old dataset is back");
         w.stage(&staged("b", 2)).expect("stage");
         let summary = w.finish(&["b".into()], None).expect("finish");
         assert_eq!(summary.total_episodes, 2);
-        assert!(!displaced(&root).exists());
+        assert!(!io::displaced(&root).exists());
     }
 
     #[test]

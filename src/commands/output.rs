@@ -52,6 +52,10 @@ impl qbc_schemas::Progress for Bar {
         self.0.set_message(what.to_string());
     }
 
+    fn grow(&self, n: u64) {
+        self.0.inc_length(n);
+    }
+
     fn advance(&self, n: u64) {
         self.0.inc(n);
     }

@@ -42,14 +42,24 @@ fn default_max_memory() -> u64 {
 }
 
 impl TrainOptions {
-    /// Checks the values that no dataset can make valid.
+    /// Checks the values that no dataset can make valid; the message names the flag.
     pub fn validate(&self) -> Result<()> {
-        let positive = |v: f64| v.is_finite() && v > 0.0;
-        if !positive(self.q) || !positive(self.lr) || self.batch_size == 0 {
-            return Err(Error::Options(format!(
-                "need q > 0, lr > 0 and batch size > 0 (got q {}, lr {}, batch {})",
-                self.q, self.lr, self.batch_size
-            )));
+        let bad = |m: String| Err(Error::Options(m));
+        crate::q_log::check_q(self.q).map_err(Error::Options)?;
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad(format!("--lr must be positive, got {}", self.lr));
+        }
+        if self.batch_size == 0 {
+            return bad("--batch-size must be at least 1".into());
+        }
+        if self.epochs == 0 {
+            return bad("--epochs must be at least 1".into());
+        }
+        if !(0.0..1.0).contains(&self.test_fraction) {
+            return bad(format!(
+                "--test-fraction must be in [0, 1), got {}",
+                self.test_fraction
+            ));
         }
         Ok(())
     }

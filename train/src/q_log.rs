@@ -11,6 +11,19 @@ use candle_core::{Result, Tensor};
 /// Below this |1 - q| the q-logarithm is replaced by its limit `ln`.
 const Q_ONE: f64 = 1e-9;
 
+/// Checks that `q` is one the method is defined for: `0 < q ≤ 1`. At q ≤ 0 the weight
+/// `ρ = π^(1-q)` grows faster than the likelihood itself (the loss rewards nothing), and above 1
+/// it weights the least likely samples most, the opposite of ignoring noisy ones.
+pub fn check_q(q: f64) -> std::result::Result<(), String> {
+    if q.is_finite() && q > 0.0 && q <= 1.0 {
+        Ok(())
+    } else {
+        Err(format!(
+            "--q must be in (0, 1] (1 is ordinary behavioral cloning), got {q}"
+        ))
+    }
+}
+
 /// `ln_q(x)` for scalars, from `ln x`.
 pub fn q_log_scalar(logp: f64, q: f64) -> f64 {
     let k = 1.0 - q;

@@ -163,6 +163,10 @@ pub fn sweep(
             "a sweep needs at least one q and one seed".into(),
         ));
     }
+    // Every q is checked before the first run trains, not when its turn comes.
+    for &q in &o.qs {
+        crate::q_log::check_q(q).map_err(Error::Options)?;
+    }
     let mut runs = Vec::new();
     for &q in &o.qs {
         for &seed in &o.seeds {

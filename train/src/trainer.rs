@@ -194,6 +194,19 @@ pub fn train(
 ) -> Result<TrainReport> {
     o.validate()?;
     let (train_eps, test_eps) = split(ds.info.total_episodes, o)?;
+    let train_frames: u64 = ds
+        .episodes
+        .iter()
+        .filter(|e| train_eps.contains(&e.episode_index))
+        .map(|e| e.length)
+        .sum();
+    if o.batch_size as u64 > train_frames {
+        return Err(Error::Options(format!(
+            "--batch-size {} is larger than the {train_frames} training frames of {}",
+            o.batch_size,
+            ds.root.display()
+        )));
+    }
     let mut learner = Learner::new(o)?;
     let config = RunConfig::new(ds, o, &train_eps, &test_eps);
     let mut metrics = if o.resume && checkpoint::has_epochs(dir) {
