@@ -1,27 +1,23 @@
 #!/usr/bin/env bash
 # Peak memory of `qbc ingest` on one long log (issue 12: a log longer than memory streams).
-#   bash bench/long_log.sh [DRIVES] [WIDTHxHEIGHT]     (default 1600 drives of 640x480 JPEG)
-# Writes one synthetic ROS 2 MCAP with DRIVES drives (ingest/examples/bench_logs.rs), ingests it
-# with the release build, and reports the peak resident memory two ways: `/usr/bin/time`'s
-# maximum RSS (which counts the pages of the memory-mapped log, page cache the kernel can drop)
-# and the peak of anonymous memory (RssAnon, sampled every 20 ms), which is what qbc allocates.
+#   bash bench/long_log.sh [MEGABYTES] [WIDTHxHEIGHT]     (default 2048 MB of 640x480 raw rgb8)
+# Writes one ROS 2 MCAP of that size (ingest/examples/long_log.rs: a raw camera at 10 Hz, drives
+# of 20 s with 5 s stops), ingests it with the release build, and reports the peak resident
+# memory two ways: `/usr/bin/time`'s maximum RSS (which counts the pages of the memory-mapped
+# log, page cache the kernel can drop) and the peak of anonymous memory (RssAnon, sampled every
+# 20 ms), which is what qbc allocates.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-drives=${1:-1600}
+megabytes=${1:-2048}
 size=${2:-640x480}
 work=${BENCH_DIR:-target/bench-long-log}
-cargo build --release --quiet -p qbc -p qbc-ingest --bin qbc --example bench_logs
+cargo build --release --quiet -p qbc -p qbc-ingest --bin qbc --example long_log
 bin=${CARGO_TARGET_DIR:-target}/release
 mkdir -p "$work"
-log="$work/logs/drive_000.mcap"
-stamp="$work/logs/made-with-$drives-$size"
-if [ ! -f "$stamp" ]; then
-  rm -rf "$work/logs"
-  "$bin/examples/bench_logs" "$work/logs" 1 "$size" "$drives" > /dev/null
-  touch "$stamp"
-fi
+log="$work/long-$megabytes-$size.mcap"
+[ -f "$log" ] || "$bin/examples/long_log" "$log" "$megabytes" "$size"
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(free -g | awk '/Mem:/ {print $2}') GiB"
-echo "log: $(du -m --apparent-size "$log" | cut -f1) MB, $drives drives of $size JPEG"
+echo "log: $(du -m --apparent-size "$log" | cut -f1) MB of $size raw rgb8 frames"
 rm -rf "$work/ds" "$work/ds.qbc-partial"
 t0=$(date +%s.%N)
 /usr/bin/time -f "%M" -o "$work/max_rss_kb" "$bin/qbc" ingest "$log" -o "$work/ds" --json > "$work/report.json" &

@@ -425,7 +425,8 @@ mod tests {
         /// A log cut in two at any message: the first half keeps exactly the frames the whole
         /// log keeps before the cut, with the same actions; the second half keeps the whole's
         /// frames after it but for those in the first moments after the cut, where it cannot
-        /// know the action or the stop that came before (at most `max(split_on_stop, max_age)`).
+        /// know the action or the stop that came before (at most `split_on_stop + max_age`
+        /// and one action interval).
         #[test]
         fn a_log_cut_in_two_keeps_the_same_frames(
             (actions, images) in log(),
@@ -452,7 +453,11 @@ mod tests {
             let second = frames(&i_second, &a_second);
             let before: Vec<_> = whole.iter().copied().filter(|f| f.0 < t_cut).collect();
             proptest::prop_assert_eq!(&first, &before);
-            let blind = (p.split_on_stop_s.max(p.max_age_s) * 1e9).round() as i64;
+            // A stop that began before the cut is known to the whole log from its start and
+            // ends at the first action `split_on_stop` into it; its frames take that action
+            // for up to `max_age`.
+            let action_gap = actions.windows(2).map(|w| w[1].time_ns - w[0].time_ns).max().unwrap_or(0);
+            let blind = ((p.split_on_stop_s + p.max_age_s) * 1e9).round() as i64 + action_gap;
             let after: std::collections::BTreeMap<i64, [f32; 2]> =
                 whole.iter().copied().filter(|f| f.0 >= t_cut).collect();
             // With `--fps`, the second half may keep a frame of the grid slot the cut falls in

@@ -137,12 +137,13 @@ impl IngestReport {
     }
 }
 
-/// The resume key of a log: sha256 over its bytes and the conversion options.
+/// The resume key of a log: sha256 over its bytes and the conversion options. The files are
+/// read, not mapped, so hashing a long log holds no more than a buffer.
 pub fn log_key(log: &LogFile, o: &IngestOptions) -> Result<String> {
     let mut h = Sha256::new();
     for (path, _) in &log.parts {
-        let data = log::map(path)?;
-        h.update(&data[..]);
+        let mut file = std::fs::File::open(path).map_err(Error::io(path))?;
+        std::io::copy(&mut file, &mut h).map_err(Error::io(path))?;
     }
     h.update(o.to_json().as_bytes());
     Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())

@@ -137,16 +137,27 @@ pub fn scan(log: &LogFile, wanted: &dyn Fn(&Topic) -> bool, visit: &mut Visit<'_
     for (path, format) in &log.parts {
         let local = Local::of(path, log.compression)?;
         let path = local.path();
+        let (magic, what): (&[u8], &str) = match format {
+            Format::Db3 => {
+                db3::scan(path, &mut scan, wanted, visit)?;
+                continue;
+            }
+            Format::Mcap => (MCAP_MAGIC, "MCAP"),
+            Format::Bag => (BAG_MAGIC, "ROS bag v2.0"),
+        };
+        let data = map_checked(path, magic, what)?;
+        let mut visited = 0usize;
+        let mut releasing = |t: &Topic, time: i64, payload: &[u8]| {
+            visited += payload.len();
+            if visited >= RELEASE_EVERY {
+                visited = 0;
+                release(&data);
+            }
+            visit(t, time, payload)
+        };
         match format {
-            Format::Mcap => {
-                let data = map_checked(path, MCAP_MAGIC, "MCAP")?;
-                mcap::scan(&data, &mut scan, wanted, visit)?
-            }
-            Format::Db3 => db3::scan(path, &mut scan, wanted, visit)?,
-            Format::Bag => {
-                let data = map_checked(path, BAG_MAGIC, "ROS bag v2.0")?;
-                bag::scan(&data, &mut scan, wanted, visit)?
-            }
+            Format::Bag => bag::scan(&data, &mut scan, wanted, &mut releasing)?,
+            _ => mcap::scan(&data, &mut scan, wanted, &mut releasing)?,
         }
     }
     scan.faults.append(&mut lost);
@@ -238,8 +249,22 @@ fn map_checked(path: &Path, magic: &[u8], what: &str) -> Result<memmap2::Mmap> {
     Ok(data)
 }
 
+/// Bytes of messages a scan passes on between two [`release`]s of the log's pages.
+const RELEASE_EVERY: usize = 64 << 20;
+
+/// Drops the pages of a memory-mapped log from this process. A scan reads a log once from
+/// front to back; without this every page it touched stays mapped (and counted in the
+/// process's resident memory) until the map is dropped, so a 2 GB log would look like 2 GB of
+/// memory. The page cache keeps them: a page read again is mapped again, from memory.
+fn release(map: &memmap2::Mmap) {
+    // SAFETY: the map is read-only and shared (`Mmap::map`): MADV_DONTNEED only unmaps its
+    // pages, which read the same file bytes when touched again; no data can be lost, and the
+    // slices the walk holds stay valid addresses. Failure only means the pages stay.
+    let _ = unsafe { map.unchecked_advise(memmap2::UncheckedAdvice::DontNeed) };
+}
+
 /// Memory-maps a log file read-only.
-pub(crate) fn map(path: &Path) -> Result<memmap2::Mmap> {
+fn map(path: &Path) -> Result<memmap2::Mmap> {
     let file = std::fs::File::open(path).map_err(Error::io(path))?;
     // SAFETY: the map is read-only; a log rewritten while qbc reads it can yield garbage bytes,
     // which every decoder treats as untrusted input anyway.
