@@ -32,6 +32,28 @@ fn a_folder_linked_into_itself_is_searched_once() {
     assert_eq!(report["skipped"].as_array().expect("skipped").len(), 2);
 }
 
+/// Two copies of one log (the same resume key) converting at once: each writes its own
+/// temporary part, and the dataset holds the log once.
+#[test]
+fn two_copies_of_one_log_convert_at_once_into_one_entry() {
+    let tmp = Dir::new();
+    let logs = tmp.path("logs");
+    std::fs::create_dir(&logs).expect("mkdir");
+    example(&logs.join("a.mcap"), &[Drive::Clean, Drive::Clean]);
+    std::fs::copy(logs.join("a.mcap"), logs.join("copy.mcap")).expect("copy");
+    let ds = tmp.path("ds");
+    qbc_ok(&[&"ingest", &logs, &"-o", &ds]);
+    let once = tmp.path("once");
+    qbc_ok(&[&"ingest", &logs.join("a.mcap"), &"-o", &once]);
+    let (both, one) = (
+        Dataset::open(&ds).expect("open"),
+        Dataset::open(&once).expect("open"),
+    );
+    both.validate().expect("valid");
+    assert_eq!(both.info.total_frames, one.info.total_frames);
+    assert_eq!(both.episodes.len(), one.episodes.len());
+}
+
 /// While one writer holds a dataset, `qbc ingest` into it fails at once, naming the dataset,
 /// and the first writer's staged parts survive.
 #[test]
@@ -305,7 +327,7 @@ fn a_killed_score_or_export_leaves_nothing_or_a_complete_output() {
         tree(&scores).keys().collect::<Vec<_>>(),
         complete.keys().collect::<Vec<_>>()
     );
-    assert!(!qbc_schemas::layout::staging_dir(&scores).exists());
+    assert!(!tmp.path("scores.qbc-scoring").exists());
 
     let export = |out: &std::path::Path| -> Vec<std::ffi::OsString> {
         vec![

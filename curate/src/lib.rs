@@ -31,7 +31,7 @@ pub mod truth;
 use std::path::Path;
 
 use qbc_schemas::curation::{self, files};
-use qbc_schemas::{Dataset, layout, recover_replaced, replace_dir, write_atomic, write_json};
+use qbc_schemas::{Dataset, recover_replaced, replace_dir, write_atomic, write_json};
 use qbc_train::Policy;
 
 pub use error::{Error, Result};
@@ -59,32 +59,52 @@ pub fn write_scores(
     ds: &Dataset,
     policy: Option<&Policy>,
 ) -> Result<()> {
-    recover_replaced(dir, files::SUMMARY)?;
+    // The folder is replaced by a rename, so it must have a name of its own: `.` or `..`
+    // are resolved, and the folder this process stands in is refused.
+    let dir = match dir.canonicalize() {
+        Ok(d) => d,
+        Err(_) => std::path::absolute(dir).map_err(qbc_schemas::Error::io(dir))?,
+    };
+    let refuse = |why: &str| Err(Error::Options(format!("{}: {why}", dir.display())));
+    if dir.exists() && !dir.is_dir() {
+        return refuse("exists and is not a folder");
+    }
+    if dir.file_name().is_none() || std::env::current_dir().is_ok_and(|cwd| cwd == dir) {
+        return refuse("scores are written into a folder of their own, not this one");
+    }
+    recover_replaced(&dir, files::SUMMARY)?;
     let occupied = dir.is_dir()
-        && std::fs::read_dir(dir)
-            .map_err(qbc_schemas::Error::io(dir))?
+        && std::fs::read_dir(&dir)
+            .map_err(qbc_schemas::Error::io(&dir))?
             .next()
             .is_some();
     if occupied && !dir.join(files::SUMMARY).exists() {
-        return Err(Error::Options(format!(
-            "{} exists, is not empty and holds no {}: not a scores folder to replace",
-            dir.display(),
+        return refuse(&format!(
+            "exists, is not empty and holds no {}: not a scores folder to replace",
             files::SUMMARY
-        )));
+        ));
     }
-    let staging = layout::staging_dir(dir);
+    let mut name = dir.file_name().unwrap_or_default().to_os_string();
+    name.push(".qbc-scoring");
+    let staging = dir.with_file_name(name);
     if staging.exists() {
         std::fs::remove_dir_all(&staging).map_err(qbc_schemas::Error::io(&staging))?;
     }
-    curation::write_samples(&staging.join(files::SAMPLES), &scores.samples)?;
-    curation::write_segments(&staging.join(files::SEGMENTS), &scores.segments)?;
-    curation::write_episode_scores(&staging.join(files::EPISODES), &scores.episodes)?;
-    write_json(&staging.join(files::SUMMARY), &scores.summary)?;
-    let report = report::build(scores, ds, policy)?;
-    for p in report.pictures() {
-        write_atomic(&staging.join(&p.file), &p.png)?;
+    let written = (|| -> Result<()> {
+        curation::write_samples(&staging.join(files::SAMPLES), &scores.samples)?;
+        curation::write_segments(&staging.join(files::SEGMENTS), &scores.segments)?;
+        curation::write_episode_scores(&staging.join(files::EPISODES), &scores.episodes)?;
+        write_json(&staging.join(files::SUMMARY), &scores.summary)?;
+        let report = report::build(scores, ds, policy)?;
+        for p in report.pictures() {
+            write_atomic(&staging.join(&p.file), &p.png)?;
+        }
+        write_atomic(&staging.join(REPORT_MD), report.markdown().as_bytes())?;
+        write_atomic(&staging.join(REPORT_HTML), report.html().as_bytes())?;
+        Ok(replace_dir(&staging, &dir)?)
+    })();
+    if written.is_err() {
+        let _ = std::fs::remove_dir_all(&staging);
     }
-    write_atomic(&staging.join(REPORT_MD), report.markdown().as_bytes())?;
-    write_atomic(&staging.join(REPORT_HTML), report.html().as_bytes())?;
-    Ok(replace_dir(&staging, dir)?)
+    written
 }

@@ -221,9 +221,9 @@ pub fn scan(
     Ok(())
 }
 
-/// The topics of a bag's bytes: from the connection records of its index section when the
-/// header points at one, else by a scan.
-pub fn topics(data: &[u8]) -> Result<Vec<Topic>> {
+/// The topics of a bag's bytes from the connection records of its index section, when the
+/// header points at one; `None` otherwise (then a [`scan`] finds them).
+pub fn indexed_topics(data: &[u8]) -> Option<Vec<Topic>> {
     let index_pos = records(data, MAGIC.len())
         .next()
         .and_then(|r| r.ok())
@@ -244,12 +244,10 @@ pub fn topics(data: &[u8]) -> Result<Vec<Topic>> {
         if !conns.0.is_empty() {
             let mut out: Vec<Topic> = conns.0.into_values().collect();
             out.sort_by(|a, b| a.name.cmp(&b.name));
-            return Ok(out);
+            return Some(out);
         }
     }
-    let mut s = Scan::default();
-    scan(data, &mut s, &|_| false, &mut |_, _, _| Ok(()))?;
-    Ok(s.topics.into_values().map(|(t, _)| t).collect())
+    None
 }
 
 #[cfg(test)]

@@ -329,14 +329,9 @@ pub fn convert(
         Ok(())
     })?;
     flush(&mut batch, &mut stager, &mut faults)?;
-    // A frame pass 2 never saw (the log changed under us) is a lost frame like a bad image.
-    for s in needed
-        .iter()
-        .enumerate()
-        .filter(|(_, n)| **n)
-        .map(|(s, _)| s)
-    {
-        stager.decoded.entry(s).or_insert(None);
+    // A frame pass 2 never reached (the log changed under us) is a lost frame like a bad image.
+    for s in (k..seq).filter(|s| needed[*s]) {
+        stager.decoded.insert(s, None);
     }
     stager.stage_ready()?;
     let (episodes, frames) = (stager.part.episodes(), stager.part.frames());

@@ -48,14 +48,14 @@ pub mod fuzzing {
     pub fn mcap(data: &[u8]) {
         let mut s = Scan::default();
         let _ = crate::mcap::scan(data, &mut s, &|_| true, &mut |_, _, _| Ok(()));
-        let _ = crate::mcap::topics(data);
+        let _ = crate::mcap::indexed_topics(data);
     }
 
     /// A ROS 1 bag's bytes through the record walk, and its topics.
     pub fn bag(data: &[u8]) {
         let mut s = Scan::default();
         let _ = crate::bag::scan(data, &mut s, &|_| true, &mut |_, _, _| Ok(()));
-        let _ = crate::bag::topics(data);
+        let _ = crate::bag::indexed_topics(data);
     }
 
     /// The text of a rosbag2 `metadata.yaml`.

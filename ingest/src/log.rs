@@ -137,27 +137,9 @@ pub fn scan(log: &LogFile, wanted: &dyn Fn(&Topic) -> bool, visit: &mut Visit<'_
     for (path, format) in &log.parts {
         let local = Local::of(path, log.compression)?;
         let path = local.path();
-        let (magic, what): (&[u8], &str) = match format {
-            Format::Db3 => {
-                db3::scan(path, &mut scan, wanted, visit)?;
-                continue;
-            }
-            Format::Mcap => (MCAP_MAGIC, "MCAP"),
-            Format::Bag => (BAG_MAGIC, "ROS bag v2.0"),
-        };
-        let data = map_checked(path, magic, what)?;
-        let mut visited = 0usize;
-        let mut releasing = |t: &Topic, time: i64, payload: &[u8]| {
-            visited += payload.len();
-            if visited >= RELEASE_EVERY {
-                visited = 0;
-                release(&data);
-            }
-            visit(t, time, payload)
-        };
         match format {
-            Format::Bag => bag::scan(&data, &mut scan, wanted, &mut releasing)?,
-            _ => mcap::scan(&data, &mut scan, wanted, &mut releasing)?,
+            Format::Db3 => db3::scan(path, &mut scan, wanted, visit)?,
+            _ => scan_mapped(&map_log(path, *format)?, *format, &mut scan, wanted, visit)?,
         }
     }
     scan.faults.append(&mut lost);
@@ -171,15 +153,64 @@ pub fn topics(log: &LogFile) -> Result<Vec<Topic>> {
         let local = Local::of(path, log.compression)?;
         let path = local.path();
         let found = match format {
-            Format::Mcap => mcap::topics(&map_checked(path, MCAP_MAGIC, "MCAP")?)?,
             Format::Db3 => db3::topics(path)?,
-            Format::Bag => bag::topics(&map_checked(path, BAG_MAGIC, "ROS bag v2.0")?)?,
+            _ => {
+                let data = map_log(path, *format)?;
+                let indexed = match format {
+                    Format::Bag => bag::indexed_topics(&data),
+                    _ => mcap::indexed_topics(&data),
+                };
+                match indexed {
+                    Some(topics) => topics,
+                    None => {
+                        let mut s = Scan::default();
+                        scan_mapped(&data, *format, &mut s, &|_| false, &mut |_, _, _| Ok(()))?;
+                        s.topics.into_values().map(|(t, _)| t).collect()
+                    }
+                }
+            }
         };
         for t in found {
             out.entry(t.name.clone()).or_insert(t);
         }
     }
     Ok(out.into_values().collect())
+}
+
+/// Maps an MCAP or a ROS 1 bag, checking its magic.
+fn map_log(path: &Path, format: Format) -> Result<memmap2::Mmap> {
+    match format {
+        Format::Bag => map_checked(path, BAG_MAGIC, "ROS bag v2.0"),
+        _ => map_checked(path, MCAP_MAGIC, "MCAP"),
+    }
+}
+
+/// Walks a mapped MCAP or bag, dropping the pages behind the walk every [`RELEASE_EVERY`] bytes
+/// of messages, wanted or not (so a walk after a small topic of a large log is bounded too).
+fn scan_mapped(
+    data: &memmap2::Mmap,
+    format: Format,
+    scan: &mut Scan,
+    wanted: &dyn Fn(&Topic) -> bool,
+    visit: &mut Visit<'_>,
+) -> Result<()> {
+    let mut seen = 0usize;
+    let mut releasing = |t: &Topic, time: i64, payload: &[u8]| {
+        seen += payload.len();
+        if seen >= RELEASE_EVERY {
+            seen = 0;
+            release(data);
+        }
+        if wanted(t) {
+            visit(t, time, payload)
+        } else {
+            Ok(())
+        }
+    };
+    match format {
+        Format::Bag => bag::scan(data, scan, &|_| true, &mut releasing),
+        _ => mcap::scan(data, scan, &|_| true, &mut releasing),
+    }
 }
 
 /// Largest message payload rosbag2's MESSAGE compression may inflate to (a raw 4K RGB frame

@@ -444,14 +444,10 @@ pub fn scan(
     Ok(())
 }
 
-/// The topics of an MCAP file's bytes: from the summary, or by a linear scan.
-pub fn topics(data: &[u8]) -> Result<Vec<Topic>> {
-    if let Some(s) = summary(data) {
-        return Ok(Channels::from_summary(&s).all());
-    }
-    let mut s = Scan::default();
-    scan(data, &mut s, &|_| false, &mut |_, _, _| Ok(()))?;
-    Ok(s.topics.into_values().map(|(t, _)| t).collect())
+/// The topics of an MCAP file's bytes from its summary; `None` without a usable one (then a
+/// [`scan`] finds them).
+pub fn indexed_topics(data: &[u8]) -> Option<Vec<Topic>> {
+    summary(data).map(|s| Channels::from_summary(&s).all())
 }
 
 #[cfg(test)]
@@ -470,7 +466,7 @@ mod tests {
         for b in crate::testutil::mutants(&good, 200, MAGIC.len(), 0x2545_f491_4f6c_dd1d) {
             let mut s = Scan::default();
             let _ = scan(&b, &mut s, &|_| true, &mut |_, _, _| Ok(()));
-            let _ = topics(&b);
+            let _ = indexed_topics(&b);
         }
     }
 
@@ -524,7 +520,7 @@ mod tests {
         ] {
             let mut s = Scan::default();
             scan(input, &mut s, &|_| true, &mut |_, _, _| Ok(())).expect("scan");
-            let _ = topics(input);
+            let _ = indexed_topics(input);
         }
         let mut schema = 1u16.to_le_bytes().to_vec();
         schema.extend(u32::MAX.to_le_bytes());

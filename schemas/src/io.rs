@@ -5,20 +5,26 @@ use std::path::{Path, PathBuf};
 
 use arrow::array::RecordBatch;
 use parquet::arrow::ArrowWriter;
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::arrow_reader::{
+    ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder,
+};
 use parquet::basic::Compression;
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 
 use crate::error::{Error, Result};
 
-/// The temporary name a file is written under before it is renamed into place.
+/// The temporary name a file is written under before it is renamed into place: unique to the
+/// process and the call, so two writers of one path (two copies of a log converting at once)
+/// never share a temporary file.
 pub fn temporary(path: &Path) -> PathBuf {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let mut name = path
         .file_name()
         .map(|n| n.to_os_string())
         .unwrap_or_default();
-    name.push(format!(".tmp-{}", std::process::id()));
+    name.push(format!(".tmp-{}-{n}", std::process::id()));
     path.with_file_name(name)
 }
 
@@ -92,8 +98,11 @@ impl ParquetOut {
             .into_iter()
             .map(|(k, v)| KeyValue::new(k, v))
             .collect();
+        // One row group per episode (the readers find an episode by its row group): never
+        // cut one at the writer's default of 2^20 rows.
         let props = WriterProperties::builder()
             .set_compression(Compression::SNAPPY)
+            .set_max_row_group_row_count(None)
             .set_key_value_metadata((!kv.is_empty()).then_some(kv))
             .build();
         let writer = match ArrowWriter::try_new(file, schema, Some(props)) {
@@ -151,7 +160,10 @@ impl ParquetOut {
             let _ = fs::remove_file(&self.tmp);
             return Err(Error::parquet(&self.tmp)(e));
         }
-        fs::rename(&self.tmp, &self.path).map_err(Error::io(&self.path))
+        fs::rename(&self.tmp, &self.path).map_err(|e| {
+            let _ = fs::remove_file(&self.tmp);
+            Error::io(&self.path)(e)
+        })
     }
 
     /// Closes the file and renames it into place.
@@ -203,6 +215,55 @@ pub fn read_parquet(path: &Path, row_groups: Option<Vec<usize>>) -> Result<Vec<R
         .collect::<std::result::Result<Vec<_>, _>>()
         .map_err(Error::Arrow)?;
     Ok(batches)
+}
+
+/// A Parquet file read one row group at a time, its footer parsed once.
+pub struct RowGroups {
+    file: File,
+    path: PathBuf,
+    metadata: ArrowReaderMetadata,
+}
+
+impl RowGroups {
+    /// Opens `path` and reads its footer.
+    pub fn open(path: &Path) -> Result<Self> {
+        let file = File::open(path).map_err(Error::io(path))?;
+        let metadata = ArrowReaderMetadata::load(&file, ArrowReaderOptions::default())
+            .map_err(Error::parquet(path))?;
+        Ok(RowGroups {
+            file,
+            path: path.into(),
+            metadata,
+        })
+    }
+
+    /// Row count and row-group count, from the footer.
+    pub fn shape(&self) -> (u64, usize) {
+        let md = self.metadata.metadata();
+        (
+            md.file_metadata().num_rows().max(0) as u64,
+            md.num_row_groups(),
+        )
+    }
+
+    /// The rows of row group `group`.
+    pub fn read(&self, group: usize) -> Result<Vec<RecordBatch>> {
+        let n = self.shape().1;
+        if group >= n {
+            return Err(Error::layout(
+                &self.path,
+                format!("row group {group} of {n} requested"),
+            ));
+        }
+        let file = self.file.try_clone().map_err(Error::io(&self.path))?;
+        ParquetRecordBatchReaderBuilder::new_with_metadata(file, self.metadata.clone())
+            .with_row_groups(vec![group])
+            .with_batch_size(1 << 16)
+            .build()
+            .map_err(Error::parquet(&self.path))?
+            .collect::<std::result::Result<Vec<_>, _>>()
+            .map_err(Error::Arrow)
+    }
 }
 
 /// The value of key-value metadata `key` of a Parquet file, from its footer only.

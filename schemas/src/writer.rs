@@ -87,11 +87,6 @@ impl PartWriter {
         Ok(())
     }
 
-    /// Frames in the open episode.
-    pub fn open_frames(&self) -> usize {
-        self.open.len()
-    }
-
     /// Log time of the open episode's first and last frame.
     pub fn open_time_range(&self) -> Option<(i64, i64)> {
         self.open.time_range()
@@ -119,8 +114,12 @@ impl PartWriter {
         self.close_episode(episode.source, length, episode.image_stats)
     }
 
-    /// Writes a whole episode held in memory (no episode may be open).
-    pub fn write_episode(&mut self, episode: &Episode) -> Result<()> {
+    /// Writes a whole episode held in memory (no episode may be open); an empty one is not
+    /// written.
+    fn write_episode(&mut self, episode: &Episode) -> Result<()> {
+        if episode.frames.is_empty() {
+            return Ok(());
+        }
         self.write_frames(&episode.frames, 0)?;
         self.close_episode(
             episode.source.clone(),
@@ -305,8 +304,8 @@ impl DatasetWriter {
     }
 
     /// Starts staging one log whose image rate is `rate_hz`: its episodes are written to the
-    /// part as they come ([`PartWriter`]), so a long log never has to fit in memory. Safe to
-    /// call from several threads, for different logs.
+    /// part as they come ([`PartWriter`]), so memory holds one episode, not a log. Safe to call
+    /// from several threads.
     pub fn stage_part(&self, key: &str, file: &str, rate_hz: f64) -> Result<PartWriter> {
         let schema = tables::frame_schema(self.spec.image_size, self.spec.weighted);
         let path = self.part_path(key);
@@ -411,7 +410,8 @@ impl DatasetWriter {
         let (mut new_episodes, mut new_frames) = (0, 0);
         for (path, meta) in parts {
             // One episode in memory at a time: a part holds one row group per episode.
-            let (rows, groups) = io::parquet_shape(&path)?;
+            let part = io::RowGroups::open(&path)?;
+            let (rows, groups) = part.shape();
             let lengths: u64 = meta.episodes.iter().map(|e| e.length as u64).sum();
             if (rows, groups) != (lengths, meta.episodes.len()) {
                 return Err(Error::layout(
@@ -420,7 +420,7 @@ impl DatasetWriter {
                 ));
             }
             for (group, part_ep) in meta.episodes.into_iter().enumerate() {
-                let batches = io::read_parquet(&path, Some(vec![group]))?;
+                let batches = part.read(group)?;
                 let batch = arrow::compute::concat_batches(&schema, &batches)?;
                 if batch.num_rows() != part_ep.length {
                     return Err(Error::layout(
