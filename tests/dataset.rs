@@ -4,7 +4,7 @@
 use qbc_ingest::example::Drive;
 use qbc_schemas::Dataset;
 
-use crate::util::{Dir, example, json, qbc_ok};
+use crate::util::{Dir, example, json, qbc_ok, text};
 
 #[test]
 fn example_drives_become_episodes() {
@@ -145,4 +145,26 @@ fn rosbag2_folder_with_mcap_storage() {
     assert_eq!(out["logs"].as_array().map(Vec::len), Some(1), "{out}");
     assert_eq!(out["logs"][0]["formats"][0], "mcap");
     assert_eq!(out["dataset"]["total_episodes"], 1);
+}
+
+/// A log given by a relative path is recorded by its absolute path (the truth file beside it is
+/// then found from any folder); the report keeps the path as given.
+#[test]
+fn sources_name_their_log_absolutely() {
+    let tmp = Dir::new();
+    std::fs::create_dir(tmp.path("logs")).expect("mkdir");
+    example(&tmp.path("logs/a.mcap"), &[Drive::Clean]);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_qbc"))
+        .args(["ingest", "logs/a.mcap", "-o", "ds", "--json"])
+        .current_dir(tmp.path(""))
+        .output()
+        .expect("run qbc");
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let report = json(&text(&out.stdout));
+    assert_eq!(report["logs"][0]["file"], "logs/a.mcap");
+    let ds = Dataset::open(&tmp.path("ds")).expect("open");
+    assert_eq!(
+        std::path::Path::new(&ds.sources[0].file),
+        tmp.path("logs/a.mcap")
+    );
 }

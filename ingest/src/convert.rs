@@ -270,10 +270,13 @@ pub fn convert(
     let rate_hz = o.fps.map_or(rate_hz, |f| rate_hz.min(f as f64));
     let file = log.path.display().to_string();
     let options_json = o.to_json();
+    // Provenance names the log from anywhere; the report keeps the path as the user gave it.
+    let absolute = std::path::absolute(&log.path).unwrap_or_else(|_| log.path.clone());
+    let absolute = absolute.display().to_string();
     let source = |range: Option<(i64, i64)>, split_reason: SplitReason| {
         let (start, end) = range.unwrap_or_default();
         Source {
-            file: file.clone(),
+            file: absolute.clone(),
             key: key.into(),
             image_topic: img.topic.name.clone(),
             image_type: img.topic.msg_type.clone(),

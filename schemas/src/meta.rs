@@ -247,7 +247,8 @@ impl SplitReason {
 /// Where one episode came from: one row of `meta/qbc/sources.parquet`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Source {
-    /// The log file (or rosbag2 folder) as it was given.
+    /// The log file (or rosbag2 folder), made absolute (not resolved through links), so the
+    /// truth file beside it is found from any folder.
     pub file: String,
     /// The resume key: content hash of the log and hash of the conversion options.
     pub key: String,
