@@ -344,6 +344,10 @@ pub struct SweepArgs {
     /// Seeds per q: 0..N.
     #[arg(long, default_value_t = sweeping().seeds.len() as u64)]
     pub seeds: u64,
+    /// Ground truth (`*.truth.json` files or folders of them, as `qbc score --truth` takes):
+    /// each run is also scored on the clean frames of its held-out episodes.
+    #[arg(long, num_args = 1..)]
+    pub truth: Vec<PathBuf>,
     /// The training options of every run.
     #[command(flatten)]
     pub training: TrainingArgs,

@@ -198,3 +198,95 @@ fn score_checks_its_flags_against_the_simulators_truth() {
     assert!(!r.status.success());
     assert!(String::from_utf8_lossy(&r.stderr).contains("drive-001.mcap"));
 }
+
+/// `qbc sweep --truth`: every run is also scored on the clean frames of its held-out episodes,
+/// and that figure is the mean −logp `qbc predict` gives those frames.
+#[test]
+fn a_sweep_with_truth_scores_the_clean_held_out_frames() {
+    let tmp = Dir::new();
+    let (logs, ds, _) = four_drives(&tmp);
+    let dataset = Dataset::open(&ds).expect("dataset");
+    let mut departs = HashMap::new();
+    let mut kinds = Vec::new();
+    for source in &dataset.sources {
+        let truth = LogTruth::read(&truth_path(std::path::Path::new(&source.file))).expect("truth");
+        kinds.push(truth.drives[0].kind);
+        for f in truth.frames {
+            departs.insert((source.file.clone(), f.log_time_ns), f.departs);
+        }
+    }
+    // Held out: a clean drive and a bad one, whose departing frames the figure leaves out.
+    let clean = kinds
+        .iter()
+        .position(|k| *k == DriveKind::Clean)
+        .expect("a clean drive");
+    let bad = kinds
+        .iter()
+        .position(|k| *k != DriveKind::Clean)
+        .expect("a bad drive");
+    let held_out = [clean as i64, bad as i64];
+    let sweep = tmp.path("sweep");
+    let test_episodes = format!("{clean},{bad}");
+    let s = json(&qbc_ok(&[
+        &"sweep",
+        &ds,
+        &"-o",
+        &sweep,
+        &"--q",
+        &"1,0.8",
+        &"--seeds",
+        &"1",
+        &"--epochs",
+        &"1",
+        &"--lr",
+        &"3e-4",
+        &"--batch-size",
+        &"32",
+        &"--test-episodes",
+        &test_episodes,
+        &"--truth",
+        &logs,
+        &"--json",
+    ]));
+    let runs = s["runs"].as_array().expect("runs");
+    assert_eq!(runs.len(), 2);
+    for r in runs {
+        let clean_nll = r["clean_test_nll"].as_f64().expect("clean held-out NLL");
+        let run = r["run"].as_str().expect("run");
+        let preds = tmp.path("preds.parquet");
+        qbc_ok(&[&"predict", &ds, &"--model", &run, &"-o", &preds]);
+        let predictions = qbc_schemas::read_predictions(&preds).expect("predictions");
+        let held: Vec<_> = (predictions.iter())
+            .filter(|p| held_out.contains(&p.episode_index))
+            .collect();
+        let departing = |p: &qbc_schemas::Prediction| {
+            departs[&(
+                dataset.sources[p.episode_index as usize].file.clone(),
+                p.log_time_ns,
+            )]
+        };
+        assert!(held.iter().any(|p| departing(p)), "the bad drive departs");
+        let logp: Vec<f64> = (held.iter())
+            .filter(|p| !departing(p))
+            .map(|p| p.logp as f64)
+            .collect();
+        let expected = -logp.iter().sum::<f64>() / logp.len() as f64;
+        assert!(
+            (clean_nll - expected).abs() < 1e-4,
+            "{clean_nll} vs {expected}"
+        );
+        let all = r["test_nll"].as_f64().expect("test NLL");
+        assert!(
+            (clean_nll - all).abs() > 1e-4,
+            "{clean_nll} is the NLL of every held-out frame"
+        );
+    }
+    assert!(s["scores"][0]["clean_median"].is_f64(), "{s}");
+    let md = std::fs::read_to_string(sweep.join("sweep.md")).expect("sweep.md");
+    assert!(md.contains("clean held-out NLL"), "{md}");
+    let csv = std::fs::read_to_string(sweep.join("sweep.csv")).expect("sweep.csv");
+    assert!(
+        csv.starts_with("q,seed,test_nll,clean_test_nll,run"),
+        "{csv}"
+    );
+}

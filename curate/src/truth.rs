@@ -109,26 +109,43 @@ impl DatasetTruth {
 
     /// Per scored frame (in `scores` order): whether its action departs.
     fn frames(&self, ds: &Dataset, scores: &Scores) -> Result<Vec<bool>> {
-        scores
+        let at = scores
             .samples
             .iter()
-            .map(|x| {
-                let file = &(ds.sources.get(x.episode_index as usize))
-                    .ok_or_else(|| {
-                        Error::Options(format!("no source for episode {}", x.episode_index))
-                    })?
-                    .file;
-                self.departs
-                    .get(&(file.clone(), x.log_time_ns))
-                    .copied()
-                    .ok_or_else(|| {
-                        Error::Options(format!(
-                            "{file}: no truth for the frame at log time {}",
-                            x.log_time_ns
-                        ))
-                    })
-            })
-            .collect()
+            .map(|x| (x.episode_index, x.log_time_ns));
+        self.departs_at(ds, at)
+    }
+
+    /// Per dataset row, in order: whether its recorded action departs from the clean driver's
+    /// (reads every episode's frames for their log times).
+    pub fn departing_rows(&self, ds: &Dataset) -> Result<Vec<bool>> {
+        let mut at = Vec::new();
+        for e in &ds.episodes {
+            at.extend(
+                ds.frames(e.episode_index)?
+                    .iter()
+                    .map(|r| (r.episode_index, r.log_time_ns)),
+            );
+        }
+        self.departs_at(ds, at.into_iter())
+    }
+
+    /// Whether the frame of each `(episode, image log time)` departs.
+    fn departs_at(&self, ds: &Dataset, at: impl Iterator<Item = (i64, i64)>) -> Result<Vec<bool>> {
+        at.map(|(episode, log_time_ns)| {
+            let file = &(ds.sources.get(episode as usize))
+                .ok_or_else(|| Error::Options(format!("no source for episode {episode}")))?
+                .file;
+            self.departs
+                .get(&(file.clone(), log_time_ns))
+                .copied()
+                .ok_or_else(|| {
+                    Error::Options(format!(
+                        "{file}: no truth for the frame at log time {log_time_ns}"
+                    ))
+                })
+        })
+        .collect()
     }
 }
 

@@ -76,10 +76,18 @@ pub fn sweep(a: &SweepArgs) -> anyhow::Result<Outcome> {
     let t = &a.training;
     let stop = stop_on_ctrl_c()?;
     let ds = Dataset::open(&a.dataset)?;
+    let clean_rows = match a.truth.is_empty() {
+        true => None,
+        false => {
+            let truth = qbc_curate::truth::DatasetTruth::from_files(&ds, &a.truth)?;
+            Some(truth.departing_rows(&ds)?.iter().map(|d| !d).collect())
+        }
+    };
     let o = SweepOptions {
         qs: a.q.clone(),
         seeds: (0..a.seeds).collect(),
         base: options(t, 1.0, 0),
+        clean_rows,
     };
     let summary = qbc_train::sweep(&ds, &a.out, &o, &Bar::new(t.json), stop)?;
     if t.json {

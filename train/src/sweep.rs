@@ -13,9 +13,11 @@ use serde::Serialize;
 
 use qbc_schemas::{Dataset, Progress, Silent, write_atomic};
 
+use crate::checkpoint::Run;
 use crate::error::{Error, Result};
 use crate::options::TrainOptions;
 use crate::plot;
+use crate::predict::predict;
 use crate::trainer::train;
 
 /// What to sweep; [`SweepOptions::default`] is the paper's grid (q = 1.0 down to 0.1 by 0.1,
@@ -29,6 +31,10 @@ pub struct SweepOptions {
     /// Everything else (its `q` and `seed` are replaced per run; with `resume`, finished runs
     /// are kept and unfinished ones continued).
     pub base: TrainOptions,
+    /// Per dataset row, whether its recorded action is a clean demonstration (from ground
+    /// truth): each run is then also scored on the clean frames of its held-out episodes, which
+    /// a bad drive held out cannot dominate.
+    pub clean_rows: Option<Vec<bool>>,
 }
 
 impl Default for SweepOptions {
@@ -37,6 +43,7 @@ impl Default for SweepOptions {
             qs: (1..=10).rev().map(|i| i as f64 / 10.0).collect(),
             seeds: vec![0, 1, 2],
             base: TrainOptions::default(),
+            clean_rows: None,
         }
     }
 }
@@ -50,6 +57,8 @@ pub struct SweepRun {
     pub seed: u64,
     /// Held-out NLL after the last epoch.
     pub test_nll: Option<f64>,
+    /// NLL of the held-out frames whose action is clean (with [`SweepOptions::clean_rows`]).
+    pub clean_test_nll: Option<f64>,
     /// Its run folder.
     pub run: String,
 }
@@ -69,6 +78,8 @@ pub struct QScore {
     pub per_seed: Vec<(u64, f64)>,
     /// Seeds with a test NLL.
     pub runs: usize,
+    /// Median of the seeds' clean held-out NLL (with [`SweepOptions::clean_rows`]).
+    pub clean_median: Option<f64>,
 }
 
 /// The result of a sweep.
@@ -85,8 +96,12 @@ pub struct SweepSummary {
 impl SweepSummary {
     /// The table as Markdown.
     pub fn markdown(&self) -> String {
-        let mut md =
-            String::from("| q | test NLL (mean ± std) | median | per seed |\n|---|---|---|---|\n");
+        let clean = self.scores.iter().any(|s| s.clean_median.is_some());
+        let mut md = String::from("| q | test NLL (mean ± std) | median | per seed |");
+        md.push_str(match clean {
+            true => " clean held-out NLL (median) |\n|---|---|---|---|---|\n",
+            false => "\n|---|---|---|---|\n",
+        });
         for s in &self.scores {
             let best = if Some(s.q) == self.best_q {
                 " **best**"
@@ -99,13 +114,18 @@ impl SweepSummary {
                 .map(|(seed, v)| format!("{seed}: {v:.4}"))
                 .collect();
             md.push_str(&format!(
-                "| {} | {:.4} ± {:.4} | {:.4}{best} | {} |\n",
+                "| {} | {:.4} ± {:.4} | {:.4}{best} | {} |",
                 s.q,
                 s.mean,
                 s.std,
                 s.median,
                 seeds.join(", ")
             ));
+            if clean {
+                let c = s.clean_median.map_or("-".into(), |v| format!("{v:.4}"));
+                md.push_str(&format!(" {c} |"));
+            }
+            md.push('\n');
         }
         md
     }
@@ -135,6 +155,33 @@ impl SweepSummary {
         };
         plot::png(720, 480, &[plot::Chart::Line(chart)])
     }
+}
+
+/// The NLL of the run's held-out frames whose action is clean (`clean` per dataset row);
+/// `None` when it held out none.
+fn clean_test_nll(
+    ds: &Dataset,
+    run_dir: &Path,
+    clean: &[bool],
+    batch_size: usize,
+) -> Result<Option<f64>> {
+    if clean.len() as u64 != ds.info.total_frames {
+        return Err(Error::Options(format!(
+            "the truth covers {} frames, the dataset has {}",
+            clean.len(),
+            ds.info.total_frames
+        )));
+    }
+    let run = Run::open(run_dir)?;
+    let held_out = &run.config.test_episodes;
+    let predictions = predict(ds, &run, batch_size, &Silent)?;
+    let logp: Vec<f64> = predictions
+        .iter()
+        .filter(|p| held_out.contains(&(p.episode_index as u64)))
+        .filter(|p| clean.get(p.index as usize).copied().unwrap_or(false))
+        .map(|p| p.logp as f64)
+        .collect();
+    Ok((!logp.is_empty()).then(|| -logp.iter().sum::<f64>() / logp.len() as f64))
 }
 
 /// The median of finite values (the mean of the middle two for an even count).
@@ -177,10 +224,15 @@ pub fn sweep(
                 ..o.base.clone()
             };
             let report = train(ds, &run, &opts, progress, &Silent, stop)?;
+            let clean_test_nll = match &o.clean_rows {
+                Some(clean) => clean_test_nll(ds, &run, clean, o.base.batch_size)?,
+                None => None,
+            };
             runs.push(SweepRun {
                 q,
                 seed,
                 test_nll: report.metrics.last().and_then(|m| m.test_nll),
+                clean_test_nll,
                 run: run.display().to_string(),
             });
         }
@@ -199,6 +251,11 @@ pub fn sweep(
             (n > 0).then(|| {
                 let mean = nll.iter().sum::<f64>() / n as f64;
                 let std = (nll.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
+                let clean: Vec<f64> = runs
+                    .iter()
+                    .filter(|r| r.q == q)
+                    .filter_map(|r| r.clean_test_nll)
+                    .collect();
                 QScore {
                     q,
                     mean,
@@ -206,6 +263,7 @@ pub fn sweep(
                     median: median(&nll),
                     per_seed,
                     runs: n,
+                    clean_median: (!clean.is_empty()).then(|| median(&clean)),
                 }
             })
         })
@@ -219,13 +277,15 @@ pub fn sweep(
         scores,
         best_q,
     };
-    let mut csv = String::from("q,seed,test_nll,run\n");
+    let mut csv = String::from("q,seed,test_nll,clean_test_nll,run\n");
+    let value = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.6}"));
     for r in &summary.runs {
         csv.push_str(&format!(
-            "{},{},{},{}\n",
+            "{},{},{},{},{}\n",
             r.q,
             r.seed,
-            r.test_nll.map_or(String::new(), |v| format!("{v:.6}")),
+            value(r.test_nll),
+            value(r.clean_test_nll),
             r.run
         ));
     }
