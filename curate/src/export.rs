@@ -3,7 +3,8 @@
 //! becomes two episodes, since LeRobot's `timestamp = frame_index / fps` has no gaps. The
 //! dataset's `meta/qbc/curation.json` says what was removed and why.
 
-use std::collections::HashSet;
+use std::collections::hash_map::Entry;
+use std::collections::{HashMap, HashSet};
 use std::ops::Range;
 use std::path::Path;
 
@@ -11,8 +12,8 @@ use serde::{Deserialize, Serialize};
 
 use qbc_schemas::curation::{self, files};
 use qbc_schemas::{
-    Dataset, DatasetSpec, DatasetWriter, EpisodeBuilder, SplitReason, StagedLog, decode_png,
-    layout, read_json, write_json,
+    Dataset, DatasetSpec, DatasetWriter, PartWriter, SplitReason, decode_png, layout, read_json,
+    write_json,
 };
 
 use crate::error::{Error, Result};
@@ -131,7 +132,13 @@ pub fn export(ds: &Dataset, scores: &Path, out: &Path, o: &ExportOptions) -> Res
 
     let mut removed = Vec::new();
     let mut keys: Vec<String> = Vec::new();
-    let mut staged: Vec<StagedLog> = Vec::new();
+    // One staged part per source log, as ingest stages them, written as the episodes come (one
+    // episode in memory at a time) and finished after the log's last episode.
+    let mut parts: HashMap<String, PartWriter> = HashMap::new();
+    let mut last_of: HashMap<&str, u64> = HashMap::new();
+    for (e, s) in ds.episodes.iter().zip(&ds.sources) {
+        last_of.insert(&s.key, e.episode_index);
+    }
     let mut frames_out = 0;
     for e in &ds.episodes {
         let source = ds.sources.get(e.episode_index as usize).ok_or_else(|| {
@@ -177,18 +184,24 @@ pub fn export(ds: &Dataset, scores: &Path, out: &Path, o: &ExportOptions) -> Res
                 .into_iter()
                 .map(|r| removal(r, &reason_of_drop)),
         );
-        let mut episodes = Vec::new();
         for r in merge_runs(&keep, 0, 1) {
             if r.len() < o.min_frames.max(1) {
                 let why = format!("kept piece shorter than {} frames", o.min_frames);
                 removed.push(removal(r, &why));
                 continue;
             }
-            let mut b = EpisodeBuilder::new(size);
+            let part = match parts.entry(source.key.clone()) {
+                Entry::Occupied(p) => p.into_mut(),
+                Entry::Vacant(v) => {
+                    keys.push(source.key.clone());
+                    let rate = ds.info.fps as f64;
+                    v.insert(writer.stage_part(&source.key, &source.file, rate)?)
+                }
+            };
             for (row, s) in rows[r.clone()].iter().zip(&scored[r.clone()]) {
                 let (rgb, _) = decode_png(&row.png)?;
                 let weight = o.weights.then_some(s.weight);
-                b.push_weighted(&rgb, row.action, row.log_time_ns, weight)?;
+                part.push_weighted(&rgb, row.action, row.log_time_ns, weight)?;
             }
             frames_out += r.len() as u64;
             let mut src = source.clone();
@@ -197,34 +210,24 @@ pub fn export(ds: &Dataset, scores: &Path, out: &Path, o: &ExportOptions) -> Res
             if r.end < rows.len() {
                 src.split_reason = SplitReason::Curated;
             }
-            episodes.push(b.finish(src));
+            part.end_episode(src)?;
         }
-        if episodes.is_empty() {
-            continue;
-        }
-        // One staged part per source log, as ingest stages them.
-        match staged.iter_mut().find(|s| s.key == source.key) {
-            Some(s) => s.episodes.extend(episodes),
-            None => {
-                keys.push(source.key.clone());
-                staged.push(StagedLog {
-                    key: source.key.clone(),
-                    file: source.file.clone(),
-                    rate_hz: ds.info.fps as f64,
-                    episodes,
-                });
+        if last_of.get(source.key.as_str()) == Some(&e.episode_index) {
+            if let Some(part) = parts.remove(&source.key) {
+                part.finish()?;
             }
         }
     }
+    // Parts whose last episode was not met (a source list out of step with the episodes).
+    for (_, part) in parts.drain() {
+        part.finish()?;
+    }
     removed.sort_by_key(|r| (r.episode_index, r.frames.start));
-    if staged.is_empty() {
+    if keys.is_empty() {
         writer.close_unchanged()?;
         return Err(Error::Options(
             "every frame would be removed; nothing to export".into(),
         ));
-    }
-    for log in &staged {
-        writer.stage(log)?;
     }
     // The curation record goes into the new dataset before it is swapped in: a killed export
     // leaves no dataset, or one with its record.

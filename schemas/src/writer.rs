@@ -79,7 +79,18 @@ pub struct PartWriter {
 impl PartWriter {
     /// Appends a frame to the open episode; `rgb` is interleaved RGB8 of the dataset's size.
     pub fn push(&mut self, rgb: &[u8], action: [f32; 2], log_time_ns: i64) -> Result<()> {
-        self.open.push(rgb, action, log_time_ns)?;
+        self.push_weighted(rgb, action, log_time_ns, None)
+    }
+
+    /// [`PartWriter::push`] with a weight for the `weight` column.
+    pub fn push_weighted(
+        &mut self,
+        rgb: &[u8],
+        action: [f32; 2],
+        log_time_ns: i64,
+        weight: Option<f32>,
+    ) -> Result<()> {
+        self.open.push_weighted(rgb, action, log_time_ns, weight)?;
         if self.open.len() % PART_BATCH == 0 {
             let frames = self.open.take_frames();
             self.write_frames(&frames, self.open.len() - frames.len())?;
