@@ -9,7 +9,7 @@ use parquet::arrow::arrow_reader::{
     ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder,
 };
 use parquet::basic::Compression;
-use parquet::file::metadata::KeyValue;
+use parquet::file::metadata::{KeyValue, ParquetMetaData};
 use parquet::file::properties::WriterProperties;
 
 use crate::error::{Error, Result};
@@ -192,11 +192,41 @@ pub fn write_parquet(path: &Path, batches: &[RecordBatch]) -> Result<()> {
     out.finish()
 }
 
+/// Checks that every column chunk the footer of `path` describes lies inside the file: the
+/// `parquet` crate asserts on a negative offset or length (a panic, found by the `dataset`
+/// fuzz target) and trusts the rest, so a damaged footer is refused here first.
+fn check_chunks(path: &Path, md: &ParquetMetaData, file_len: u64) -> Result<()> {
+    for (g, group) in md.row_groups().iter().enumerate() {
+        for (c, col) in group.columns().iter().enumerate() {
+            let start = col
+                .dictionary_page_offset()
+                .unwrap_or(col.data_page_offset());
+            let len = col.compressed_size();
+            let inside = u64::try_from(start)
+                .ok()
+                .zip(u64::try_from(len).ok())
+                .and_then(|(s, l)| s.checked_add(l))
+                .is_some_and(|end| end <= file_len);
+            if !inside {
+                return Err(Error::layout(
+                    path,
+                    format!(
+                        "row group {g} column {c} claims bytes {start}+{len} of a {file_len}-byte file"
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Reads the whole of `path` (or only `row_groups`) as batches.
 pub fn read_parquet(path: &Path, row_groups: Option<Vec<usize>>) -> Result<Vec<RecordBatch>> {
     let file = File::open(path).map_err(Error::io(path))?;
+    let file_len = file.metadata().map_err(Error::io(path))?.len();
     let mut builder =
         ParquetRecordBatchReaderBuilder::try_new(file).map_err(Error::parquet(path))?;
+    check_chunks(path, builder.metadata(), file_len)?;
     if let Some(groups) = row_groups {
         let n = builder.metadata().num_row_groups();
         if let Some(bad) = groups.iter().find(|g| **g >= n) {
@@ -228,8 +258,10 @@ impl RowGroups {
     /// Opens `path` and reads its footer.
     pub fn open(path: &Path) -> Result<Self> {
         let file = File::open(path).map_err(Error::io(path))?;
+        let file_len = file.metadata().map_err(Error::io(path))?.len();
         let metadata = ArrowReaderMetadata::load(&file, ArrowReaderOptions::default())
             .map_err(Error::parquet(path))?;
+        check_chunks(path, metadata.metadata(), file_len)?;
         Ok(RowGroups {
             file,
             path: path.into(),

@@ -707,6 +707,24 @@ mod tests {
         }
     }
 
+    /// The `dataset` fuzz target's finding: a data file whose footer gives a column chunk a
+    /// negative offset made the `parquet` crate panic; reading it is an error naming the file.
+    #[test]
+    fn a_data_file_whose_footer_points_outside_it_is_an_error_not_a_panic() {
+        let input = include_bytes!("../testdata/fuzz/dataset-panic-39494566.bin");
+        let tmp = tempfile::tempdir().expect("tmp");
+        let root = tmp.path().join("ds");
+        let w = DatasetWriter::open(&root, DatasetSpec::new((4, 4), "t")).expect("open");
+        w.stage(&staged("a", 3)).expect("stage");
+        w.finish(&["a".into()], None).expect("finish");
+        let data = root.join(layout::data_file(0, 0));
+        fs::write(&data, &input[1..]).expect("write");
+        let ds = Dataset::open(&root).expect("open");
+        let e = ds.frames(0).expect_err("a damaged data file");
+        assert!(e.to_string().contains("claims bytes"), "{e}");
+        assert!(ds.validate().is_err());
+    }
+
     #[test]
     fn a_swap_killed_between_its_renames_is_undone_by_the_next_writer() {
         let tmp = tempfile::tempdir().expect("tmp");
