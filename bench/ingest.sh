@@ -8,7 +8,7 @@ logs=${1:-8}
 size=${2:-320x240}
 work=${BENCH_DIR:-target/bench-ingest}
 python3 -m pip install --quiet --disable-pip-version-check "rosbags==0.11.9" "pyarrow==26.0.1" "pillow==13.0.0"
-cargo build --release --quiet -p qbc -p qbc-ingest --bin qbc --example bench_logs
+cargo build --release --quiet -p qbc -p qbc-ingest --bin qbc --example bench_logs --example jpeg_floor
 bin=${CARGO_TARGET_DIR:-target}/release
 rm -rf "$work" && mkdir -p "$work"
 "$bin/examples/bench_logs" "$work/logs" "$logs" "$size" > /dev/null
@@ -32,3 +32,5 @@ PY
 for _ in 1 2 3; do run_qbc; done
 for _ in 1 2 3; do run_qbc --jobs 1; done
 for _ in 1 2 3; do python3 bench/ingest_reference.py "$work/logs" "$work/reference"; done
+# The floor: libjpeg-turbo decoding alone the frames the last run kept; scaled vs full pixels.
+"$bin/examples/jpeg_floor" "$work/ds"

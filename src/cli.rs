@@ -79,6 +79,9 @@ pub struct DriveArgs {
     /// Skip the attention-on-the-sign measurement (faster).
     #[arg(long)]
     pub no_attention: bool,
+    /// Decode every JPEG frame at full size: for a policy whose dataset was ingested so.
+    #[arg(long)]
+    pub full_jpeg_decode: bool,
     /// Write every trial to this .rrd file: the frames the policy saw with its attention
     /// maps, its actions, and the distances to the line and the centre line.
     #[arg(long)]
@@ -251,6 +254,10 @@ pub struct IngestArgs {
     /// Stored image size, WIDTHxHEIGHT.
     #[arg(long, default_value = format_size(ingest().size), value_parser = parse_size)]
     pub size: (u32, u32),
+    /// Decode every JPEG frame at full size before the resize, not at the smallest DCT scale
+    /// (1/2, 1/4, 1/8) that still covers --size (slower; pixels differ by about 0.3 levels).
+    #[arg(long)]
+    pub full_jpeg_decode: bool,
     /// Data files roll over at this size in MB (LeRobot's default).
     #[arg(long, default_value_t = ingest().data_file_mb)]
     pub data_file_mb: u64,

@@ -145,7 +145,44 @@ struct Expect<'a> {
     stem: &'a str,
     twist_scale: Option<(f64, f64)>,
     last_frame: Option<usize>,
+    tolerance: Tolerance,
 }
+
+/// How far stored frames may be from the exact area mean of their source images (a JPEG
+/// decoded by the `image` crate), in levels: the mean over frames of each frame's mean
+/// difference, the largest frame mean, and the largest single difference.
+#[derive(Debug, Clone, Copy)]
+struct Tolerance {
+    mean: f64,
+    image_mean: f64,
+    pixel: u8,
+}
+
+/// Raw frames: rounding of the f32 weights may move a value by one level; anything more is a
+/// resize bug.
+const RAW: Tolerance = Tolerance {
+    mean: 1.0,
+    image_mean: 1.0,
+    pixel: 1,
+};
+
+/// JPEG frames decoded in the DCT domain at 1/2 scale (the default): measured on `ros2_jpeg`
+/// (README, "Decoding") at 0.23 levels on average, 0.68 at most per frame and 40 for single
+/// edge values; the bounds leave a margin for another libjpeg-turbo build.
+/// JPEG frames decoded at full size (`--full-jpeg-decode`): libjpeg-turbo and the `image`
+/// crate's decoder differ by rounding in the inverse DCT and the chroma upsampling only
+/// (measured on `ros2_jpeg`: 0.038 levels on average, 0.048 at most per frame, 2 at most).
+const JPEG_FULL: Tolerance = Tolerance {
+    mean: 0.1,
+    image_mean: 0.2,
+    pixel: 3,
+};
+
+const JPEG_SCALED: Tolerance = Tolerance {
+    mean: 0.35,
+    image_mean: 1.0,
+    pixel: 56,
+};
 
 /// Ingests `log` and checks the dataset against the truth file `stem`.
 fn check(dir: &Path, log: &Path, x: Expect<'_>, extra: &[&str]) -> Value {
@@ -173,7 +210,7 @@ fn check(dir: &Path, log: &Path, x: Expect<'_>, extra: &[&str]) -> Value {
         t["camera"]["height"].as_u64().expect("h") as usize,
     );
     let sources = source_images(log, &t);
-    let mut worst = 0u8;
+    let (mut worst, mut image_means) = (0u8, Vec::new());
     for (e, (first, last)) in ds.episodes.iter().zip(&expected) {
         let rows = ds.frames(e.episode_index).expect("frames");
         let index_of = |row: &qbc_schemas::FrameRow| {
@@ -223,19 +260,19 @@ fn check(dir: &Path, log: &Path, x: Expect<'_>, extra: &[&str]) -> Value {
             let (rgb, dims) = decode_png(&row.png).expect("png");
             assert_eq!(dims, (96, 96));
             let want = box_resize(&sources[&row.log_time_ns], w, h, 96, 96);
-            worst = worst.max(
-                rgb.iter()
-                    .zip(&want)
-                    .map(|(a, b)| a.abs_diff(*b))
-                    .max()
-                    .unwrap_or(0),
-            );
+            let diffs = rgb.iter().zip(&want).map(|(a, b)| a.abs_diff(*b));
+            let (sum, max) = diffs.fold((0u64, 0u8), |(s, m), d| (s + u64::from(d), m.max(d)));
+            image_means.push(sum as f64 / rgb.len() as f64);
+            worst = worst.max(max);
         }
     }
-    // Rounding of f32 weights may move a value by one level; anything more is a resize bug.
+    let mean = image_means.iter().sum::<f64>() / image_means.len().max(1) as f64;
+    let image_mean = image_means.iter().copied().fold(0.0, f64::max);
+    let tol = x.tolerance;
     assert!(
-        worst <= 1,
-        "{}: a pixel differs by {worst} from the box-filter resize of its source",
+        worst <= tol.pixel && mean <= tol.mean && image_mean <= tol.image_mean,
+        "{}: frames differ from the area resize of their source by {mean:.3} levels on \
+         average, {image_mean:.3} at most per image and {worst} at most (allowed {tol:?})",
         x.stem
     );
     report
@@ -251,8 +288,25 @@ fn ros2_mcap_jpeg_matches_truth() {
             stem: "ros2_jpeg",
             twist_scale: None,
             last_frame: None,
+            tolerance: JPEG_SCALED,
         },
         &[],
+    );
+}
+
+#[test]
+fn ros2_mcap_jpeg_decoded_at_full_size_matches_truth() {
+    let Some(dir) = fixtures() else { return };
+    check(
+        &dir,
+        &dir.join("ros2_jpeg.mcap"),
+        Expect {
+            stem: "ros2_jpeg",
+            twist_scale: None,
+            last_frame: None,
+            tolerance: JPEG_FULL,
+        },
+        &["--full-jpeg-decode"],
     );
 }
 
@@ -264,6 +318,7 @@ fn rosbag2_db3_rgb8_twist_matches_truth() {
         stem: "ros2_rgb8_twist",
         twist_scale: Some((0.8, 1.0)),
         last_frame: None,
+        tolerance: RAW,
     };
     check(
         &dir,
@@ -376,6 +431,7 @@ fn ros1_bag_bgr8_lz4_matches_truth() {
             stem: "ros1_bgr8",
             twist_scale: None,
             last_frame: None,
+            tolerance: RAW,
         },
         &[],
     );
@@ -413,6 +469,7 @@ fn truncated_mcap_recovers_every_complete_chunk() {
             stem: "ros2_jpeg",
             twist_scale: None,
             last_frame: Some(last),
+            tolerance: JPEG_SCALED,
         },
         &[],
     );

@@ -212,10 +212,10 @@ pub fn export(ds: &Dataset, scores: &Path, out: &Path, o: &ExportOptions) -> Res
             }
             part.end_episode(src)?;
         }
-        if last_of.get(source.key.as_str()) == Some(&e.episode_index) {
-            if let Some(part) = parts.remove(&source.key) {
-                part.finish()?;
-            }
+        if last_of.get(source.key.as_str()) == Some(&e.episode_index)
+            && let Some(part) = parts.remove(&source.key)
+        {
+            part.finish()?;
         }
     }
     // Parts whose last episode was not met (a source list out of step with the episodes).

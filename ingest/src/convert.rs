@@ -11,7 +11,7 @@ use qbc_schemas::{DatasetWriter, PartWriter, Progress, Source, SplitReason};
 use crate::container::{Format, LogFile, Topic};
 use crate::episode::{self, ActionSample, Drops, ImageStamp, PlannedEpisode, Protocol};
 use crate::error::{Error, Fault, FaultKind, Result};
-use crate::image::{self, Rgb};
+use crate::image::{self, JpegDecode, Rgb};
 use crate::log;
 use crate::msg::{self, ActionMsg, MsgKind, Wire};
 use crate::options::{IngestOptions, Stamp};
@@ -136,14 +136,19 @@ pub(crate) fn render(
     wire: Wire,
     data: &[u8],
     size: (u32, u32),
+    decode: JpegDecode,
 ) -> std::result::Result<Rgb, String> {
-    let rgb = match kind {
-        MsgKind::Image => image::raw_to_rgb(&msg::image(data, wire).map_err(|e| e.to_string())?)?,
-        _ => image::compressed_to_rgb(
+    match kind {
+        MsgKind::Image => {
+            let rgb = image::raw_to_rgb(&msg::image(data, wire).map_err(|e| e.to_string())?)?;
+            Ok(image::resize_area(&rgb, size.0, size.1))
+        }
+        _ => image::compressed_frame(
             &msg::compressed_image(data, wire).map_err(|e| e.to_string())?,
-        )?,
-    };
-    Ok(image::resize_area(&rgb, size.0, size.1))
+            size,
+            decode,
+        ),
+    }
 }
 
 fn wire_of(c: &Choice) -> Wire {
@@ -306,7 +311,7 @@ pub fn convert(
      -> Result<()> {
         let out: Vec<(usize, std::result::Result<Rgb, String>)> = batch
             .par_drain(..)
-            .map(|(s, data)| (s, render(img.kind, img_wire, &data, o.size)))
+            .map(|(s, data)| (s, render(img.kind, img_wire, &data, o.size, o.jpeg_decode)))
             .collect();
         for (s, r) in out {
             if let Err(e) = &r {

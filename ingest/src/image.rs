@@ -1,6 +1,7 @@
 //! Camera images to RGB8 at the dataset size: decoding, colour conversion and area resizing.
 
 use crate::msg::{CompressedImageMsg, ImageMsg};
+use serde::Serialize;
 
 /// Largest width or height of a compressed camera frame accepted.
 const MAX_SIDE: u32 = 8192;
@@ -72,23 +73,126 @@ pub fn raw_to_rgb(msg: &ImageMsg<'_>) -> Result<Rgb, String> {
     })
 }
 
-/// Decodes a `sensor_msgs/CompressedImage`. The bytes are decoded as what they are (JPEG or
-/// PNG by magic): RealSense writes the format `"rgb8; jpeg compressed bgr8"` for plain JPEG.
-pub fn compressed_to_rgb(msg: &CompressedImageMsg<'_>) -> Result<Rgb, String> {
+/// How a JPEG camera frame is decoded before the area resize to the stored size.
+///
+/// `Scaled` (the default) lets libjpeg-turbo scale in the DCT domain, so a 640x480 frame stored
+/// at 96x96 is decoded straight to 160x120 and its inverse DCT and colour conversion do a
+/// sixteenth of the work; the result differs from `Full` by a fraction of a grey level on
+/// average (README, "Decoding"). `Full` decodes every pixel, as most other tools do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JpegDecode {
+    /// The smallest of 1/8, 1/4, 1/2 and 1 that still covers the stored size, then area.
+    #[default]
+    Scaled,
+    /// Full size, then area.
+    Full,
+}
+
+/// Progressive scans accepted in one JPEG: a real camera writes baseline frames and a
+/// progressive file has about ten, while a crafted one can ask libjpeg for thousands.
+const MAX_SCANS: u32 = 64;
+
+thread_local! {
+    /// One libjpeg-turbo decompressor per thread: creating one costs more than a small decode.
+    static DECOMPRESSOR: std::cell::RefCell<Option<turbojpeg::Decompressor>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// The DCT scale `decode` picks for a `width x height` JPEG stored at `cover`: the largest
+/// reduction whose output still covers `cover` in both directions.
+pub fn jpeg_scale(
+    width: u32,
+    height: u32,
+    cover: (u32, u32),
+    decode: JpegDecode,
+) -> turbojpeg::ScalingFactor {
+    use turbojpeg::ScalingFactor as F;
+    let covers = |f: &F| {
+        f.scale(width as usize) >= cover.0 as usize && f.scale(height as usize) >= cover.1 as usize
+    };
+    match decode {
+        JpegDecode::Full => F::ONE,
+        JpegDecode::Scaled => [F::ONE_EIGHTH, F::ONE_QUARTER, F::ONE_HALF]
+            .into_iter()
+            .find(covers)
+            .unwrap_or(F::ONE),
+    }
+}
+
+/// Decodes a JPEG with libjpeg-turbo at the scale `decode` picks for `cover`. Bounded by the
+/// header: sides up to `MAX_SIDE`, the full-size image (and a progressive file's coefficients)
+/// within `MAX_DECODED_BYTES`. A warning (a truncated or damaged stream) is an error.
+fn decode_jpeg(data: &[u8], cover: (u32, u32), decode: JpegDecode) -> Result<Rgb, String> {
+    DECOMPRESSOR.with(|cell| {
+        let mut cell = cell.borrow_mut();
+        let tj = match cell.as_mut() {
+            Some(tj) => tj,
+            None => cell.insert(turbojpeg::Decompressor::new().map_err(|e| e.to_string())?),
+        };
+        let header = tj.read_header(data).map_err(|e| e.to_string())?;
+        let (w, h) = (header.width as u64, header.height as u64);
+        // A progressive decode holds every coefficient: two bytes per sample.
+        let per_pixel = if header.is_progressive { 6 } else { 3 };
+        if w == 0 || h == 0 || w > u64::from(MAX_SIDE) || h > u64::from(MAX_SIDE) {
+            return Err(format!("JPEG of {w}x{h} pixels is out of range"));
+        }
+        if w * h * per_pixel > MAX_DECODED_BYTES {
+            return Err(format!(
+                "JPEG of {w}x{h} pixels needs too much memory to decode"
+            ));
+        }
+        let scale = jpeg_scale(w as u32, h as u32, cover, decode);
+        tj.set_scaling_factor(scale).map_err(|e| e.to_string())?;
+        tj.set_scan_limit(MAX_SCANS).map_err(|e| e.to_string())?;
+        let header = header.scaled(scale);
+        let mut image = turbojpeg::Image {
+            pixels: vec![0; 3 * header.width * header.height],
+            width: header.width,
+            pitch: 3 * header.width,
+            height: header.height,
+            format: turbojpeg::PixelFormat::RGB,
+        };
+        tj.decompress(data, image.as_deref_mut())
+            .map_err(|e| e.to_string())?;
+        Ok(Rgb {
+            width: header.width as u32,
+            height: header.height as u32,
+            data: image.pixels,
+        })
+    })
+}
+
+/// Decodes a `sensor_msgs/CompressedImage` to cover `cover` (a JPEG at the scale `decode`
+/// picks; a PNG at full size). The bytes are decoded as what they are (JPEG or PNG by magic):
+/// RealSense writes the format `"rgb8; jpeg compressed bgr8"` for plain JPEG.
+pub fn compressed_to_rgb(
+    msg: &CompressedImageMsg<'_>,
+    cover: (u32, u32),
+    decode: JpegDecode,
+) -> Result<Rgb, String> {
     let format = image::guess_format(msg.data)
         .map_err(|_| format!("format {:?}: bytes are neither JPEG nor PNG", msg.format))?;
-    if !matches!(format, image::ImageFormat::Jpeg | image::ImageFormat::Png) {
-        return Err(format!(
+    match format {
+        image::ImageFormat::Jpeg => decode_jpeg(msg.data, cover, decode)
+            .map_err(|e| format!("format {:?}: {e}", msg.format)),
+        image::ImageFormat::Png => decode_png(msg),
+        _ => Err(format!(
             "format {:?}: {format:?} images are not supported",
             msg.format
-        ));
+        )),
     }
+}
+
+/// A PNG camera frame through the `image` crate, bounded like a JPEG.
+fn decode_png(msg: &CompressedImageMsg<'_>) -> Result<Rgb, String> {
     // A few header bytes can claim a gigapixel image: bound what one camera frame may allocate.
     let mut limits = image::Limits::default();
     limits.max_image_width = Some(MAX_SIDE);
     limits.max_image_height = Some(MAX_SIDE);
     limits.max_alloc = Some(MAX_DECODED_BYTES);
-    let mut reader = image::ImageReader::with_format(std::io::Cursor::new(msg.data), format);
+    let mut reader =
+        image::ImageReader::with_format(std::io::Cursor::new(msg.data), image::ImageFormat::Png);
     reader.limits(limits);
     let img = reader
         .decode()
@@ -100,6 +204,17 @@ pub fn compressed_to_rgb(msg: &CompressedImageMsg<'_>) -> Result<Rgb, String> {
         height,
         data: rgb.into_raw(),
     })
+}
+
+/// A compressed camera frame as the dataset stores it: decoded (`decode`) and area-resized to
+/// `size`. Ingest and the simulator's closed loop both make frames with this one function.
+pub fn compressed_frame(
+    msg: &CompressedImageMsg<'_>,
+    size: (u32, u32),
+    decode: JpegDecode,
+) -> Result<Rgb, String> {
+    let rgb = compressed_to_rgb(msg, size, decode)?;
+    Ok(resize_area(&rgb, size.0, size.1))
 }
 
 /// For each output pixel along one axis, the source pixels it covers and their weights: the
@@ -124,12 +239,62 @@ fn area_weights(src: usize, dst: usize) -> Vec<Vec<(usize, f32)>> {
         .collect()
 }
 
+/// `area_weights` laid out for a tight loop: output `o` is `Σ_t weights[o * taps + t] ·
+/// source[first[o] + t]`, every output with the same number of taps (zero-padded, the window
+/// moved inside the source at its far edge).
+struct Taps {
+    first: Vec<usize>,
+    taps: usize,
+    weights: Vec<f32>,
+}
+
+impl Taps {
+    fn area(src: usize, dst: usize) -> Taps {
+        let sparse = area_weights(src, dst);
+        let taps = sparse.iter().map(Vec::len).max().unwrap_or(1).min(src);
+        let mut first = Vec::with_capacity(dst);
+        let mut weights = vec![0f32; dst * taps];
+        for (o, w) in sparse.iter().enumerate() {
+            let start = w.first().map_or(0, |(i, _)| *i).min(src - taps);
+            for &(i, x) in w {
+                weights[o * taps + i - start] = x;
+            }
+            first.push(start);
+        }
+        Taps {
+            first,
+            taps,
+            weights,
+        }
+    }
+}
+
 /// Resizes RGB8 to `width x height` by area averaging (upscaling repeats pixels).
 ///
 /// Separable, vertical pass first: each output row is a weighted sum of whole source rows (a
-/// contiguous loop the compiler vectorises), then each output pixel a weighted sum of a few
-/// columns of that row. Both passes use the exact weights of `area_weights`.
+/// contiguous loop the compiler vectorises), then each output pixel a weighted sum of a fixed
+/// number of neighbouring pixels of that row. Both passes use the exact weights of
+/// `area_weights`, so the result is the true area mean (to f32 rounding), as OpenCV's
+/// `INTER_AREA` and unlike a box filter sampled at pixel centres (Pillow's `BOX`).
 pub fn resize_area(img: &Rgb, width: u32, height: u32) -> Rgb {
+    #[cfg(target_arch = "x86_64")]
+    if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has AVX2 and FMA, checked just above.
+        return unsafe { resize_area_avx2(img, width, height) };
+    }
+    resize_area_with(img, width, height)
+}
+
+/// `resize_area` compiled for AVX2 + FMA: the same loops, vectorised 8 wide (the release build
+/// targets baseline x86-64, SSE2).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn resize_area_avx2(img: &Rgb, width: u32, height: u32) -> Rgb {
+    resize_area_with(img, width, height)
+}
+
+#[inline(always)]
+fn resize_area_with(img: &Rgb, width: u32, height: u32) -> Rgb {
     let (sw, sh, dw, dh) = (
         img.width as usize,
         img.height as usize,
@@ -139,11 +304,11 @@ pub fn resize_area(img: &Rgb, width: u32, height: u32) -> Rgb {
     if (sw, sh) == (dw, dh) {
         return img.clone();
     }
-    let (wx, wy) = (area_weights(sw, dw), area_weights(sh, dh));
+    let (tx, wy) = (Taps::area(sw, dw), area_weights(sh, dh));
     let row_len = sw * 3;
     let mut acc = vec![0f32; row_len];
-    let mut out = Vec::with_capacity(dh * dw * 3);
-    for weights in &wy {
+    let mut out = vec![0u8; dh * dw * 3];
+    for (weights, out_row) in wy.iter().zip(out.chunks_exact_mut(dw * 3)) {
         acc.fill(0.0);
         for &(sy, w) in weights {
             let row = &img.data[sy * row_len..(sy + 1) * row_len];
@@ -151,16 +316,20 @@ pub fn resize_area(img: &Rgb, width: u32, height: u32) -> Rgb {
                 *a += w * v as f32;
             }
         }
-        for weights in &wx {
-            let mut px = [0f32; 3];
-            for &(sx, w) in weights {
-                let src = &acc[sx * 3..sx * 3 + 3];
-                px[0] += w * src[0];
-                px[1] += w * src[1];
-                px[2] += w * src[2];
+        let columns = tx.first.iter().zip(tx.weights.chunks_exact(tx.taps));
+        for (px, (&first, weights)) in out_row.chunks_exact_mut(3).zip(columns) {
+            let src = &acc[first * 3..(first + tx.taps) * 3];
+            let mut sum = [0f32; 3];
+            for (s, &w) in src.chunks_exact(3).zip(weights) {
+                sum[0] += w * s[0];
+                sum[1] += w * s[1];
+                sum[2] += w * s[2];
             }
-            // A convex combination of bytes: within [0, 255], so `as` only rounds.
-            out.extend(px.map(|v| (v + 0.5) as u8));
+            // A convex combination of bytes: within [0, 255], so the cast only rounds (through
+            // i32: a float-to-u8 `as` saturates, at several times the cost).
+            for (p, v) in px.iter_mut().zip(sum) {
+                *p = (v + 0.5) as i32 as u8;
+            }
         }
     }
     Rgb {
@@ -194,11 +363,127 @@ mod tests {
     }
 
     #[test]
+    fn area_resize_is_the_area_mean_at_any_size() {
+        for (sw, sh, dw, dh) in [
+            (7, 5, 3, 2),
+            (160, 120, 96, 96),
+            (5, 3, 11, 7),
+            (1, 1, 4, 4),
+        ] {
+            let img = Rgb {
+                width: sw,
+                height: sh,
+                data: (0..sw * sh * 3).map(|i| (i * 37 % 253) as u8).collect(),
+            };
+            let out = resize_area(&img, dw, dh);
+            // The definition: a double sum over the two axes' weights.
+            let (wx, wy) = (
+                area_weights(sw as usize, dw as usize),
+                area_weights(sh as usize, dh as usize),
+            );
+            for (y, ry) in wy.iter().enumerate() {
+                for (x, rx) in wx.iter().enumerate() {
+                    for c in 0..3 {
+                        let mut v = 0f64;
+                        for &(sy, a) in ry {
+                            for &(sx, b) in rx {
+                                let i = (sy * sw as usize + sx) * 3 + c;
+                                v += f64::from(a) * f64::from(b) * f64::from(img.data[i]);
+                            }
+                        }
+                        let got = out.data[(y * dw as usize + x) * 3 + c];
+                        assert!(
+                            (f64::from(got) - v).abs() <= 0.51,
+                            "{sw}x{sh}->{dw}x{dh} at {x},{y}: {got} vs {v}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
     fn fractional_weights_sum_to_one() {
         for (s, d) in [(320, 96), (160, 96), (240, 96), (7, 3)] {
             for w in area_weights(s, d) {
                 let sum: f32 = w.iter().map(|(_, x)| x).sum();
                 assert!((sum - 1.0).abs() < 1e-5, "{s}->{d}: {sum}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_scaled_decode_takes_the_smallest_dct_scale_covering_the_stored_size() {
+        use turbojpeg::ScalingFactor as F;
+        let scaled = |w, h, cover| jpeg_scale(w, h, cover, JpegDecode::Scaled);
+        assert_eq!(scaled(320, 240, (96, 96)), F::ONE_HALF);
+        assert_eq!(scaled(640, 480, (96, 96)), F::ONE_QUARTER);
+        assert_eq!(scaled(1280, 960, (96, 96)), F::ONE_EIGHTH);
+        // 720 / 8 = 90 rows would not cover 96.
+        assert_eq!(scaled(1280, 720, (96, 96)), F::ONE_QUARTER);
+        assert_eq!(scaled(96, 96, (96, 96)), F::ONE);
+        assert_eq!(scaled(64, 48, (96, 96)), F::ONE);
+        assert_eq!(jpeg_scale(640, 480, (96, 96), JpegDecode::Full), F::ONE);
+    }
+
+    /// A smooth 640x480 test card, JPEG-coded.
+    fn test_jpeg(quality: i32) -> Vec<u8> {
+        let (w, h) = (640usize, 480usize);
+        let px: Vec<u8> = (0..w * h * 3)
+            .map(|i| {
+                let (x, y, c) = ((i / 3) % w, (i / 3) / w, i % 3);
+                ((x * (c + 1) + y * (3 - c)) / 5 % 256) as u8
+            })
+            .collect();
+        let mut c = turbojpeg::Compressor::new().expect("compressor");
+        c.set_quality(quality).expect("quality");
+        let image = turbojpeg::Image {
+            pixels: &px[..],
+            width: w,
+            pitch: 3 * w,
+            height: h,
+            format: turbojpeg::PixelFormat::RGB,
+        };
+        c.compress_to_vec(image).expect("compress")
+    }
+
+    #[test]
+    fn scaled_and_full_decodes_agree_after_the_area_resize() {
+        let jpeg = test_jpeg(90);
+        let msg = CompressedImageMsg {
+            stamp_ns: 0,
+            format: "jpeg",
+            data: &jpeg,
+        };
+        let scaled = compressed_to_rgb(&msg, (96, 96), JpegDecode::Scaled).expect("scaled");
+        assert_eq!((scaled.width, scaled.height), (160, 120));
+        let full = compressed_to_rgb(&msg, (96, 96), JpegDecode::Full).expect("full");
+        assert_eq!((full.width, full.height), (640, 480));
+        let a = compressed_frame(&msg, (96, 96), JpegDecode::Scaled).expect("scaled frame");
+        let b = compressed_frame(&msg, (96, 96), JpegDecode::Full).expect("full frame");
+        assert_eq!(a.data.len(), 96 * 96 * 3);
+        let mean = a
+            .data
+            .iter()
+            .zip(&b.data)
+            .map(|(x, y)| f64::from(x.abs_diff(*y)))
+            .sum::<f64>()
+            / a.data.len() as f64;
+        assert!(mean < 1.0, "{mean}");
+    }
+
+    #[test]
+    fn a_truncated_jpeg_is_an_error() {
+        let jpeg = test_jpeg(90);
+        for cut in [jpeg.len() / 2, 600, 10] {
+            let msg = CompressedImageMsg {
+                stamp_ns: 0,
+                format: "jpeg",
+                data: &jpeg[..cut],
+            };
+            for decode in [JpegDecode::Scaled, JpegDecode::Full] {
+                let e = compressed_to_rgb(&msg, (96, 96), decode).expect_err("truncated");
+                assert!(e.contains("jpeg"), "{e}");
             }
         }
     }
@@ -216,8 +501,10 @@ mod tests {
                 format: "jpeg",
                 data: &b,
             };
-            if let Ok(rgb) = compressed_to_rgb(&msg) {
-                assert_eq!(rgb.data.len(), (rgb.width * rgb.height * 3) as usize);
+            for decode in [JpegDecode::Scaled, JpegDecode::Full] {
+                if let Ok(rgb) = compressed_to_rgb(&msg, (8, 8), decode) {
+                    assert_eq!(rgb.data.len(), (rgb.width * rgb.height * 3) as usize);
+                }
             }
         }
     }

@@ -67,7 +67,7 @@ pub mod fuzzing {
     /// to RGB resized to 96×96.
     pub fn message(kind: MsgKind, wire: Wire, data: &[u8]) {
         if kind.is_image() {
-            let _ = crate::convert::render(kind, wire, data, (96, 96));
+            let _ = crate::convert::render(kind, wire, data, (96, 96), Default::default());
         } else {
             let _ = crate::msg::action(data, wire, kind);
         }
@@ -86,6 +86,7 @@ pub use container::{Compression, Format, LogFile, Scan, Topic, TopicCount, Visit
 pub use convert::{ChosenTopic, LogReport};
 pub use episode::Drops;
 pub use error::{Error, Fault, FaultKind, MsgError, Result};
+pub use image::JpegDecode;
 pub use inspect::{Inspection, TopicInfo, inspect};
 pub use log::{Discovered, Skipped, discover, open, scan};
 pub use options::{IngestOptions, Stamp};
@@ -191,7 +192,7 @@ pub fn run(
                 let report = convert::convert(&log, &key, o, &writer, progress)?;
                 Ok((key, LogOutcome::Converted(Box::new(report))))
             })();
-            let result = match outcome {
+            match outcome {
                 Ok((key, outcome)) => (Some(key), outcome),
                 Err(e) => (
                     None,
@@ -200,8 +201,7 @@ pub fn run(
                         error: e.to_string(),
                     },
                 ),
-            };
-            result
+            }
         })
         .collect();
     let new = results

@@ -2,6 +2,8 @@
 
 use serde::Serialize;
 
+use crate::image::JpegDecode;
+
 /// Which clock times a message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -40,6 +42,8 @@ pub struct IngestOptions {
     pub split: bool,
     /// Stored image `(width, height)`.
     pub size: (u32, u32),
+    /// How JPEG frames are decoded before the resize.
+    pub jpeg_decode: JpegDecode,
     /// Task string of every episode.
     pub task: String,
     /// Data files roll over at this size, MB (LeRobot's default 100).
@@ -61,6 +65,7 @@ impl Default for IngestOptions {
             split_on_stop_s: 3.0,
             split: true,
             size: (96, 96),
+            jpeg_decode: JpegDecode::Scaled,
             task: qbc_schemas::layout::DEFAULT_TASK.into(),
             data_file_mb: qbc_schemas::layout::DATA_FILE_SIZE_MB,
         }
@@ -101,6 +106,11 @@ impl IngestOptions {
     /// Sets the stored image size `(width, height)`.
     pub fn size(mut self, size: (u32, u32)) -> Self {
         self.size = size;
+        self
+    }
+    /// Sets how JPEG frames are decoded.
+    pub fn jpeg_decode(mut self, decode: JpegDecode) -> Self {
+        self.jpeg_decode = decode;
         self
     }
 

@@ -91,7 +91,7 @@ impl PartWriter {
         weight: Option<f32>,
     ) -> Result<()> {
         self.open.push_weighted(rgb, action, log_time_ns, weight)?;
-        if self.open.len() % PART_BATCH == 0 {
+        if self.open.len().is_multiple_of(PART_BATCH) {
             let frames = self.open.take_frames();
             self.write_frames(&frames, self.open.len() - frames.len())?;
         }

@@ -14,7 +14,7 @@ use candle_core::{Device, Tensor};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use qbc_ingest::image::{compressed_to_rgb, resize_area};
+use qbc_ingest::image::{JpegDecode, compressed_frame};
 use qbc_ingest::msg::CompressedImageMsg;
 use qbc_schemas::encode_png;
 use qbc_train::attention::{Backprojection, Variant, attention_maps, attention_mass, box_mask};
@@ -52,6 +52,10 @@ pub struct Observation<'a> {
 pub trait Controller {
     /// The image size the controller takes (width, height).
     fn image_size(&self) -> (u32, u32);
+    /// How its frames' JPEG is decoded: the way its dataset was ingested.
+    fn jpeg_decode(&self) -> JpegDecode {
+        JpegDecode::default()
+    }
     /// The command for this tick.
     fn act(&mut self, obs: &Observation) -> Result<[f64; 2]>;
 }
@@ -73,6 +77,7 @@ pub struct PolicyController<'a> {
     policy: &'a Policy,
     attention: Option<Backprojection>,
     last: [f64; 2],
+    jpeg_decode: JpegDecode,
     /// Attention on the sign for each frame it was in view (when asked for).
     pub on_sign: Vec<SignAttention>,
     /// Every frame with what the policy did and where it looked (when asked for).
@@ -80,15 +85,21 @@ pub struct PolicyController<'a> {
 }
 
 impl<'a> PolicyController<'a> {
-    /// Drives with `run`'s policy; with `attention`, also measures where it looks; with
-    /// `record`, keeps every frame for a Rerun recording.
-    pub fn new(run: &'a Run, attention: bool, record: bool) -> Result<PolicyController<'a>> {
+    /// Drives with `run`'s policy on frames decoded by `jpeg_decode`; with `attention`, also
+    /// measures where it looks; with `record`, keeps every frame for a Rerun recording.
+    pub fn new(
+        run: &'a Run,
+        jpeg_decode: JpegDecode,
+        attention: bool,
+        record: bool,
+    ) -> Result<PolicyController<'a>> {
         Ok(PolicyController {
             policy: &run.policy,
             attention: (attention || record)
                 .then(|| Backprojection::of(&run.policy))
                 .transpose()?,
             last: [0.0; 2],
+            jpeg_decode,
             on_sign: Vec::new(),
             recording: record.then(Vec::new),
         })
@@ -99,6 +110,10 @@ impl Controller for PolicyController<'_> {
     fn image_size(&self) -> (u32, u32) {
         let s = self.policy.config().image_size as u32;
         (s, s)
+    }
+
+    fn jpeg_decode(&self) -> JpegDecode {
+        self.jpeg_decode
     }
 
     fn act(&mut self, obs: &Observation) -> Result<[f64; 2]> {
@@ -213,6 +228,7 @@ pub fn run_trial(
     let per_frame = (RATE_HZ / CAMERA_HZ) as usize;
     let max_ticks = ((route.length() / 0.2 + 20.0) * f64::from(RATE_HZ)) as usize;
     let (w, h) = controller.image_size();
+    let decode = controller.jpeg_decode();
     let (mut rest_ticks, mut moved, mut in_contact) = (0usize, false, false);
     let mut stuck_ticks = 0usize;
     let (mut contacts, mut lateral_sq, mut max_s, mut sign_frames) = (0u32, 0.0, 0.0f64, 0usize);
@@ -230,7 +246,7 @@ pub fn run_trial(
         let obs = if ticks % per_frame == 0 {
             frame = render(course, camera, pose.position, pose.heading, 1.0);
             sign_frames += usize::from(frame.sign_box.is_some());
-            image = as_ingested(&frame, camera, (w, h))?;
+            image = as_ingested(&frame, camera, (w, h), decode)?;
             Observation {
                 image: Some(&image),
                 frame: Some(&frame),
@@ -296,16 +312,22 @@ pub fn run_trial(
 }
 
 /// The frame as the dataset would hold it: JPEG-coded as the camera driver does, decoded and
-/// area-resized by ingest's own functions.
-pub fn as_ingested(frame: &Frame, camera: &Camera, (w, h): (u32, u32)) -> Result<Vec<u8>> {
+/// area-resized by ingest's own function.
+pub fn as_ingested(
+    frame: &Frame,
+    camera: &Camera,
+    size: (u32, u32),
+    decode: JpegDecode,
+) -> Result<Vec<u8>> {
     let bytes = jpeg(&frame.rgb, camera)?;
     let msg = CompressedImageMsg {
         stamp_ns: 0,
         format: "jpeg",
         data: &bytes,
     };
-    let rgb = compressed_to_rgb(&msg).map_err(Error::Image)?;
-    Ok(resize_area(&rgb, w, h).data)
+    Ok(compressed_frame(&msg, size, decode)
+        .map_err(Error::Image)?
+        .data)
 }
 
 /// Every trial of one policy and their totals.
@@ -349,6 +371,8 @@ pub struct DriveOptions {
     pub attention: bool,
     /// Keep every frame of every trial for a Rerun recording ([`DriveSummary::recordings`]).
     pub record: bool,
+    /// How frames are decoded: as the policy's dataset was ingested.
+    pub jpeg_decode: JpegDecode,
 }
 
 impl Default for DriveOptions {
@@ -362,6 +386,7 @@ impl Default for DriveOptions {
             chair: Chair::default(),
             attention: true,
             record: false,
+            jpeg_decode: JpegDecode::default(),
         }
     }
 }
@@ -373,7 +398,7 @@ pub fn drive_policy(run: &Run, o: &DriveOptions) -> Result<DriveSummary> {
         .patterns
         .par_iter()
         .map(|p| {
-            let mut c = PolicyController::new(run, o.attention, o.record)?;
+            let mut c = PolicyController::new(run, o.jpeg_decode, o.attention, o.record)?;
             let mut t = run_trial(&course, &o.camera, &o.chair, *p, &mut c)?;
             t.attention_on_sign = mean_attention(&c.on_sign);
             Ok((t, c.on_sign, c.recording))
@@ -509,10 +534,9 @@ mod tests {
         let course = Course::new(0);
         let camera = Camera::default();
         let frame = render(&course, &camera, [5.0, 1.0], 0.0, 1.0);
-        let image = as_ingested(&frame, &camera, (96, 96)).expect("ingested");
-        assert_eq!(image.len(), 96 * 96 * 3);
-        // Area resizing of the JPEG-coded frame: close to the plain area mean of the render.
-        let plain = resize_area(
+        // Area resizing of the JPEG-coded frame: close to the plain area mean of the render,
+        // whichever way the JPEG is decoded.
+        let plain = qbc_ingest::image::resize_area(
             &qbc_ingest::image::Rgb {
                 width: 320,
                 height: 240,
@@ -521,11 +545,15 @@ mod tests {
             96,
             96,
         );
-        let worst = image
-            .iter()
-            .zip(&plain.data)
-            .map(|(a, b)| (i16::from(*a) - i16::from(*b)).abs())
-            .max();
-        assert!(worst.is_some_and(|w| w < 40), "{worst:?}");
+        for decode in [JpegDecode::Full, JpegDecode::Scaled] {
+            let image = as_ingested(&frame, &camera, (96, 96), decode).expect("ingested");
+            assert_eq!(image.len(), 96 * 96 * 3);
+            let worst = image
+                .iter()
+                .zip(&plain.data)
+                .map(|(a, b)| (i16::from(*a) - i16::from(*b)).abs())
+                .max();
+            assert!(worst.is_some_and(|w| w < 40), "{decode:?}: {worst:?}");
+        }
     }
 }

@@ -28,6 +28,7 @@ pub fn run(a: &DriveArgs) -> anyhow::Result<Outcome> {
         course_seed: a.seed,
         attention: !a.no_attention,
         record: a.save.is_some(),
+        jpeg_decode: crate::commands::ingest::jpeg_decode(a.full_jpeg_decode),
         ..DriveOptions::default()
     };
     let s = drive_policy(&run, &o)?;

@@ -25,6 +25,16 @@ pub fn options(a: &IngestArgs) -> IngestOptions {
     .fps(a.fps)
     .split(!a.no_split)
     .size(a.size)
+    .jpeg_decode(jpeg_decode(a.full_jpeg_decode))
+}
+
+/// The decoding `--full-jpeg-decode` asks for.
+pub fn jpeg_decode(full: bool) -> qbc_ingest::JpegDecode {
+    if full {
+        qbc_ingest::JpegDecode::Full
+    } else {
+        qbc_ingest::JpegDecode::Scaled
+    }
 }
 
 /// Runs ingest with a progress bar on stderr; every failed log is named there.
