@@ -4,8 +4,8 @@
 use std::path::Path;
 
 use qbc_ingest::Ros2McapWriter;
-use qbc_ingest::example::Drive;
 use qbc_schemas::Dataset;
+use qbc_sim::example::Drive;
 
 use crate::util::{Dir, example, json, qbc, qbc_ok, text};
 

@@ -5,9 +5,9 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use qbc_ingest::example::{DEMO_DRIVES, Drive, ExampleLog, ExampleOptions, write_example_with};
 use qbc_schemas::Dataset;
 use qbc_schemas::curation::{read_samples, read_segments};
+use qbc_sim::example::{DEMO_DRIVES, Drive, ExampleLog, ExampleOptions, write_example_with};
 
 use crate::python::check_with_python;
 use crate::util::{Dir, json, qbc, qbc_ok, text};

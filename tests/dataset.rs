@@ -1,8 +1,8 @@
 //! The dataset the CLI writes from the project's own generated logs: layout, episodes,
 //! resume and append, and the demo.
 
-use qbc_ingest::example::Drive;
 use qbc_schemas::Dataset;
+use qbc_sim::example::Drive;
 
 use crate::util::{Dir, example, json, qbc_ok, text};
 

@@ -5,7 +5,7 @@
 
 use std::process::Command;
 
-use qbc_ingest::example::Drive;
+use qbc_sim::example::Drive;
 
 use crate::util::{Dir, example, qbc_ok, text};
 

@@ -1,8 +1,8 @@
 //! Reliability: inputs that once crashed or misled a whole run (issue 12), each with the run
 //! that now ends in a clear error or does the right thing once.
 
-use qbc_ingest::example::Drive;
 use qbc_schemas::{Dataset, DatasetSpec, DatasetWriter};
+use qbc_sim::example::Drive;
 
 use crate::util::{Dir, example, json, qbc, qbc_ok, text};
 

@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use qbc_ingest::example::{Drive, ExampleLog, write_example};
+use qbc_sim::example::{Drive, ExampleLog, write_example};
 
 /// A temporary folder removed on drop.
 pub struct Dir(tempfile::TempDir);

@@ -23,7 +23,6 @@ mod convert;
 mod db3;
 mod episode;
 mod error;
-pub mod example;
 pub mod image;
 mod inspect;
 mod log;

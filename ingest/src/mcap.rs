@@ -453,7 +453,7 @@ pub fn indexed_topics(data: &[u8]) -> Option<Vec<Topic>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::example::{Drive, write_example};
+    use crate::write::Ros2McapWriter;
 
     /// Mutation fuzzing on stable Rust: random byte flips and cuts of a real MCAP must give a
     /// result or an error, never a panic or an unbounded allocation.
@@ -461,7 +461,16 @@ mod tests {
     fn mutated_mcaps_never_panic() {
         let dir = tempfile::tempdir().expect("tmp");
         let path = dir.path().join("x.mcap");
-        write_example(&path, &[Drive::Clean]).expect("example");
+        let mut w = Ros2McapWriter::create(&path).expect("create");
+        for k in 0..100i64 {
+            let t = k * 20_000_000;
+            w.joy("/joy", t, t, &[0.1, 0.5]).expect("joy");
+            if k % 5 == 0 {
+                w.rgb8_image("/image", t, t, 8, 6, &[k as u8; 8 * 6 * 3])
+                    .expect("image");
+            }
+        }
+        w.finish().expect("finish");
         let good = std::fs::read(&path).expect("read");
         for b in crate::testutil::mutants(&good, 200, MAGIC.len(), 0x2545_f491_4f6c_dd1d) {
             let mut s = Scan::default();

@@ -10,6 +10,7 @@
 //! - [`driver`]: a human-like driver (pure pursuit, delay, correlated noise, the 3 s stop) and
 //!   the injected wrong operations (zigzag, no-stop);
 //! - [`record`]: drives written as logs (`qbc sim`), each with `*.truth.json` beside it;
+//! - [`example`]: a far simpler world (a stripe and a red disk) for small, fast test logs;
 //! - [`closed_loop`]: a policy (or any [`closed_loop::Controller`]) drives the chair from each
 //!   start, seeing frames exactly as ingest makes them; success, stop error, crossings,
 //!   contacts, lateral RMS, jitter and the attention on the sign (`qbc drive`).
@@ -28,6 +29,7 @@ pub mod closed_loop;
 pub mod course;
 pub mod driver;
 mod error;
+pub mod example;
 pub mod record;
 pub mod render;
 

@@ -1,5 +1,6 @@
 //! A small synthetic ROS 2 recording of wheelchair drives, written with [`Ros2McapWriter`]:
-//! the built-in default for `qbc demo` and the logs the tests generate for themselves.
+//! the logs the tests and the ingest benchmark generate for themselves, cheaper than the
+//! course's ray-cast drives ([`crate::record`]) and with a camera of any size.
 //!
 //! Each drive approaches a stop sign along a corridor; the joystick (`/whill/states/joy`, 50 Hz,
 //! axes `[turn, forward]`) steers back to the centre line and stops for 3 s in front of the sign.
@@ -10,8 +11,9 @@ use std::path::Path;
 
 use image::ImageEncoder;
 
-use crate::error::{Error, Result};
-use crate::write::Ros2McapWriter;
+use qbc_ingest::Ros2McapWriter;
+
+use crate::{Error, Result};
 
 /// The kind of one drive.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -119,11 +121,7 @@ fn render(s: &State, (w, h): (u32, u32)) -> Result<Vec<u8>> {
     let mut jpeg = Vec::new();
     image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 85)
         .write_image(&px, w, h, image::ExtendedColorType::Rgb8)
-        .map_err(|e| Error::Image {
-            path: "example".into(),
-            topic: IMAGE_TOPIC.into(),
-            message: e.to_string(),
-        })?;
+        .map_err(|e| Error::Image(e.to_string()))?;
     Ok(jpeg)
 }
 

@@ -1,11 +1,11 @@
 //! Writes a folder of synthetic JPEG logs for the ingest benchmark (bench/ingest.sh):
-//! `cargo run --release -p qbc-ingest --example bench_logs -- DIR [LOGS] [WIDTHxHEIGHT] [DRIVES]`
+//! `cargo run --release -p qbc-sim --example bench_logs -- DIR [LOGS] [WIDTHxHEIGHT] [DRIVES]`
 //! (DRIVES per log, default 5: clean, zigzag, clean, no-stop, clean, repeated; many drives make
 //! one long log, as for the memory measurement of bench/long_log.sh).
 
 use std::path::PathBuf;
 
-use qbc_ingest::example::{Drive, ExampleOptions, write_example_with};
+use qbc_sim::example::{Drive, ExampleOptions, write_example_with};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
