@@ -79,7 +79,8 @@ pub struct DriveArgs {
     /// Skip the attention-on-the-sign measurement (faster).
     #[arg(long)]
     pub no_attention: bool,
-    /// Decode every JPEG frame at full size: for a policy whose dataset was ingested so.
+    /// Decode every JPEG frame at full size (default: as the run's dataset was ingested, when
+    /// it can be read; else at the DCT scale, as ingest does by default).
     #[arg(long)]
     pub full_jpeg_decode: bool,
     /// Write every trial to this .rrd file: the frames the policy saw with its attention
@@ -255,7 +256,7 @@ pub struct IngestArgs {
     #[arg(long, default_value = format_size(ingest().size), value_parser = parse_size)]
     pub size: (u32, u32),
     /// Decode every JPEG frame at full size before the resize, not at the smallest DCT scale
-    /// (1/2, 1/4, 1/8) that still covers --size (slower; pixels differ by about 0.3 levels).
+    /// (1/2, 1/4, 1/8) that still covers --size (slower; on average under a level apart).
     #[arg(long)]
     pub full_jpeg_decode: bool,
     /// Data files roll over at this size in MB (LeRobot's default).

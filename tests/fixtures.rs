@@ -158,17 +158,14 @@ struct Tolerance {
     pixel: u8,
 }
 
-/// Raw frames: rounding of the f32 weights may move a value by one level; anything more is a
-/// resize bug.
+/// Raw frames: rounding of the f32 weights may move a value by one level, rarely (measured on
+/// both raw fixtures: no value differs); anything more is a resize bug.
 const RAW: Tolerance = Tolerance {
-    mean: 1.0,
-    image_mean: 1.0,
+    mean: 0.01,
+    image_mean: 0.05,
     pixel: 1,
 };
 
-/// JPEG frames decoded in the DCT domain at 1/2 scale (the default): measured on `ros2_jpeg`
-/// (README, "Decoding") at 0.23 levels on average, 0.68 at most per frame and 40 for single
-/// edge values; the bounds leave a margin for another libjpeg-turbo build.
 /// JPEG frames decoded at full size (`--full-jpeg-decode`): libjpeg-turbo and the `image`
 /// crate's decoder differ by rounding in the inverse DCT and the chroma upsampling only
 /// (measured on `ros2_jpeg`: 0.038 levels on average, 0.048 at most per frame, 2 at most).
@@ -178,6 +175,9 @@ const JPEG_FULL: Tolerance = Tolerance {
     pixel: 3,
 };
 
+/// JPEG frames decoded in the DCT domain at 1/2 scale (the default): measured on `ros2_jpeg`
+/// (README, "Images") at 0.23 levels on average, 0.68 at most per frame and 40 for single
+/// edge values; the bounds leave a margin for another libjpeg-turbo build.
 const JPEG_SCALED: Tolerance = Tolerance {
     mean: 0.35,
     image_mean: 1.0,

@@ -1,7 +1,7 @@
 //! Camera images to RGB8 at the dataset size: decoding, colour conversion and area resizing.
 
 use crate::msg::{CompressedImageMsg, ImageMsg};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Largest width or height of a compressed camera frame accepted.
 const MAX_SIDE: u32 = 8192;
@@ -78,8 +78,8 @@ pub fn raw_to_rgb(msg: &ImageMsg<'_>) -> Result<Rgb, String> {
 /// `Scaled` (the default) lets libjpeg-turbo scale in the DCT domain, so a 640x480 frame stored
 /// at 96x96 is decoded straight to 160x120 and its inverse DCT and colour conversion do a
 /// sixteenth of the work; the result differs from `Full` by a fraction of a grey level on
-/// average (README, "Decoding"). `Full` decodes every pixel, as most other tools do.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+/// average (README, "Images"). `Full` decodes every pixel, as most other tools do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum JpegDecode {
     /// The smallest of 1/8, 1/4, 1/2 and 1 that still covers the stored size, then area.
@@ -120,46 +120,93 @@ pub fn jpeg_scale(
     }
 }
 
+/// Bytes per pixel of a JPEG's frame that one decode may hold: the RGB output and, for a
+/// multi-scan file (progressive, or sequential with one scan per component), every DCT
+/// coefficient, two bytes per sample. The header does not say whether a sequential file has
+/// several scans, so every JPEG is bounded as if it had.
+const JPEG_BYTES_PER_PIXEL: u64 = 3 + 6;
+
+/// Whether `data` holds a start-of-frame marker (SOF0-SOF15 but DHT, JPG and DAC). Without
+/// one (tables only, or a stream cut inside its header) libjpeg's header call succeeds and
+/// reports the previous frame's size. A marker cannot occur inside entropy-coded data (0xFF is
+/// stuffed as FF 00 there), so scanning the bytes finds it; libjpeg-turbo has no call for it.
+fn has_frame_header(data: &[u8]) -> bool {
+    data.windows(2)
+        .any(|w| w[0] == 0xFF && matches!(w[1], 0xC0..=0xCF) && !matches!(w[1], 0xC4 | 0xC8 | 0xCC))
+}
+
 /// Decodes a JPEG with libjpeg-turbo at the scale `decode` picks for `cover`. Bounded by the
-/// header: sides up to `MAX_SIDE`, the full-size image (and a progressive file's coefficients)
-/// within `MAX_DECODED_BYTES`. A warning (a truncated or damaged stream) is an error.
+/// header before anything is allocated: sides up to `MAX_SIDE`, `JPEG_BYTES_PER_PIXEL` per
+/// pixel within `MAX_DECODED_BYTES`. A warning (a truncated or damaged stream) is an error.
 fn decode_jpeg(data: &[u8], cover: (u32, u32), decode: JpegDecode) -> Result<Rgb, String> {
+    if !has_frame_header(data) {
+        return Err("JPEG without a frame header (SOF marker)".into());
+    }
     DECOMPRESSOR.with(|cell| {
-        let mut cell = cell.borrow_mut();
-        let tj = match cell.as_mut() {
+        let mut tj = match cell.borrow_mut().take() {
             Some(tj) => tj,
-            None => cell.insert(turbojpeg::Decompressor::new().map_err(|e| e.to_string())?),
+            None => turbojpeg::Decompressor::new().map_err(|e| e.to_string())?,
         };
-        let header = tj.read_header(data).map_err(|e| e.to_string())?;
-        let (w, h) = (header.width as u64, header.height as u64);
-        // A progressive decode holds every coefficient: two bytes per sample.
-        let per_pixel = if header.is_progressive { 6 } else { 3 };
-        if w == 0 || h == 0 || w > u64::from(MAX_SIDE) || h > u64::from(MAX_SIDE) {
-            return Err(format!("JPEG of {w}x{h} pixels is out of range"));
+        let decoded = decode_with(&mut tj, data, cover, decode);
+        // After an error libjpeg may leave the handle inside the stream it gave up on (the
+        // next frame's header would read as "two SOI markers"): only a handle that finished
+        // a frame is kept for the next.
+        if decoded.is_ok() {
+            *cell.borrow_mut() = Some(tj);
         }
-        if w * h * per_pixel > MAX_DECODED_BYTES {
-            return Err(format!(
-                "JPEG of {w}x{h} pixels needs too much memory to decode"
-            ));
-        }
-        let scale = jpeg_scale(w as u32, h as u32, cover, decode);
-        tj.set_scaling_factor(scale).map_err(|e| e.to_string())?;
-        tj.set_scan_limit(MAX_SCANS).map_err(|e| e.to_string())?;
-        let header = header.scaled(scale);
-        let mut image = turbojpeg::Image {
-            pixels: vec![0; 3 * header.width * header.height],
-            width: header.width,
-            pitch: 3 * header.width,
-            height: header.height,
-            format: turbojpeg::PixelFormat::RGB,
-        };
-        tj.decompress(data, image.as_deref_mut())
-            .map_err(|e| e.to_string())?;
-        Ok(Rgb {
-            width: header.width as u32,
-            height: header.height as u32,
-            data: image.pixels,
-        })
+        decoded
+    })
+}
+
+fn decode_with(
+    tj: &mut turbojpeg::Decompressor,
+    data: &[u8],
+    cover: (u32, u32),
+    decode: JpegDecode,
+) -> Result<Rgb, String> {
+    let header = tj.read_header(data).map_err(|e| e.to_string())?;
+    let (w, h) = (header.width as u64, header.height as u64);
+    if w == 0 || h == 0 || w > u64::from(MAX_SIDE) || h > u64::from(MAX_SIDE) {
+        return Err(format!(
+            "JPEG of {w}x{h} pixels: each side must be 1 to {MAX_SIDE}"
+        ));
+    }
+    if w * h * JPEG_BYTES_PER_PIXEL > MAX_DECODED_BYTES {
+        return Err(format!(
+            "JPEG of {w}x{h} pixels may need {} MiB to decode, more than the {} MiB allowed",
+            (w * h * JPEG_BYTES_PER_PIXEL) >> 20,
+            MAX_DECODED_BYTES >> 20
+        ));
+    }
+    if matches!(
+        header.colorspace,
+        turbojpeg::Colorspace::CMYK | turbojpeg::Colorspace::YCCK
+    ) {
+        return Err("CMYK JPEG frames are not supported".into());
+    }
+    // libjpeg scales lossless JPEGs only at 1/1.
+    let decode = if header.is_lossless {
+        JpegDecode::Full
+    } else {
+        decode
+    };
+    let scale = jpeg_scale(w as u32, h as u32, cover, decode);
+    tj.set_scaling_factor(scale).map_err(|e| e.to_string())?;
+    tj.set_scan_limit(MAX_SCANS).map_err(|e| e.to_string())?;
+    let header = header.scaled(scale);
+    let mut image = turbojpeg::Image {
+        pixels: vec![0; 3 * header.width * header.height],
+        width: header.width,
+        pitch: 3 * header.width,
+        height: header.height,
+        format: turbojpeg::PixelFormat::RGB,
+    };
+    tj.decompress(data, image.as_deref_mut())
+        .map_err(|e| e.to_string())?;
+    Ok(Rgb {
+        width: header.width as u32,
+        height: header.height as u32,
+        data: image.pixels,
     })
 }
 
@@ -303,6 +350,14 @@ fn resize_area_with(img: &Rgb, width: u32, height: u32) -> Rgb {
     );
     if (sw, sh) == (dw, dh) {
         return img.clone();
+    }
+    if sw == 0 || sh == 0 || dw == 0 || dh == 0 {
+        // Nothing to average from, or nothing to fill: an empty (or black) image.
+        return Rgb {
+            width,
+            height,
+            data: vec![0; dw * dh * 3],
+        };
     }
     let (tx, wy) = (Taps::area(sw, dw), area_weights(sh, dh));
     let row_len = sw * 3;
@@ -483,8 +538,39 @@ mod tests {
             };
             for decode in [JpegDecode::Scaled, JpegDecode::Full] {
                 let e = compressed_to_rgb(&msg, (96, 96), decode).expect_err("truncated");
-                assert!(e.contains("jpeg"), "{e}");
+                // libjpeg's refusal (premature end, missing SOS, ...), or ours for a stream
+                // cut before its frame header.
+                assert!(
+                    e.contains("TurboJPEG error") || e.contains("frame header"),
+                    "{e}"
+                );
             }
+        }
+    }
+
+    #[test]
+    fn a_frame_after_a_broken_header_still_decodes() {
+        let jpeg = test_jpeg(90);
+        let msg = |data| CompressedImageMsg {
+            stamp_ns: 0,
+            format: "jpeg",
+            data,
+        };
+        // The frame's header cut inside its Huffman tables, after its SOF: libjpeg gives up on
+        // it mid-header. The next good frame on this thread must not inherit that state.
+        let sof = jpeg
+            .windows(2)
+            .position(|w| w == [0xFF, 0xC0])
+            .expect("SOF0");
+        let dht = jpeg
+            .windows(2)
+            .rposition(|w| w == [0xFF, 0xC4])
+            .expect("DHT");
+        let broken = &jpeg[..dht.max(sof) + 6];
+        for decode in [JpegDecode::Scaled, JpegDecode::Full] {
+            assert!(compressed_to_rgb(&msg(broken), (96, 96), decode).is_err());
+            let good = compressed_to_rgb(&msg(&jpeg), (96, 96), decode);
+            assert!(good.is_ok(), "{decode:?}: {good:?}");
         }
     }
 
@@ -506,6 +592,13 @@ mod tests {
                     assert_eq!(rgb.data.len(), (rgb.width * rgb.height * 3) as usize);
                 }
             }
+            // Whatever the mutant did to this thread's decoder, the original still decodes.
+            let original = CompressedImageMsg {
+                stamp_ns: 0,
+                format: "jpeg",
+                data: &jpeg,
+            };
+            assert!(compressed_to_rgb(&original, (8, 8), JpegDecode::Scaled).is_ok());
         }
     }
 

@@ -65,7 +65,7 @@ impl Default for IngestOptions {
             split_on_stop_s: 3.0,
             split: true,
             size: (96, 96),
-            jpeg_decode: JpegDecode::Scaled,
+            jpeg_decode: JpegDecode::default(),
             task: qbc_schemas::layout::DEFAULT_TASK.into(),
             data_file_mb: qbc_schemas::layout::DATA_FILE_SIZE_MB,
         }

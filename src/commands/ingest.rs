@@ -29,7 +29,7 @@ pub fn options(a: &IngestArgs) -> IngestOptions {
 }
 
 /// The decoding `--full-jpeg-decode` asks for.
-pub fn jpeg_decode(full: bool) -> qbc_ingest::JpegDecode {
+fn jpeg_decode(full: bool) -> qbc_ingest::JpegDecode {
     if full {
         qbc_ingest::JpegDecode::Full
     } else {

@@ -2,7 +2,7 @@
 
 use candle_core::{DType, Device};
 
-use qbc_schemas::{Dataset, Prediction, Progress};
+use qbc_schemas::{Dataset, EpisodeMeta, Prediction, Progress};
 
 use crate::checkpoint::Run;
 use crate::data::Frames;
@@ -16,12 +16,27 @@ pub fn predict(
     batch_size: usize,
     progress: &dyn Progress,
 ) -> Result<Vec<Prediction>> {
+    predict_episodes(ds, &ds.episodes, run, batch_size, progress)
+}
+
+/// [`predict`] on `episodes` of `ds` only (e.g. a run's held-out ones), in their order.
+pub fn predict_episodes(
+    ds: &Dataset,
+    episodes: &[EpisodeMeta],
+    run: &Run,
+    batch_size: usize,
+    progress: &dyn Progress,
+) -> Result<Vec<Prediction>> {
     let dev = Device::Cpu;
     let policy = &run.policy;
-    progress.start("predicting", ds.info.total_frames, "frames");
+    progress.start(
+        "predicting",
+        episodes.iter().map(|e| e.length).sum(),
+        "frames",
+    );
     // Capacity from the episodes actually read, not from a count in info.json.
     let mut out = Vec::new();
-    for e in &ds.episodes {
+    for e in episodes {
         let frames = Frames::load_episodes(ds, std::slice::from_ref(e))?;
         out.reserve(frames.len());
         let idx: Vec<usize> = (0..frames.len()).collect();

@@ -11,13 +11,13 @@ use std::sync::atomic::AtomicBool;
 
 use serde::Serialize;
 
-use qbc_schemas::{Dataset, Progress, Silent, write_atomic};
+use qbc_schemas::{Dataset, EpisodeMeta, Progress, Silent, write_atomic};
 
 use crate::checkpoint::Run;
 use crate::error::{Error, Result};
 use crate::options::TrainOptions;
 use crate::plot;
-use crate::predict::predict;
+use crate::predict::predict_episodes;
 use crate::trainer::train;
 
 /// What to sweep; [`SweepOptions::default`] is the paper's grid (q = 1.0 down to 0.1 by 0.1,
@@ -173,11 +173,13 @@ fn clean_test_nll(
         )));
     }
     let run = Run::open(run_dir)?;
-    let held_out = &run.config.test_episodes;
-    let predictions = predict(ds, &run, batch_size, &Silent)?;
+    let held_out: Vec<EpisodeMeta> = (ds.episodes.iter())
+        .filter(|e| run.config.test_episodes.contains(&e.episode_index))
+        .cloned()
+        .collect();
+    let predictions = predict_episodes(ds, &held_out, &run, batch_size, &Silent)?;
     let logp: Vec<f64> = predictions
         .iter()
-        .filter(|p| held_out.contains(&(p.episode_index as u64)))
         .filter(|p| clean.get(p.index as usize).copied().unwrap_or(false))
         .map(|p| p.logp as f64)
         .collect();
