@@ -1,0 +1,64 @@
+#!/usr/bin/env python3
+"""Frame flags of a `qbc demo` folder against the simulator's truth, per scored run.
+
+    python3 bench/frame_flags.py qbc-demo [--held-out 0,1]
+
+For each `scores/<run>/samples.parquet`: precision and recall of qbc's flags (`flagged`) over
+the training drives and over all drives, how many false flags lie in the held-out drives and in
+the first 10 frames of a drive (starts from rest), and, per bad drive, the median robust
+z-score of its departing frames: near 0 means the policy imitates them, and no rule on the
+likelihood can find them. The truth is each log's `*.truth.json` (`departs` per frame).
+Needs pyarrow (scripts/setup.sh installs it).
+"""
+import argparse
+import glob
+import json
+import os
+
+import numpy as np
+import pyarrow.parquet as pq
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("demo", help="the folder `qbc demo --out` wrote")
+    ap.add_argument("--held-out", default="0,1", help="episodes held out of training")
+    a = ap.parse_args()
+    held_out = {int(e) for e in a.held_out.split(",") if e}
+    sources = pq.read_table(f"{a.demo}/dataset/meta/qbc/sources.parquet").to_pylist()
+    departs, kind = {}, {}
+    for s in sources:
+        truth = json.load(open(s["file"].removesuffix(".mcap") + ".truth.json"))
+        kind[s["episode_index"]] = truth["drives"][0]["kind"]
+        for f in truth["frames"]:
+            departs[(s["episode_index"], f["log_time_ns"])] = f["departs"]
+    for run in sorted(glob.glob(f"{a.demo}/scores/*/samples.parquet")):
+        rows = pq.read_table(run).to_pydict()
+        episode = np.array(rows["episode_index"])
+        bad = np.array([departs[(e, t)] for e, t in zip(episode, rows["log_time_ns"])])
+        flagged = np.array(rows["flagged"])
+        z = np.array(rows["robust_z"])
+        start = np.array(rows["frame_index"]) < 10
+        trained = ~np.isin(episode, list(held_out))
+
+        def pr(mask):
+            tp = (flagged & bad & mask).sum()
+            fp = (flagged & ~bad & mask).sum()
+            fn = (~flagged & bad & mask).sum()
+            return f"P {tp / max(tp + fp, 1):.2f} R {tp / max(tp + fn, 1):.2f}"
+
+        false = flagged & ~bad
+        per_drive = ", ".join(
+            f"{e} {kind[e]} {np.median(z[(episode == e) & bad]):.2f}"
+            for e in sorted({int(e) for e in episode[bad]})
+        )
+        print(
+            f"{os.path.basename(os.path.dirname(run))}: trained drives {pr(trained)}, "
+            f"all drives {pr(np.ones_like(trained))}; false flags {false.sum()}, "
+            f"{(false & ~trained).sum()} in held-out drives, {(false & start).sum()} at starts; "
+            f"median z of departing frames: {per_drive}"
+        )
+
+
+if __name__ == "__main__":
+    main()
