@@ -278,36 +278,26 @@ fn check(dir: &Path, log: &Path, x: Expect<'_>, extra: &[&str]) -> Value {
     report
 }
 
+/// `ros2_jpeg.mcap` ingested with `extra`, checked against its truth within `tolerance`.
+fn ros2_jpeg(tolerance: Tolerance, extra: &[&str]) {
+    let Some(dir) = fixtures() else { return };
+    let expect = Expect {
+        stem: "ros2_jpeg",
+        twist_scale: None,
+        last_frame: None,
+        tolerance,
+    };
+    check(&dir, &dir.join("ros2_jpeg.mcap"), expect, extra);
+}
+
 #[test]
 fn ros2_mcap_jpeg_matches_truth() {
-    let Some(dir) = fixtures() else { return };
-    check(
-        &dir,
-        &dir.join("ros2_jpeg.mcap"),
-        Expect {
-            stem: "ros2_jpeg",
-            twist_scale: None,
-            last_frame: None,
-            tolerance: JPEG_SCALED,
-        },
-        &[],
-    );
+    ros2_jpeg(JPEG_SCALED, &[]);
 }
 
 #[test]
 fn ros2_mcap_jpeg_decoded_at_full_size_matches_truth() {
-    let Some(dir) = fixtures() else { return };
-    check(
-        &dir,
-        &dir.join("ros2_jpeg.mcap"),
-        Expect {
-            stem: "ros2_jpeg",
-            twist_scale: None,
-            last_frame: None,
-            tolerance: JPEG_FULL,
-        },
-        &["--full-jpeg-decode"],
-    );
+    ros2_jpeg(JPEG_FULL, &["--full-jpeg-decode"]);
 }
 
 #[test]
