@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Frame flags of a `qbc demo` folder against the simulator's truth, per scored run.
 
-    python3 bench/frame_flags.py qbc-demo [--held-out 0,1]
+    python3 bench/frame_flags.py qbc-demo [--held-out 0,1]   (default: from each run's config.json)
 
 For each `scores/<run>/samples.parquet`: precision and recall of qbc's flags (`flagged`) over
 the training drives and over all drives, how many false flags lie in the held-out drives and in
@@ -22,9 +22,11 @@ import pyarrow.parquet as pq
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("demo", help="the folder `qbc demo --out` wrote")
-    ap.add_argument("--held-out", default="0,1", help="episodes held out of training")
+    ap.add_argument(
+        "--held-out",
+        help="episodes held out of training (default: each run's config.json test_episodes)",
+    )
     a = ap.parse_args()
-    held_out = {int(e) for e in a.held_out.split(",") if e}
     sources = pq.read_table(f"{a.demo}/dataset/meta/qbc/sources.parquet").to_pylist()
     departs, kind = {}, {}
     for s in sources:
@@ -33,6 +35,12 @@ def main():
         for f in truth["frames"]:
             departs[(s["episode_index"], f["log_time_ns"])] = f["departs"]
     for run in sorted(glob.glob(f"{a.demo}/scores/*/samples.parquet")):
+        name = os.path.basename(os.path.dirname(run))
+        if a.held_out is not None:
+            held_out = {int(e) for e in a.held_out.split(",") if e}
+        else:
+            config = json.load(open(f"{a.demo}/runs/{name}/config.json"))
+            held_out = set(config["test_episodes"])
         rows = pq.read_table(run).to_pydict()
         episode = np.array(rows["episode_index"])
         bad = np.array([departs[(e, t)] for e, t in zip(episode, rows["log_time_ns"])])
@@ -53,7 +61,7 @@ def main():
             for e in sorted({int(e) for e in episode[bad]})
         )
         print(
-            f"{os.path.basename(os.path.dirname(run))}: trained drives {pr(trained)}, "
+            f"{name} (held out {sorted(held_out)}): trained drives {pr(trained)}, "
             f"all drives {pr(np.ones_like(trained))}; false flags {false.sum()}, "
             f"{(false & ~trained).sum()} in held-out drives, {(false & start).sum()} at starts; "
             f"median z of departing frames: {per_drive}"
