@@ -202,6 +202,9 @@ fn a_damaged_log_in_a_folder_fails_by_name() {
         "{stdout}"
     );
     assert!(!stdout.contains("notes.txt"), "{stdout}");
+    // Its error is printed once, on stderr, naming the file; the summary only lists it.
+    let all = format!("{stdout}{}", text(&out.stderr));
+    assert_eq!(all.matches("damaged.mcap:").count(), 1, "{all}");
     assert_eq!(
         Dataset::open(&tmp.path("ds")).expect("open").episodes.len(),
         1

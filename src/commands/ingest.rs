@@ -97,7 +97,8 @@ pub fn print_report(r: &IngestReport, out: &Path) -> anyhow::Result<()> {
             LogOutcome::Resumed { file } => {
                 writeln!(w, "resumed {file}: staged by an interrupted run")?
             }
-            LogOutcome::Failed { file, error } => writeln!(w, "FAILED {file}: {error}")?,
+            // Its error went to stderr as it happened (`ingest`): each error is printed once.
+            LogOutcome::Failed { file, .. } => writeln!(w, "FAILED {file}")?,
         }
     }
     match &r.dataset {
