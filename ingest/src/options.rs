@@ -149,4 +149,32 @@ impl IngestOptions {
     pub fn to_json(&self) -> String {
         serde_json::to_string(self).unwrap_or_default()
     }
+
+    /// The JPEG decoding recorded in `options_json` (a source's provenance, [`Self::to_json`]);
+    /// `None` when it records none (a dataset ingested before the option existed).
+    pub fn recorded_jpeg_decode(options_json: &str) -> Option<JpegDecode> {
+        let options: serde_json::Value = serde_json::from_str(options_json).ok()?;
+        serde_json::from_value(options.get("jpeg_decode")?.clone()).ok()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_recorded_jpeg_decode_reads_back_from_the_provenance() {
+        let full = IngestOptions::default().jpeg_decode(JpegDecode::Full);
+        assert_eq!(
+            IngestOptions::recorded_jpeg_decode(&full.to_json()),
+            Some(JpegDecode::Full)
+        );
+        let scaled = IngestOptions::default().to_json();
+        assert_eq!(
+            IngestOptions::recorded_jpeg_decode(&scaled),
+            Some(JpegDecode::Scaled)
+        );
+        // A dataset ingested before the option existed.
+        assert_eq!(IngestOptions::recorded_jpeg_decode(r#"{"fps":null}"#), None);
+    }
 }

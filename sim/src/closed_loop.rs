@@ -391,6 +391,13 @@ impl Default for DriveOptions {
     }
 }
 
+/// The JPEG decoding `run`'s dataset was ingested with, when the dataset is still where the
+/// run says and its provenance records it: a policy should see frames made as its data was.
+pub fn dataset_decode(run: &Run) -> Option<JpegDecode> {
+    let ds = qbc_schemas::Dataset::open(std::path::Path::new(&run.config.dataset)).ok()?;
+    qbc_ingest::IngestOptions::recorded_jpeg_decode(&ds.sources.first()?.options_json)
+}
+
 /// Drives `run`'s policy from every start of `o`, the trials in parallel.
 pub fn drive_policy(run: &Run, o: &DriveOptions) -> Result<DriveSummary> {
     let course = Course::new(o.course_seed);

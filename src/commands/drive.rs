@@ -3,21 +3,12 @@
 use std::io::Write;
 
 use qbc_ingest::JpegDecode;
-use qbc_sim::closed_loop::{DriveOptions, VARIANTS, drive_policy};
+use qbc_sim::closed_loop::{DriveOptions, VARIANTS, dataset_decode, drive_policy};
 use qbc_sim::course::Pattern;
 use qbc_sim::record::CAMERA_HZ;
 
 use crate::cli::DriveArgs;
 use crate::commands::output::{Outcome, print_json};
-
-/// The JPEG decoding the run's dataset was ingested with, when the dataset is still where the
-/// run says and its provenance records it: a policy should see frames made as its data was.
-fn dataset_decode(run: &qbc_train::Run) -> Option<JpegDecode> {
-    let ds = qbc_schemas::Dataset::open(std::path::Path::new(&run.config.dataset)).ok()?;
-    let options: serde_json::Value =
-        serde_json::from_str(&ds.sources.first()?.options_json).ok()?;
-    serde_json::from_value(options.get("jpeg_decode")?.clone()).ok()
-}
 
 pub fn run(a: &DriveArgs) -> anyhow::Result<Outcome> {
     let patterns = if a.patterns.iter().any(|p| p == "all") {
