@@ -226,8 +226,8 @@ pub struct IngestArgs {
     #[command(flatten)]
     pub topics: TopicArgs,
     /// Joy axes read as forward,turn (WHILL convention: 1,0).
-    #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = ingest().action_axes)]
-    pub action_axes: Vec<usize>,
+    #[arg(long, default_value = format_pair(ingest().action_axes), value_parser = parse_pair::<usize>)]
+    pub action_axes: [usize; 2],
     /// Twist linear.x that means full forward deflection.
     #[arg(long, default_value_t = ingest().max_linear)]
     pub max_linear: f64,
@@ -244,8 +244,8 @@ pub struct IngestArgs {
     #[arg(long, default_value_t = ingest().max_age_s)]
     pub max_age: f64,
     /// Still thresholds |forward|,|turn| below which the chair stands still.
-    #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = ingest().still)]
-    pub still: Vec<f32>,
+    #[arg(long, default_value = format_pair(ingest().still), value_parser = parse_pair::<f32>)]
+    pub still: [f32; 2],
     /// Seconds of standing still that end an episode.
     #[arg(long, default_value_t = ingest().split_on_stop_s)]
     pub split_on_stop: f64,
@@ -565,6 +565,22 @@ fn format_size((w, h): (u32, u32)) -> String {
     format!("{w}x{h}")
 }
 
+fn format_pair<T: std::fmt::Display>([a, b]: [T; 2]) -> String {
+    format!("{a},{b}")
+}
+
+/// Parses `A,B` (one argument: clap's `num_args = 2` would count `A,B` as one value).
+pub fn parse_pair<T: std::str::FromStr>(s: &str) -> Result<[T; 2], String>
+where
+    T::Err: std::fmt::Display,
+{
+    let (a, b) = s
+        .split_once(',')
+        .ok_or_else(|| format!("expected two comma-separated values, got {s:?}"))?;
+    let v = |v: &str| v.trim().parse::<T>().map_err(|e| format!("{v:?}: {e}"));
+    Ok([v(a)?, v(b)?])
+}
+
 /// Parses `WIDTHxHEIGHT`.
 pub fn parse_size(s: &str) -> Result<(u32, u32), String> {
     let (w, h) = s
@@ -586,9 +602,33 @@ mod tests {
         };
         assert_eq!(
             (a.action_axes, a.still, a.size),
-            (vec![1, 0], vec![0.02, 0.1], (96, 96))
+            ([1, 0], [0.02, 0.1], (96, 96))
         );
         assert_eq!((a.max_age, a.split_on_stop, a.no_split), (0.2, 3.0, false));
+    }
+
+    /// DESIGN §4 writes the pairs `--still forward,turn` and `--action-axes 1,0`.
+    #[test]
+    fn pairs_are_given_comma_separated() {
+        let args = [
+            "qbc",
+            "ingest",
+            "a.mcap",
+            "-o",
+            "ds",
+            "--still",
+            "0.04,2",
+            "--action-axes",
+            "3, 2",
+        ];
+        let Command::Ingest(a) = Cli::try_parse_from(args).expect("parse").command else {
+            panic!("not ingest")
+        };
+        assert_eq!((a.still, a.action_axes), ([0.04, 2.0], [3, 2]));
+        for bad in ["0.04", "0.04,x", "1,2,3"] {
+            let args = ["qbc", "ingest", "a.mcap", "-o", "ds", "--still", bad];
+            assert!(Cli::try_parse_from(args).is_err(), "{bad}");
+        }
     }
 
     /// clap's own consistency checks (unique group names, valid requirements) over every

@@ -168,6 +168,11 @@ fn injected_bad_drives_rank_lowest_and_score_low_where_they_go_wrong() {
     ]));
     let kept = Dataset::open(&clean).expect("exported dataset");
     kept.validate().expect("export passes the layout checks");
+    // The recorded commands follow their frames into the export.
+    let original = raw_actions(&dataset);
+    for (frame, raw) in raw_actions(&kept) {
+        assert_eq!(original.get(&frame), Some(&raw), "raw action of {frame:?}");
+    }
     let flagged_frames = samples.iter().filter(|s| s.flagged).count() as u64;
     assert!(kept.info.total_frames <= dataset.info.total_frames - flagged_frames);
     assert_eq!(
@@ -324,4 +329,18 @@ fn at_q_one_the_ranking_follows_mean_logp() {
     let report = std::fs::read_to_string(scores.join("report.md")).expect("report");
     assert!(report.contains("Episodes by mean logp"), "{report}");
     assert!(report.contains("every weight is exactly 1"), "{report}");
+}
+
+/// Every frame's raw action, by its source file and log time.
+fn raw_actions(d: &Dataset) -> std::collections::HashMap<(String, i64), [f64; 2]> {
+    let mut out = std::collections::HashMap::new();
+    for (e, source) in d.episodes.iter().zip(&d.sources) {
+        let raw = source.raw_action.as_ref().expect("raw actions");
+        let rows = d.frames(e.episode_index).expect("frames");
+        assert_eq!(rows.len(), raw.values.len());
+        for (row, v) in rows.iter().zip(&raw.values) {
+            out.insert((source.file.clone(), row.log_time_ns), *v);
+        }
+    }
+    out
 }

@@ -233,19 +233,36 @@ fn check(dir: &Path, log: &Path, x: Expect<'_>, extra: &[&str]) -> Value {
             x.stem,
             e.episode_index
         );
-        for row in &rows {
+        // The recorded command is kept beside the action, before scaling and clamping.
+        let raw = ds.sources[e.episode_index as usize]
+            .raw_action
+            .as_ref()
+            .expect("raw actions in sources.parquet");
+        let (lin, ang) = x.twist_scale.unwrap_or((1.0, 1.0));
+        assert_eq!(raw.scale, [lin, ang], "{}: action scale", x.stem);
+        assert_eq!(raw.values.len(), rows.len(), "{}: raw actions", x.stem);
+        for (row, raw) in rows.iter().zip(&raw.values) {
             let (_, f) = frames[&row.log_time_ns];
             let a = &f["action"];
-            let (forward, turn) = match x.twist_scale {
-                None => (
+            let recorded = match x.twist_scale {
+                None => [
                     a["forward"].as_f64().expect("forward"),
                     a["turn"].as_f64().expect("turn"),
-                ),
-                Some((lin, ang)) => (
-                    a["linear_x"].as_f64().expect("lx") / lin,
-                    a["angular_z"].as_f64().expect("az") / ang,
-                ),
+                ],
+                Some(_) => [
+                    a["linear_x"].as_f64().expect("lx"),
+                    a["angular_z"].as_f64().expect("az"),
+                ],
             };
+            // Joy axes are float32 on the wire, Twist values float64.
+            let exact = if x.twist_scale.is_some() { 1e-12 } else { 1e-6 };
+            assert!(
+                (raw[0] - recorded[0]).abs() <= exact && (raw[1] - recorded[1]).abs() <= exact,
+                "{}: raw action {raw:?} vs recorded {recorded:?}",
+                x.stem
+            );
+            let forward = (recorded[0] / lin).clamp(-1.0, 1.0);
+            let turn = (recorded[1] / ang).clamp(-1.0, 1.0);
             assert!(
                 (row.action[0] as f64 - forward).abs() <= 1e-6,
                 "{}: forward {} vs {forward}",
@@ -317,6 +334,32 @@ fn rosbag2_db3_rgb8_twist_matches_truth() {
         x,
         &["--max-linear", "0.8", "--max-angular", "1.0"],
     );
+}
+
+/// A Twist log whose commands exceed the scales: the actions are clamped to the stick's range
+/// and counted, the raw `linear.x` / `angular.z` stay in `sources.parquet` unchanged.
+#[test]
+fn a_twist_log_beyond_its_scales_keeps_the_raw_command() {
+    let Some(dir) = fixtures() else { return };
+    let x = Expect {
+        stem: "ros2_rgb8_twist",
+        twist_scale: Some((0.4, 0.05)),
+        last_frame: None,
+        tolerance: RAW,
+    };
+    // Half and a twentieth of the recording's scales, with the still thresholds scaled alike,
+    // so the episodes stay those of the truth.
+    let args = [
+        "--max-linear",
+        "0.4",
+        "--max-angular",
+        "0.05",
+        "--still",
+        "0.04,2",
+    ];
+    let report = check(&dir, &dir.join("ros2_rgb8_twist"), x, &args);
+    let clamped = report["logs"][0]["fault_counts"]["clamped_action"].as_u64();
+    assert!(clamped.is_some_and(|n| n > 0), "clamps counted: {report}");
 }
 
 /// rosbag2 folders live wherever users put them: a `.db3` under a folder whose name holds the

@@ -40,6 +40,7 @@ pub fn bar_dataset(root: &std::path::Path, episodes: usize, frames: usize) {
             end_log_time_ns: frames as i64,
             split_reason: SplitReason::Stop,
             options_json: "{}".into(),
+            raw_action: None,
         };
         w.stage(&StagedLog {
             key: key.clone(),

@@ -205,6 +205,21 @@ pub fn export(ds: &Dataset, scores: &Path, out: &Path, o: &ExportOptions) -> Res
             }
             frames_out += r.len() as u64;
             let mut src = source.clone();
+            if let Some(raw) = &mut src.raw_action {
+                raw.values = raw
+                    .values
+                    .get(r.clone())
+                    .map(<[_]>::to_vec)
+                    .ok_or_else(|| {
+                        qbc_schemas::Error::layout(
+                            ds.root.join(layout::SOURCES),
+                            format!(
+                                "episode {} has fewer raw actions than frames",
+                                e.episode_index
+                            ),
+                        )
+                    })?;
+            }
             src.start_log_time_ns = rows[r.start].log_time_ns;
             src.end_log_time_ns = rows[r.end - 1].log_time_ns;
             if r.end < rows.len() {

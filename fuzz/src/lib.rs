@@ -6,7 +6,7 @@ use std::sync::OnceLock;
 
 use qbc_ingest::msg::{MsgKind, Wire};
 use qbc_schemas::{
-    Dataset, DatasetSpec, DatasetWriter, EpisodeBuilder, Source, SplitReason, StagedLog,
+    Dataset, DatasetSpec, DatasetWriter, EpisodeBuilder, RawAction, Source, SplitReason, StagedLog,
 };
 
 const KINDS: [MsgKind; 5] = [
@@ -104,6 +104,10 @@ pub fn seed_dataset() -> &'static Path {
                 end_log_time_ns: 300,
                 split_reason: SplitReason::Stop,
                 options_json: "{}".into(),
+                raw_action: Some(RawAction {
+                    scale: [0.8, 1.0],
+                    values: vec![[0.4, -0.1]; 4],
+                }),
             };
             w.stage(&StagedLog {
                 key: key.clone(),

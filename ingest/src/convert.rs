@@ -6,7 +6,7 @@ use std::collections::{BTreeMap, HashMap};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use qbc_schemas::{DatasetWriter, PartWriter, Progress, Source, SplitReason};
+use qbc_schemas::{DatasetWriter, PartWriter, Progress, RawAction, Source, SplitReason};
 
 use crate::container::{Format, LogFile, Topic};
 use crate::episode::{self, ActionSample, Drops, ImageStamp, PlannedEpisode, Protocol};
@@ -87,12 +87,14 @@ impl Faults {
     }
 }
 
-/// Maps an action message to `[forward, turn]`; `Err(kind)` drops it.
+/// Maps an action message to `[forward, turn]` and the raw values it was scaled from;
+/// `Err(kind)` drops it.
 fn to_action(
     m: &ActionMsg,
     o: &IngestOptions,
+    scale: [f64; 2],
     clamped: &mut u64,
-) -> std::result::Result<[f32; 2], FaultKind> {
+) -> std::result::Result<([f32; 2], [f64; 2]), FaultKind> {
     let raw = match m {
         ActionMsg::Joy { axes, .. } => {
             let (Some(f), Some(t)) = (axes.get(o.action_axes[0]), axes.get(o.action_axes[1]))
@@ -105,18 +107,25 @@ fn to_action(
             linear_x,
             angular_z,
             ..
-        } => [linear_x / o.max_linear, angular_z / o.max_angular],
+        } => [*linear_x, *angular_z],
     };
-    if !raw.iter().all(|v| v.is_finite()) {
+    let scaled = [raw[0] / scale[0], raw[1] / scale[1]];
+    if !scaled.iter().all(|v| v.is_finite()) {
         return Err(FaultKind::NonFiniteAction);
     }
-    if raw.iter().any(|v| v.abs() > 1.0) {
+    if scaled.iter().any(|v| v.abs() > 1.0) {
         *clamped += 1;
     }
-    Ok([
-        raw[0].clamp(-1.0, 1.0) as f32,
-        raw[1].clamp(-1.0, 1.0) as f32,
-    ])
+    let action = scaled.map(|v| v.clamp(-1.0, 1.0) as f32);
+    Ok((action, raw))
+}
+
+/// What one unit of action is in messages of `kind` ([`RawAction::scale`]).
+fn action_scale(kind: MsgKind, o: &IngestOptions) -> [f64; 2] {
+    match kind {
+        MsgKind::Twist | MsgKind::TwistStamped => [o.max_linear, o.max_angular],
+        _ => [1.0, 1.0],
+    }
 }
 
 fn image_stamp(kind: MsgKind, wire: Wire, data: &[u8]) -> std::result::Result<i64, String> {
@@ -179,6 +188,7 @@ pub fn convert(
     let mut actions: Vec<ActionSample> = Vec::new();
     let mut images: Vec<ImageStamp> = Vec::new();
     let mut clamped = 0;
+    let scale = action_scale(act.kind, o);
     let mut seq = 0usize;
     let wanted = |t: &Topic| t.name == img.topic.name || t.name == act.topic.name;
 
@@ -186,8 +196,8 @@ pub fn convert(
     let scan = log::scan(log, &wanted, &mut |t, log_time, data| {
         if t.name == act.topic.name {
             match msg::action(data, act_wire, act.kind) {
-                Ok(m) => match to_action(&m, o, &mut clamped) {
-                    Ok(a) => {
+                Ok(m) => match to_action(&m, o, scale, &mut clamped) {
+                    Ok((a, raw)) => {
                         let time_ns = match (&m, o.stamp) {
                             (ActionMsg::Joy { stamp_ns, .. }, Stamp::Header) => *stamp_ns,
                             (
@@ -198,7 +208,11 @@ pub fn convert(
                             ) => *s,
                             _ => log_time,
                         };
-                        actions.push(ActionSample { time_ns, action: a });
+                        actions.push(ActionSample {
+                            time_ns,
+                            action: a,
+                            raw,
+                        });
                     }
                     Err(kind) => faults.push(
                         Fault::new(kind, format!("action at log time {log_time} dropped"))
@@ -278,7 +292,7 @@ pub fn convert(
     // Provenance names the log from anywhere; the report keeps the path as the user gave it.
     let absolute = std::path::absolute(&log.path).unwrap_or_else(|_| log.path.clone());
     let absolute = absolute.display().to_string();
-    let source = |range: Option<(i64, i64)>, split_reason: SplitReason| {
+    let source = |range: Option<(i64, i64)>, split_reason: SplitReason, raw: Vec<[f64; 2]>| {
         let (start, end) = range.unwrap_or_default();
         Source {
             file: absolute.clone(),
@@ -291,6 +305,7 @@ pub fn convert(
             end_log_time_ns: end,
             split_reason,
             options_json: options_json.clone(),
+            raw_action: Some(RawAction { scale, values: raw }),
         }
     };
     let mut stager = Stager {
@@ -298,6 +313,7 @@ pub fn convert(
         next: (0, 0),
         decoded: HashMap::new(),
         part: writer.stage_part(key, &file, rate_hz)?,
+        raw: Vec::new(),
         split: o.split,
         source: &source,
         progress,
@@ -369,21 +385,23 @@ pub fn convert(
 
 /// Stages the planned frames in their time order as their images are decoded (pass 2 decodes
 /// in file order, which header stamps may make differ a little).
-struct Stager<'a, S: Fn(Option<(i64, i64)>, SplitReason) -> Source> {
+struct Stager<'a, S: Fn(Option<(i64, i64)>, SplitReason, Vec<[f64; 2]>) -> Source> {
     planned: &'a [PlannedEpisode],
     /// The next planned frame to stage: (episode, frame).
     next: (usize, usize),
     /// Decoded images by message number, waiting for their turn; `None` did not decode.
     decoded: HashMap<usize, Option<Vec<u8>>>,
     part: PartWriter,
+    /// The raw actions of the open episode's frames.
+    raw: Vec<[f64; 2]>,
     split: bool,
-    /// The provenance of an episode with this time range and end.
+    /// The provenance of an episode with this time range, end and raw actions.
     source: &'a S,
     /// Advanced by every planned frame staged (or lost).
     progress: &'a dyn Progress,
 }
 
-impl<S: Fn(Option<(i64, i64)>, SplitReason) -> Source> Stager<'_, S> {
+impl<S: Fn(Option<(i64, i64)>, SplitReason, Vec<[f64; 2]>) -> Source> Stager<'_, S> {
     /// Stages every planned frame whose image is decoded, up to the first still missing.
     fn stage_ready(&mut self) -> Result<()> {
         while let Some(p) = self.planned.get(self.next.0) {
@@ -396,7 +414,10 @@ impl<S: Fn(Option<(i64, i64)>, SplitReason) -> Source> Stager<'_, S> {
                 return Ok(());
             };
             match rgb {
-                Some(rgb) => self.part.push(&rgb, f.action, f.image.log_time_ns)?,
+                Some(rgb) => {
+                    self.part.push(&rgb, f.action, f.image.log_time_ns)?;
+                    self.raw.push(f.raw);
+                }
                 // An image that did not decode is a lost frame: the episode ends before it,
                 // as in `episode::plan`, so the later frames keep their true timestamps.
                 None if self.split => self.end_episode(SplitReason::LostFrames)?,
@@ -409,7 +430,8 @@ impl<S: Fn(Option<(i64, i64)>, SplitReason) -> Source> Stager<'_, S> {
     }
 
     fn end_episode(&mut self, reason: SplitReason) -> Result<()> {
-        let source = (self.source)(self.part.open_time_range(), reason);
+        let raw = std::mem::take(&mut self.raw);
+        let source = (self.source)(self.part.open_time_range(), reason, raw);
         Ok(self.part.end_episode(source)?)
     }
 }

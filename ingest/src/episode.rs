@@ -13,6 +13,8 @@ pub struct ActionSample {
     pub time_ns: i64,
     /// `[forward, turn]`.
     pub action: [f32; 2],
+    /// The message's values before scaling and clamping ([`qbc_schemas::RawAction`]).
+    pub raw: [f64; 2],
 }
 
 /// One camera message, before decoding.
@@ -33,6 +35,8 @@ pub struct PlannedFrame {
     pub image: ImageStamp,
     /// Its as-of action.
     pub action: [f32; 2],
+    /// That action's raw values.
+    pub raw: [f64; 2],
 }
 
 /// An episode that will be written.
@@ -201,6 +205,7 @@ pub fn plan(
             e.frames.push(PlannedFrame {
                 image: im,
                 action: a.action,
+                raw: a.raw,
             });
         }
         current = Some(k);
@@ -223,6 +228,7 @@ mod tests {
                 out.push(ActionSample {
                     time_ns: t,
                     action: *a,
+                    raw: a.map(f64::from),
                 });
                 t += 20 * MS;
             }
@@ -279,10 +285,12 @@ mod tests {
             ActionSample {
                 time_ns: 100 * MS,
                 action: [0.5, 0.0],
+                raw: [0.5, 0.0],
             },
             ActionSample {
                 time_ns: 500 * MS,
                 action: [0.7, 0.0],
+                raw: [0.7, 0.0],
             },
         ];
         let images = camera(800, 50);
@@ -368,6 +376,7 @@ mod tests {
                         actions.push(ActionSample {
                             time_ns: t,
                             action: a,
+                            raw: a.map(f64::from),
                         });
                     }
                 }

@@ -48,7 +48,8 @@ pub use io::{
     write_atomic_with, write_json,
 };
 pub use meta::{
-    EpisodeMeta, Feature, Info, Source, SplitReason, features, stats_from_json, stats_to_json,
+    EpisodeMeta, Feature, Info, RawAction, Source, SplitReason, features, stats_from_json,
+    stats_to_json,
 };
 pub use predictions::{Prediction, pred, read_predictions, write_predictions};
 pub use progress::{Progress, Silent};

@@ -268,4 +268,19 @@ pub struct Source {
     pub split_reason: SplitReason,
     /// The conversion options as JSON (action scaling, axes, thresholds), for provenance.
     pub options_json: String,
+    /// The recorded command each frame's action was made from, before scaling and clamping
+    /// (`None` in datasets written before qbc kept it, and in curated copies of those).
+    pub raw_action: Option<RawAction>,
+}
+
+/// The recorded command behind an episode's actions: `action = clamp(values / scale, -1, 1)`,
+/// so a clamped action loses nothing. For `geometry_msgs/Twist` the values are
+/// `[linear.x, angular.z]` (m/s, rad/s) and the scale `[--max-linear, --max-angular]`; for
+/// `sensor_msgs/Joy` they are the two mapped axes and the scale `[1, 1]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RawAction {
+    /// What one unit of action is, per component.
+    pub scale: [f64; 2],
+    /// One per frame of the episode, in frame order.
+    pub values: Vec<[f64; 2]>,
 }

@@ -143,6 +143,21 @@ impl Dataset {
                 ),
             );
         }
+        for (e, s) in self.episodes.iter().zip(&self.sources) {
+            if let Some(raw) = &s.raw_action
+                && raw.values.len() as u64 != e.length
+            {
+                return fail(
+                    layout::SOURCES,
+                    format!(
+                        "episode {} has {} frames and {} raw actions",
+                        e.episode_index,
+                        e.length,
+                        raw.values.len()
+                    ),
+                );
+            }
+        }
         if self.tasks.is_empty() || self.tasks.len() as u64 != self.info.total_tasks {
             return fail(
                 layout::TASKS,

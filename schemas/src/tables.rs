@@ -4,8 +4,9 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 
 use arrow::array::{
-    Array, ArrayRef, AsArray, BinaryArray, FixedSizeListArray, Float32Array, Float64Array,
-    Int64Array, ListArray, RecordBatch, StringArray, StructArray,
+    Array, ArrayRef, AsArray, BinaryArray, FixedSizeListArray, FixedSizeListBuilder, Float32Array,
+    Float64Array, Float64Builder, Int64Array, ListArray, ListBuilder, RecordBatch, StringArray,
+    StructArray,
 };
 use arrow::buffer::OffsetBuffer;
 use arrow::datatypes::{DataType, Field, Fields, Float64Type, Int64Type, Schema, SchemaRef};
@@ -14,7 +15,7 @@ use serde_json::{Value, json};
 use crate::episode::EncodedFrame;
 use crate::error::{Error, Result};
 use crate::layout::{col, ep};
-use crate::meta::{self, EpisodeMeta, Feature, Source, SplitReason};
+use crate::meta::{self, EpisodeMeta, Feature, RawAction, Source, SplitReason};
 use crate::stats::FeatureStats;
 
 fn image_fields() -> Fields {
@@ -511,10 +512,89 @@ pub fn sources_batch(sources: &[Source]) -> Result<RecordBatch> {
             sources.iter().map(get),
         )));
     }
+    let pair = || FixedSizeListBuilder::new(Float64Builder::new(), 2).with_field(f64_item());
+    let mut scale = pair();
+    let mut values = ListBuilder::new(pair()).with_field(pair_list_item());
+    for raw in sources.iter().map(|s| s.raw_action.as_ref()) {
+        for v in raw.map_or(&[][..], |r| &r.values) {
+            values.values().values().append_slice(v);
+            values.values().append(true);
+        }
+        values.append(raw.is_some());
+        scale
+            .values()
+            .append_slice(&raw.map_or([0.0; 2], |r| r.scale));
+        scale.append(raw.is_some());
+    }
+    for (name, column) in [
+        (RAW_SCALE, Arc::new(scale.finish()) as ArrayRef),
+        (RAW_VALUES, Arc::new(values.finish())),
+    ] {
+        fields.push(Field::new(name, column.data_type().clone(), true));
+        columns.push(column);
+    }
     Ok(RecordBatch::try_new(
         Arc::new(Schema::new(fields)),
         columns,
     )?)
+}
+
+/// `sources.parquet`'s [`RawAction::scale`] column, `fixed_size_list<float64>[2]`.
+const RAW_SCALE: &str = "action_scale";
+/// `sources.parquet`'s [`RawAction::values`] column, `list<fixed_size_list<float64>[2]>`.
+const RAW_VALUES: &str = "raw_action";
+
+fn f64_item() -> Arc<Field> {
+    Arc::new(Field::new("item", DataType::Float64, true))
+}
+
+fn pair_list_item() -> Arc<Field> {
+    Arc::new(Field::new(
+        "item",
+        DataType::FixedSizeList(f64_item(), 2),
+        true,
+    ))
+}
+
+/// The [`RawAction`] of each row, `None` where it is null or the columns are absent (datasets
+/// written before qbc kept it).
+fn raw_actions(batch: &RecordBatch) -> Result<Vec<Option<RawAction>>> {
+    let (Some(scale), Some(values)) = (
+        batch.column_by_name(RAW_SCALE),
+        batch.column_by_name(RAW_VALUES),
+    ) else {
+        return Ok(vec![None; batch.num_rows()]);
+    };
+    let pairs = |a: &dyn Array, name: &str| -> Result<Vec<[f64; 2]>> {
+        let list = a
+            .as_fixed_size_list_opt()
+            .filter(|l| l.value_length() == 2)
+            .ok_or_else(|| bad_column(name))?;
+        (0..list.len())
+            .map(|k| {
+                let v = list.value(k);
+                let v = v
+                    .as_primitive_opt::<Float64Type>()
+                    .ok_or_else(|| bad_column(name))?;
+                Ok([v.value(0), v.value(1)])
+            })
+            .collect()
+    };
+    let scales = pairs(scale.as_ref(), RAW_SCALE)?;
+    let lists = values
+        .as_list_opt::<i32>()
+        .ok_or_else(|| bad_column(RAW_VALUES))?;
+    (0..batch.num_rows())
+        .map(|r| {
+            if scale.is_null(r) || lists.is_null(r) {
+                return Ok(None);
+            }
+            Ok(Some(RawAction {
+                scale: scales[r],
+                values: pairs(lists.value(r).as_ref(), RAW_VALUES)?,
+            }))
+        })
+        .collect()
 }
 
 /// Reads `sources.parquet` rows back.
@@ -540,8 +620,10 @@ pub fn sources_from_batch(batch: &RecordBatch) -> Result<Vec<Source>> {
         s("options_json")?,
     );
     let (start, end) = (i("start_log_time_ns")?, i("end_log_time_ns")?);
+    let raw = raw_actions(batch)?;
     (0..batch.num_rows())
-        .map(|r| {
+        .zip(raw)
+        .map(|(r, raw_action)| {
             Ok(Source {
                 file: file.value(r).into(),
                 key: key.value(r).into(),
@@ -554,7 +636,69 @@ pub fn sources_from_batch(batch: &RecordBatch) -> Result<Vec<Source>> {
                 split_reason: SplitReason::parse(split.value(r))
                     .ok_or_else(|| bad_column("split_reason"))?,
                 options_json: opts.value(r).into(),
+                raw_action,
             })
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn source(file: &str, raw_action: Option<RawAction>) -> Source {
+        Source {
+            file: file.into(),
+            key: format!("{file}-key"),
+            image_topic: "/cam".into(),
+            image_type: "sensor_msgs/msg/Image".into(),
+            action_topic: "/cmd_vel".into(),
+            action_type: "geometry_msgs/msg/Twist".into(),
+            start_log_time_ns: 1,
+            end_log_time_ns: 2,
+            split_reason: SplitReason::Stop,
+            options_json: "{}".into(),
+            raw_action,
+        }
+    }
+
+    /// Raw commands survive a Parquet file unchanged, episode by episode, beside sources that
+    /// have none; a table without the columns (an older dataset) reads as `None`.
+    #[test]
+    fn raw_actions_round_trip_through_sources_parquet() {
+        let twist = RawAction {
+            scale: [0.8, 1.0],
+            values: vec![[1.6, -0.25], [0.0, 3.5], [-0.4, 0.0]],
+        };
+        let sources = vec![
+            source("a.mcap", Some(twist)),
+            source("b.mcap", None),
+            source(
+                "c.mcap",
+                Some(RawAction {
+                    scale: [1.0, 1.0],
+                    values: vec![],
+                }),
+            ),
+        ];
+        let tmp = tempfile::tempdir().expect("tmp");
+        let path = tmp.path().join("sources.parquet");
+        crate::io::write_parquet(&path, &[sources_batch(&sources).expect("batch")]).expect("write");
+        let back: Vec<Source> = crate::io::read_parquet(&path, None)
+            .expect("read")
+            .iter()
+            .flat_map(|b| sources_from_batch(b).expect("sources"))
+            .collect();
+        assert_eq!(back, sources);
+
+        let batch = sources_batch(&sources).expect("batch");
+        let older = batch
+            .project(&(0..batch.num_columns() - 2).collect::<Vec<_>>())
+            .expect("project");
+        let back = sources_from_batch(&older).expect("older sources");
+        assert!(back.iter().all(|s| s.raw_action.is_none()));
+        // A later slice of the table reads the rows it holds.
+        let tail = sources_from_batch(&batch.slice(1, 2)).expect("slice");
+        assert_eq!(tail, sources[1..]);
+    }
 }

@@ -160,6 +160,15 @@ impl PartWriter {
         length: usize,
         image_stats: FeatureStats,
     ) -> Result<()> {
+        if let Some(raw) = &source.raw_action
+            && raw.values.len() != length
+        {
+            return Err(Error::Incompatible(format!(
+                "an episode of {length} frames from {} has {} raw actions",
+                source.file,
+                raw.values.len()
+            )));
+        }
         self.out.end_row_group()?;
         self.rows += length as i64;
         self.meta.episodes.push(PartEpisode {
@@ -698,6 +707,7 @@ mod tests {
             end_log_time_ns: 1_000 + frames as i64,
             split_reason: SplitReason::Stop,
             options_json: "{}".into(),
+            raw_action: None,
         };
         StagedLog {
             key: key.into(),

@@ -11,9 +11,9 @@ use crate::commands::output::{Bar, Outcome, print_json};
 /// Turns the arguments into ingest options.
 pub fn options(a: &IngestArgs) -> IngestOptions {
     IngestOptions {
-        action_axes: [a.action_axes[0], a.action_axes[1]],
+        action_axes: a.action_axes,
         max_age_s: a.max_age,
-        still: [a.still[0], a.still[1]],
+        still: a.still,
         split_on_stop_s: a.split_on_stop,
         data_file_mb: a.data_file_mb,
         ..IngestOptions::default()
