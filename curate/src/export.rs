@@ -12,8 +12,8 @@ use serde::{Deserialize, Serialize};
 
 use qbc_schemas::curation::{self, files};
 use qbc_schemas::{
-    Dataset, DatasetSpec, DatasetWriter, PartWriter, SplitReason, decode_png, layout, read_json,
-    write_json,
+    Dataset, DatasetSpec, DatasetWriter, FrameImage, PartWriter, SplitReason, decode_png, layout,
+    read_json, write_json,
 };
 
 use crate::error::{Error, Result};
@@ -201,7 +201,8 @@ pub fn export(ds: &Dataset, scores: &Path, out: &Path, o: &ExportOptions) -> Res
             for (row, s) in rows[r.clone()].iter().zip(&scored[r.clone()]) {
                 let (rgb, _) = decode_png(&row.png)?;
                 let weight = o.weights.then_some(s.weight);
-                part.push_weighted(&rgb, row.action, row.log_time_ns, weight)?;
+                let image = FrameImage::encode(&rgb, size)?;
+                part.push_image(image, row.action, row.log_time_ns, weight)?;
             }
             frames_out += r.len() as u64;
             let mut src = source.clone();

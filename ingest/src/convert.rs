@@ -6,7 +6,9 @@ use std::collections::{BTreeMap, HashMap};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use qbc_schemas::{DatasetWriter, PartWriter, Progress, RawAction, Source, SplitReason};
+use qbc_schemas::{
+    DatasetWriter, FrameImage, PartWriter, Progress, RawAction, Source, SplitReason,
+};
 
 use crate::container::{Format, LogFile, Topic};
 use crate::episode::{self, ActionSample, Drops, ImageStamp, PlannedEpisode, Protocol};
@@ -325,9 +327,18 @@ pub fn convert(
                      stager: &mut Stager<'_, _>,
                      faults: &mut Faults|
      -> Result<()> {
-        let out: Vec<(usize, std::result::Result<Rgb, String>)> = batch
+        // Decoding, resizing and encoding for storage run in parallel; frames are staged in
+        // order after.
+        let (w, h) = o.size;
+        let out: Vec<(usize, std::result::Result<FrameImage, String>)> = batch
             .par_drain(..)
-            .map(|(s, data)| (s, render(img.kind, img_wire, &data, o.size, o.jpeg_decode)))
+            .map(|(s, data)| {
+                let rgb = render(img.kind, img_wire, &data, o.size, o.jpeg_decode);
+                let stored = rgb.and_then(|rgb| {
+                    FrameImage::encode(&rgb.data, (h, w)).map_err(|e| e.to_string())
+                });
+                (s, stored)
+            })
             .collect();
         for (s, r) in out {
             if let Err(e) = &r {
@@ -337,7 +348,7 @@ pub fn convert(
                         .topic(&img.topic.name),
                 );
             }
-            stager.decoded.insert(s, r.map(|rgb| rgb.data).ok());
+            stager.decoded.insert(s, r.ok());
         }
         stager.stage_ready()
     };
@@ -389,8 +400,8 @@ struct Stager<'a, S: Fn(Option<(i64, i64)>, SplitReason, Vec<[f64; 2]>) -> Sourc
     planned: &'a [PlannedEpisode],
     /// The next planned frame to stage: (episode, frame).
     next: (usize, usize),
-    /// Decoded images by message number, waiting for their turn; `None` did not decode.
-    decoded: HashMap<usize, Option<Vec<u8>>>,
+    /// Encoded images by message number, waiting for their turn; `None` did not decode.
+    decoded: HashMap<usize, Option<FrameImage>>,
     part: PartWriter,
     /// The raw actions of the open episode's frames.
     raw: Vec<[f64; 2]>,
@@ -410,12 +421,12 @@ impl<S: Fn(Option<(i64, i64)>, SplitReason, Vec<[f64; 2]>) -> Source> Stager<'_,
                 self.next = (self.next.0 + 1, 0);
                 continue;
             };
-            let Some(rgb) = self.decoded.remove(&f.image.seq) else {
+            let Some(image) = self.decoded.remove(&f.image.seq) else {
                 return Ok(());
             };
-            match rgb {
-                Some(rgb) => {
-                    self.part.push(&rgb, f.action, f.image.log_time_ns)?;
+            match image {
+                Some(image) => {
+                    (self.part).push_image(image, f.action, f.image.log_time_ns, None)?;
                     self.raw.push(f.raw);
                 }
                 // An image that did not decode is a lost frame: the episode ends before it,

@@ -89,6 +89,9 @@ pub enum JpegDecode {
     Full,
 }
 
+/// Largest pixel buffer a thread keeps for its next decode (a 1080p RGB frame).
+const SPARE_MAX_BYTES: usize = 1920 * 1080 * 3;
+
 /// Progressive scans accepted in one JPEG: a real camera writes baseline frames and a
 /// progressive file has about ten, while a crafted one can ask libjpeg for thousands.
 const MAX_SCANS: u32 = 64;
@@ -97,6 +100,8 @@ thread_local! {
     /// One libjpeg-turbo decompressor per thread: creating one costs more than a small decode.
     static DECOMPRESSOR: std::cell::RefCell<Option<turbojpeg::Decompressor>> =
         const { std::cell::RefCell::new(None) };
+    /// A decoded frame's pixel buffer, given back for the thread's next decode.
+    static SPARE_PIXELS: std::cell::Cell<Vec<u8>> = const { std::cell::Cell::new(Vec::new()) };
 }
 
 /// The DCT scale `decode` picks for a `width x height` JPEG stored at `cover`: the largest
@@ -194,8 +199,12 @@ fn decode_with(
     tj.set_scaling_factor(scale).map_err(|e| e.to_string())?;
     tj.set_scan_limit(MAX_SCANS).map_err(|e| e.to_string())?;
     let header = header.scaled(scale);
+    // The buffer of a frame `compressed_frame` is done with: same-size frames then decode
+    // without allocating or clearing one.
+    let mut pixels = SPARE_PIXELS.take();
+    pixels.resize(3 * header.width * header.height, 0);
     let mut image = turbojpeg::Image {
-        pixels: vec![0; 3 * header.width * header.height],
+        pixels,
         width: header.width,
         pitch: 3 * header.width,
         height: header.height,
@@ -261,7 +270,12 @@ pub fn compressed_frame(
     decode: JpegDecode,
 ) -> Result<Rgb, String> {
     let rgb = compressed_to_rgb(msg, size, decode)?;
-    Ok(resize_area(&rgb, size.0, size.1))
+    let frame = resize_area(&rgb, size.0, size.1);
+    // A rare huge frame's buffer is not kept for the rest of the log.
+    if rgb.data.capacity() <= SPARE_MAX_BYTES {
+        SPARE_PIXELS.set(rgb.data);
+    }
+    Ok(frame)
 }
 
 /// For each output pixel along one axis, the source pixels it covers and their weights: the
@@ -359,39 +373,98 @@ fn resize_area_with(img: &Rgb, width: u32, height: u32) -> Rgb {
             data: vec![0; dw * dh * 3],
         };
     }
-    let (tx, wy) = (Taps::area(sw, dw), area_weights(sh, dh));
+    // The plan is taken out of the thread-local and put back after, so that the loops below
+    // are compiled inside this (possibly AVX2) function, not in a closure of `LocalKey::with`.
+    let sizes = (sw, sh, dw, dh);
+    let mut p = (RESIZE_PLAN.take())
+        .filter(|p| p.sizes == sizes)
+        .unwrap_or_else(|| ResizePlan::new(sizes));
     let row_len = sw * 3;
-    let mut acc = vec![0f32; row_len];
-    let mut out = vec![0u8; dh * dw * 3];
-    for (weights, out_row) in wy.iter().zip(out.chunks_exact_mut(dw * 3)) {
-        acc.fill(0.0);
-        for &(sy, w) in weights {
+    let mut out = Vec::with_capacity(dh * dw * 3);
+    for weights in &p.wy {
+        // The first source row sets the sums (no clearing pass), the others add to them.
+        for (k, &(sy, w)) in weights.iter().enumerate() {
             let row = &img.data[sy * row_len..(sy + 1) * row_len];
-            for (a, &v) in acc.iter_mut().zip(row) {
-                *a += w * v as f32;
+            let sums = p.acc.iter_mut().zip(row);
+            match k {
+                0 => sums.for_each(|(a, &v)| *a = w * v as f32),
+                _ => sums.for_each(|(a, &v)| *a += w * v as f32),
             }
         }
-        let columns = tx.first.iter().zip(tx.weights.chunks_exact(tx.taps));
-        for (px, (&first, weights)) in out_row.chunks_exact_mut(3).zip(columns) {
-            let src = &acc[first * 3..(first + tx.taps) * 3];
-            let mut sum = [0f32; 3];
-            for (s, &w) in src.chunks_exact(3).zip(weights) {
-                sum[0] += w * s[0];
-                sum[1] += w * s[1];
-                sum[2] += w * s[2];
-            }
-            // A convex combination of bytes: within [0, 255], so the cast only rounds (through
-            // i32: a float-to-u8 `as` saturates, at several times the cost).
-            for (p, v) in px.iter_mut().zip(sum) {
-                *p = (v + 0.5) as i32 as u8;
-            }
+        // Constant tap counts unroll the loop over taps; 160 -> 96 has 3.
+        match p.tx.taps {
+            2 => horizontal(&p.acc, &p.tx, 2, &mut p.sums),
+            3 => horizontal(&p.acc, &p.tx, 3, &mut p.sums),
+            taps => horizontal(&p.acc, &p.tx, taps, &mut p.sums),
         }
+        out.extend(p.sums.iter().map(|v| to_u8(*v)));
     }
+    RESIZE_PLAN.set(Some(p));
     Rgb {
         width,
         height,
         data: out,
     }
+}
+
+thread_local! {
+    /// The last resize's weights and buffers: a camera's frames all have one size.
+    static RESIZE_PLAN: std::cell::Cell<Option<ResizePlan>> = const { std::cell::Cell::new(None) };
+}
+
+/// The weights of an `sw x sh -> dw x dh` area resize and its row buffers.
+struct ResizePlan {
+    sizes: (usize, usize, usize, usize),
+    tx: Taps,
+    wy: Vec<Vec<(usize, f32)>>,
+    /// One output row's vertical sums over the source width (`sw * 3`, and one of padding).
+    acc: Vec<f32>,
+    /// One output row before rounding (`dw * 3`).
+    sums: Vec<f32>,
+}
+
+impl ResizePlan {
+    fn new(sizes: (usize, usize, usize, usize)) -> ResizePlan {
+        let (sw, sh, dw, dh) = sizes;
+        ResizePlan {
+            sizes,
+            tx: Taps::area(sw, dw),
+            wy: area_weights(sh, dh),
+            // One more than a row: the horizontal pass reads pixels four values at a time.
+            acc: vec![0.0; sw * 3 + 1],
+            sums: vec![0.0; dw * 3],
+        }
+    }
+}
+
+/// The horizontal pass of one row: each output pixel a weighted sum of `taps` neighbouring
+/// pixels of `acc` (which has one value of padding at its end). A pixel is read as four values
+/// (its three and the next one's first, ignored), so each tap is one 4-wide multiply-add;
+/// inlined with a constant `taps`, the tap loop unrolls.
+#[inline(always)]
+fn horizontal(acc: &[f32], tx: &Taps, taps: usize, out: &mut [f32]) {
+    let columns = tx.first.iter().zip(tx.weights.chunks_exact(taps));
+    for (px, (&first, weights)) in out.chunks_exact_mut(3).zip(columns) {
+        // One bounds check a pixel: with `taps` constant the window's length is known, and
+        // so are the reads inside it.
+        let window = &acc[first * 3..first * 3 + taps * 3 + 1];
+        let mut sum = [0f32; 4];
+        for (t, &w) in weights.iter().enumerate().take(taps) {
+            let s = &window[t * 3..t * 3 + 4];
+            for c in 0..4 {
+                sum[c] += w * s[c];
+            }
+        }
+        px.copy_from_slice(&sum[..3]);
+    }
+}
+
+/// Rounds a convex combination of bytes (within [0, 255]) to the nearest byte, ties to even.
+/// Adding 2^23 leaves the rounded integer in the low mantissa bits, so no float-to-int cast
+/// (which Rust saturates and checks for NaN, at several times the cost) is needed.
+#[inline(always)]
+fn to_u8(v: f32) -> u8 {
+    (v + 8_388_608.0).to_bits() as u8
 }
 
 #[cfg(test)]

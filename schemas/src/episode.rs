@@ -5,7 +5,7 @@ use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 
 use crate::error::{Error, Result};
 use crate::meta::Source;
-use crate::stats::{FeatureStats, ImageStats};
+use crate::stats::{FeatureStats, Histogram, ImageStats};
 
 /// One frame as stored: PNG bytes, the action `[forward, turn]` and the source log time.
 #[derive(Debug, Clone, PartialEq)]
@@ -76,30 +76,30 @@ impl EpisodeBuilder {
 
     /// Appends a frame; `rgb` is interleaved RGB8 of the builder's size.
     pub fn push(&mut self, rgb: &[u8], action: [f32; 2], log_time_ns: i64) -> Result<()> {
-        self.push_weighted(rgb, action, log_time_ns, None)
+        let image = FrameImage::encode(rgb, self.size)?;
+        self.push_image(image, action, log_time_ns, None)
     }
 
-    /// [`EpisodeBuilder::push`] with a weight for the `weight` column.
-    pub fn push_weighted(
+    /// Appends a frame whose image was encoded already ([`FrameImage::encode`], on any
+    /// thread), with a weight for the `weight` column of a weighted dataset.
+    pub fn push_image(
         &mut self,
-        rgb: &[u8],
+        image: FrameImage,
         action: [f32; 2],
         log_time_ns: i64,
         weight: Option<f32>,
     ) -> Result<()> {
-        let (h, w) = self.size;
-        let expected = h as usize * w as usize * 3;
-        if rgb.len() != expected {
+        if image.size != self.size {
             return Err(Error::Incompatible(format!(
-                "frame of {} bytes where {h}x{w} RGB8 needs {expected}",
-                rgb.len()
+                "a {:?} frame in an episode of {:?} frames",
+                image.size, self.size
             )));
         }
-        self.image_stats.push(rgb);
+        self.image_stats.add(&image.histogram);
         let first = self.time_range.map_or(log_time_ns, |(first, _)| first);
         self.time_range = Some((first, log_time_ns));
         self.frames.push(EncodedFrame {
-            png: encode_png(rgb, w, h)?,
+            png: image.png,
             action,
             log_time_ns,
             weight,
@@ -119,6 +119,36 @@ impl EpisodeBuilder {
             frames: self.frames,
             image_stats: self.image_stats.finish(),
         }
+    }
+}
+
+/// A frame's image as it is stored, PNG bytes and pixel histogram: the costly part of adding
+/// a frame, made where the image is decoded so that it runs in parallel, while frames are
+/// pushed in order on one thread.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameImage {
+    /// `(height, width)`.
+    size: (u32, u32),
+    png: Vec<u8>,
+    histogram: Histogram,
+}
+
+impl FrameImage {
+    /// Encodes interleaved RGB8 of `size = (height, width)`.
+    pub fn encode(rgb: &[u8], size: (u32, u32)) -> Result<FrameImage> {
+        let (h, w) = size;
+        let expected = h as usize * w as usize * 3;
+        if rgb.len() != expected {
+            return Err(Error::Incompatible(format!(
+                "frame of {} bytes where {h}x{w} RGB8 needs {expected}",
+                rgb.len()
+            )));
+        }
+        Ok(FrameImage {
+            size,
+            png: encode_png(rgb, w, h)?,
+            histogram: Histogram::of(rgb),
+        })
     }
 }
 

@@ -11,8 +11,10 @@ use parquet::arrow::arrow_reader::{
 use parquet::basic::Compression;
 use parquet::file::metadata::{KeyValue, ParquetMetaData};
 use parquet::file::properties::WriterProperties;
+use parquet::schema::types::ColumnPath;
 
 use crate::error::{Error, Result};
+use crate::layout::col;
 
 /// The temporary name a file is written under before it is renamed into place: unique to the
 /// process and the call, so two writers of one path (two copies of a log converting at once)
@@ -100,8 +102,11 @@ impl ParquetOut {
             .collect();
         // One row group per episode (the readers find an episode by its row group): never
         // cut one at the writer's default of 2^20 rows.
+        // PNG bytes are compressed already: Snappy would spend time on them for nothing.
+        let png = ColumnPath::new(vec![col::IMAGE.into(), "bytes".into()]);
         let props = WriterProperties::builder()
             .set_compression(Compression::SNAPPY)
+            .set_column_compression(png, Compression::UNCOMPRESSED)
             .set_max_row_group_row_count(None)
             .set_key_value_metadata((!kv.is_empty()).then_some(kv))
             .build();

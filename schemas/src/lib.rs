@@ -41,7 +41,9 @@ mod tables;
 pub mod truth;
 mod writer;
 
-pub use episode::{EncodedFrame, Episode, EpisodeBuilder, decode_frame, decode_png, encode_png};
+pub use episode::{
+    EncodedFrame, Episode, EpisodeBuilder, FrameImage, decode_frame, decode_png, encode_png,
+};
 pub use error::{Error, Result};
 pub use io::{
     create_parent, read_json, recover_replaced, replace_dir, temporary, write_atomic,

@@ -166,12 +166,48 @@ impl Default for ImageStats {
     }
 }
 
+/// One image's per-channel counts of each 8-bit value, computed where the image is encoded
+/// (any thread) and added to its episode's [`ImageStats`] in order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Histogram(Box<[[u32; 256]; 3]>);
+
+impl Histogram {
+    /// The counts of an interleaved RGB8 image (a frame has far fewer than 2^32 pixels).
+    pub fn of(rgb: &[u8]) -> Histogram {
+        // Even and odd pixels count into separate tables, so that neighbouring equal values
+        // (most of a camera frame) do not wait on each other's increment.
+        let mut h = Box::new([[[0u32; 256]; 3]; 2]);
+        let mut pairs = rgb.chunks_exact(6);
+        for p in &mut pairs {
+            for c in 0..3 {
+                h[0][c][p[c] as usize] += 1;
+                h[1][c][p[3 + c] as usize] += 1;
+            }
+        }
+        for (c, v) in pairs.remainder().iter().enumerate() {
+            h[0][c][*v as usize] += 1;
+        }
+        let [mut even, odd] = *h;
+        for (e, o) in even.iter_mut().zip(&odd) {
+            for (a, b) in e.iter_mut().zip(o) {
+                *a += b;
+            }
+        }
+        Histogram(Box::new(even))
+    }
+}
+
 impl ImageStats {
     /// Adds one interleaved RGB8 image.
     pub fn push(&mut self, rgb: &[u8]) {
-        for px in rgb.chunks_exact(3) {
-            for (c, v) in px.iter().enumerate() {
-                self.histogram[c][*v as usize] += 1;
+        self.add(&Histogram::of(rgb));
+    }
+
+    /// Adds one image by its histogram.
+    pub fn add(&mut self, image: &Histogram) {
+        for (total, counts) in self.histogram.iter_mut().zip(image.0.iter()) {
+            for (t, c) in total.iter_mut().zip(counts) {
+                *t += u64::from(*c);
             }
         }
         self.frames += 1;
@@ -268,9 +304,15 @@ mod tests {
 
     #[test]
     fn image_histogram_equals_exact_statistics() {
-        let pixels: Vec<u8> = (0..300u32).map(|i| (i * 37 % 256) as u8).collect();
+        // An even and an odd number of pixels (the histogram counts them in pairs).
+        for bytes in [300u32, 303] {
+            image_histogram_matches(&(0..bytes).map(|i| (i * 37 % 256) as u8).collect::<Vec<_>>());
+        }
+    }
+
+    fn image_histogram_matches(pixels: &[u8]) {
         let mut img = ImageStats::default();
-        img.push(&pixels);
+        img.push(pixels);
         let mut exact = VectorStats::new(3);
         for px in pixels.chunks_exact(3) {
             exact.push(&px.iter().map(|v| *v as f64 / 255.0).collect::<Vec<_>>());

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use crate::episode::{EncodedFrame, Episode, EpisodeBuilder};
+use crate::episode::{EncodedFrame, Episode, EpisodeBuilder, FrameImage};
 use crate::error::{Error, Result};
 use crate::io::{self, ParquetOut};
 use crate::layout::{self, col};
@@ -79,18 +79,20 @@ pub struct PartWriter {
 impl PartWriter {
     /// Appends a frame to the open episode; `rgb` is interleaved RGB8 of the dataset's size.
     pub fn push(&mut self, rgb: &[u8], action: [f32; 2], log_time_ns: i64) -> Result<()> {
-        self.push_weighted(rgb, action, log_time_ns, None)
+        let image = FrameImage::encode(rgb, self.image_size)?;
+        self.push_image(image, action, log_time_ns, None)
     }
 
-    /// [`PartWriter::push`] with a weight for the `weight` column.
-    pub fn push_weighted(
+    /// Appends a frame whose image is encoded already ([`FrameImage::encode`]), with a weight
+    /// for the `weight` column of a weighted dataset.
+    pub fn push_image(
         &mut self,
-        rgb: &[u8],
+        image: FrameImage,
         action: [f32; 2],
         log_time_ns: i64,
         weight: Option<f32>,
     ) -> Result<()> {
-        self.open.push_weighted(rgb, action, log_time_ns, weight)?;
+        self.open.push_image(image, action, log_time_ns, weight)?;
         if self.open.len().is_multiple_of(PART_BATCH) {
             let frames = self.open.take_frames();
             self.write_frames(&frames, self.open.len() - frames.len())?;
