@@ -177,7 +177,7 @@ const JPEG_FULL: Tolerance = Tolerance {
 
 /// JPEG frames decoded in the DCT domain at 1/2 scale (the default): measured on `ros2_jpeg`
 /// against this test's reference at 0.23 levels on average, 0.68 at most per frame and 40 for
-/// single edge values (README, "Images", gives 0.22 / 0.67 / 40 against libjpeg-turbo's own
+/// single edge values (README, "Images", gives 0.21 / 0.67 / 40 against libjpeg-turbo's own
 /// full decode); the bounds leave a margin for another libjpeg-turbo build.
 const JPEG_SCALED: Tolerance = Tolerance {
     mean: 0.35,
