@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use qbc_ingest::Ros2McapWriter;
-use qbc_schemas::Dataset;
+use qbc_schemas::{Dataset, SplitReason};
 use qbc_sim::example::Drive;
 
 use crate::util::{Dir, example, json, qbc, qbc_ok, text};
@@ -362,5 +362,49 @@ fn bad_parameters_are_refused_naming_the_flag_or_the_file() {
         );
         assert!(!err.contains("panicked"), "{args:?}: {err}");
         assert!(!Path::new(&out).exists(), "{args:?} wrote {out}");
+    }
+}
+
+/// An image that does not decode in the middle of a drive is a lost frame: the drive is split
+/// there (so `timestamp` stays true after it), the fault is counted, and each piece keeps the
+/// raw joystick values of exactly its own frames.
+#[test]
+fn a_broken_image_mid_drive_splits_the_episode_and_keeps_raw_actions_in_step() {
+    let tmp = Dir::new();
+    let log = tmp.path("broken.mcap");
+    let mut w = Ros2McapWriter::create(&log).expect("create");
+    let mut images = 0;
+    for k in 0..500i64 {
+        let t = T0 + k * 20 * MS;
+        w.joy("/whill/states/joy", t, t, &[0.1, 0.5]).expect("joy");
+        if k % 5 == 1 {
+            // The 50th image is cut short: it cannot be decoded.
+            let bytes = if images == 49 { 100 } else { 16 * 12 * 3 };
+            w.rgb8_image("/camera/color/image_raw", t, t, 16, 12, &vec![128; bytes])
+                .expect("image");
+            images += 1;
+        }
+    }
+    w.finish().expect("finish");
+    let report = json(&qbc_ok(&[
+        &"ingest",
+        &log,
+        &"-o",
+        &tmp.path("ds"),
+        &"--json",
+    ]));
+    assert_eq!(
+        report["logs"][0]["fault_counts"]["bad_image"], 1,
+        "{report}"
+    );
+    let ds = Dataset::open(&tmp.path("ds")).expect("open");
+    ds.validate().expect("valid");
+    let lengths: Vec<u64> = ds.episodes.iter().map(|e| e.length).collect();
+    assert_eq!(lengths, [49, 50], "split at the lost frame");
+    assert_eq!(ds.sources[0].split_reason, SplitReason::LostFrames);
+    for (e, source) in ds.episodes.iter().zip(&ds.sources) {
+        let raw = source.raw_action.as_ref().expect("raw actions");
+        assert_eq!(raw.values.len() as u64, e.length);
+        assert!(raw.values.iter().all(|v| *v == [0.5, f64::from(0.1f32)]));
     }
 }

@@ -330,17 +330,21 @@ pub fn convert(
         // Decoding, resizing and encoding for storage run in parallel; frames are staged in
         // order after.
         let (w, h) = o.size;
-        let out: Vec<(usize, std::result::Result<FrameImage, String>)> = batch
+        // An image that does not decode is a lost frame; one that cannot be encoded is a
+        // fault of this program and stops the log.
+        type Stored = qbc_schemas::Result<std::result::Result<FrameImage, String>>;
+        let out: Vec<(usize, Stored)> = batch
             .par_drain(..)
             .map(|(s, data)| {
-                let rgb = render(img.kind, img_wire, &data, o.size, o.jpeg_decode);
-                let stored = rgb.and_then(|rgb| {
-                    FrameImage::encode(&rgb.data, (h, w)).map_err(|e| e.to_string())
-                });
+                let stored = match render(img.kind, img_wire, &data, o.size, o.jpeg_decode) {
+                    Ok(rgb) => FrameImage::encode(&rgb.data, (h, w)).map(Ok),
+                    Err(e) => Ok(Err(e)),
+                };
                 (s, stored)
             })
             .collect();
         for (s, r) in out {
+            let r = r?;
             if let Err(e) = &r {
                 first_error.get_or_insert_with(|| e.clone());
                 faults.push(

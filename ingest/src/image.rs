@@ -382,7 +382,9 @@ fn resize_area_with(img: &Rgb, width: u32, height: u32) -> Rgb {
     let row_len = sw * 3;
     let mut out = Vec::with_capacity(dh * dw * 3);
     for weights in &p.wy {
-        // The first source row sets the sums (no clearing pass), the others add to them.
+        // The first source row sets the sums (no clearing pass), the others add to them;
+        // every output row covers at least one source row.
+        debug_assert!(!weights.is_empty());
         for (k, &(sy, w)) in weights.iter().enumerate() {
             let row = &img.data[sy * row_len..(sy + 1) * row_len];
             let sums = p.acc.iter_mut().zip(row);
@@ -464,6 +466,7 @@ fn horizontal(acc: &[f32], tx: &Taps, taps: usize, out: &mut [f32]) {
 /// (which Rust saturates and checks for NaN, at several times the cost) is needed.
 #[inline(always)]
 fn to_u8(v: f32) -> u8 {
+    debug_assert!((-0.5..255.5).contains(&v), "{v} is not a mean of bytes");
     (v + 8_388_608.0).to_bits() as u8
 }
 
@@ -526,6 +529,23 @@ mod tests {
                         );
                     }
                 }
+            }
+        }
+    }
+
+    /// White stays white and black black (the rounding has no headroom past 255), and a
+    /// thread's kept resize plan serves the next frame of the size and is replaced for another.
+    #[test]
+    fn flat_frames_stay_flat_through_a_reused_plan() {
+        for (sw, sh, dw, dh) in [(160, 120, 96, 96), (160, 120, 96, 96), (7, 5, 3, 2)] {
+            for v in [0u8, 255, 128] {
+                let img = Rgb {
+                    width: sw,
+                    height: sh,
+                    data: vec![v; (sw * sh * 3) as usize],
+                };
+                let out = resize_area(&img, dw, dh);
+                assert!(out.data.iter().all(|p| *p == v), "{sw}x{sh} of {v}");
             }
         }
     }

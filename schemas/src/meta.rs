@@ -269,7 +269,7 @@ pub struct Source {
     /// The conversion options as JSON (action scaling, axes, thresholds), for provenance.
     pub options_json: String,
     /// The recorded command each frame's action was made from, before scaling and clamping
-    /// (`None` in datasets written before qbc kept it, and in curated copies of those).
+    /// (`None` for episodes ingested before qbc kept it, and in curated copies of those).
     pub raw_action: Option<RawAction>,
 }
 

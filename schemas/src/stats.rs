@@ -184,8 +184,10 @@ impl Histogram {
                 h[1][c][p[3 + c] as usize] += 1;
             }
         }
-        for (c, v) in pairs.remainder().iter().enumerate() {
-            h[0][c][*v as usize] += 1;
+        if let Some(p) = pairs.remainder().chunks_exact(3).next() {
+            for (c, v) in p.iter().enumerate() {
+                h[0][c][*v as usize] += 1;
+            }
         }
         let [mut even, odd] = *h;
         for (e, o) in even.iter_mut().zip(&odd) {

@@ -565,18 +565,22 @@ fn raw_actions(batch: &RecordBatch) -> Result<Vec<Option<RawAction>>> {
     ) else {
         return Ok(vec![None; batch.num_rows()]);
     };
-    let pairs = |a: &dyn Array, name: &str| -> Result<Vec<[f64; 2]>> {
+    // Every pair of a non-null row must be two numbers; a null row's slots are not read.
+    let pairs = |a: &dyn Array, name: &str| -> Result<Vec<Option<[f64; 2]>>> {
         let list = a
             .as_fixed_size_list_opt()
             .filter(|l| l.value_length() == 2)
             .ok_or_else(|| bad_column(name))?;
         (0..list.len())
             .map(|k| {
+                if list.is_null(k) {
+                    return Ok(None);
+                }
                 let v = list.value(k);
-                let v = v
-                    .as_primitive_opt::<Float64Type>()
+                let v = (v.as_primitive_opt::<Float64Type>())
+                    .filter(|v| v.len() == 2 && v.null_count() == 0)
                     .ok_or_else(|| bad_column(name))?;
-                Ok([v.value(0), v.value(1)])
+                Ok(Some([v.value(0), v.value(1)]))
             })
             .collect()
     };
@@ -586,12 +590,14 @@ fn raw_actions(batch: &RecordBatch) -> Result<Vec<Option<RawAction>>> {
         .ok_or_else(|| bad_column(RAW_VALUES))?;
     (0..batch.num_rows())
         .map(|r| {
-            if scale.is_null(r) || lists.is_null(r) {
+            let (Some(scale), false) = (scales[r], lists.is_null(r)) else {
                 return Ok(None);
-            }
+            };
+            let values = pairs(lists.value(r).as_ref(), RAW_VALUES)?;
             Ok(Some(RawAction {
-                scale: scales[r],
-                values: pairs(lists.value(r).as_ref(), RAW_VALUES)?,
+                scale,
+                values: (values.into_iter().collect::<Option<_>>())
+                    .ok_or_else(|| bad_column(RAW_VALUES))?,
             }))
         })
         .collect()

@@ -435,7 +435,11 @@ impl DatasetWriter {
             let part = io::RowGroups::open(&path)?;
             let (rows, groups) = part.shape();
             let lengths: u64 = meta.episodes.iter().map(|e| e.length as u64).sum();
-            if (rows, groups) != (lengths, meta.episodes.len()) {
+            let raw_in_step = meta
+                .episodes
+                .iter()
+                .all(|e| (e.source.raw_action.as_ref()).is_none_or(|r| r.values.len() == e.length));
+            if (rows, groups) != (lengths, meta.episodes.len()) || !raw_in_step {
                 return Err(Error::layout(
                     &path,
                     "staged part does not match its episode list",
