@@ -741,6 +741,34 @@ mod tests {
         assert!(ds.validate().is_err());
     }
 
+    /// PNG bytes are stored as they are (they do not compress further); the small columns are
+    /// Snappy-compressed.
+    #[test]
+    fn png_bytes_are_stored_uncompressed() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let root = tmp.path().join("ds");
+        let w = DatasetWriter::open(&root, DatasetSpec::new((4, 4), "t")).expect("open");
+        w.stage(&staged("a", 3)).expect("stage");
+        w.finish(&["a".into()], None).expect("finish");
+        let file = fs::File::open(root.join(layout::data_file(0, 0))).expect("data file");
+        let md = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+            .expect("parquet")
+            .metadata()
+            .clone();
+        let codec = |path: &str| {
+            let columns = md.row_group(0).columns();
+            let c = columns.iter().find(|c| c.column_path().string() == path);
+            c.map(|c| c.compression())
+        };
+        use parquet::basic::Compression;
+        let png = format!("{}.bytes", col::IMAGE);
+        assert_eq!(codec(&png), Some(Compression::UNCOMPRESSED));
+        assert!(matches!(
+            codec(col::EPISODE_INDEX),
+            Some(Compression::SNAPPY)
+        ));
+    }
+
     #[test]
     fn a_swap_killed_between_its_renames_is_undone_by_the_next_writer() {
         let tmp = tempfile::tempdir().expect("tmp");
