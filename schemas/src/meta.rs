@@ -273,6 +273,13 @@ pub struct Source {
     pub raw_action: Option<RawAction>,
 }
 
+impl Source {
+    /// Whether its raw actions (if it has them) are one per frame of an episode of `frames`.
+    pub fn raw_actions_fit(&self, frames: u64) -> bool {
+        (self.raw_action.as_ref()).is_none_or(|r| r.values.len() as u64 == frames)
+    }
+}
+
 /// The recorded command behind an episode's actions: `action = clamp(values / scale, -1, 1)`,
 /// so a clamped action loses nothing. For `geometry_msgs/Twist` the values are
 /// `[linear.x, angular.z]` (m/s, rad/s) and the scale `[--max-linear, --max-angular]`; for

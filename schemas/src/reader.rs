@@ -144,16 +144,12 @@ impl Dataset {
             );
         }
         for (e, s) in self.episodes.iter().zip(&self.sources) {
-            if let Some(raw) = &s.raw_action
-                && raw.values.len() as u64 != e.length
-            {
+            if !s.raw_actions_fit(e.length) {
                 return fail(
                     layout::SOURCES,
                     format!(
-                        "episode {} has {} frames and {} raw actions",
-                        e.episode_index,
-                        e.length,
-                        raw.values.len()
+                        "episode {} has {} frames and another number of raw actions",
+                        e.episode_index, e.length
                     ),
                 );
             }

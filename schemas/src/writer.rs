@@ -162,13 +162,10 @@ impl PartWriter {
         length: usize,
         image_stats: FeatureStats,
     ) -> Result<()> {
-        if let Some(raw) = &source.raw_action
-            && raw.values.len() != length
-        {
+        if !source.raw_actions_fit(length as u64) {
             return Err(Error::Incompatible(format!(
-                "an episode of {length} frames from {} has {} raw actions",
-                source.file,
-                raw.values.len()
+                "an episode of {length} frames from {} has another number of raw actions",
+                source.file
             )));
         }
         self.out.end_row_group()?;
@@ -435,10 +432,8 @@ impl DatasetWriter {
             let part = io::RowGroups::open(&path)?;
             let (rows, groups) = part.shape();
             let lengths: u64 = meta.episodes.iter().map(|e| e.length as u64).sum();
-            let raw_in_step = meta
-                .episodes
-                .iter()
-                .all(|e| (e.source.raw_action.as_ref()).is_none_or(|r| r.values.len() == e.length));
+            let raw_in_step =
+                (meta.episodes.iter()).all(|e| e.source.raw_actions_fit(e.length as u64));
             if (rows, groups) != (lengths, meta.episodes.len()) || !raw_in_step {
                 return Err(Error::layout(
                     &path,
