@@ -9,11 +9,10 @@
 
 use std::path::Path;
 
-use image::ImageEncoder;
 
 use qbc_ingest::Ros2McapWriter;
 
-use crate::{Error, Result};
+use crate::Result;
 
 /// The kind of one drive.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -118,11 +117,7 @@ fn render(s: &State, (w, h): (u32, u32)) -> Result<Vec<u8>> {
             px.extend_from_slice(&c);
         }
     }
-    let mut jpeg = Vec::new();
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 85)
-        .write_image(&px, w, h, image::ExtendedColorType::Rgb8)
-        .map_err(|e| Error::Image(e.to_string()))?;
-    Ok(jpeg)
+    crate::record::encode_jpeg(&px, w, h, 85)
 }
 
 /// Writes `drives` (2 s lead-in, 5 s still gaps, 2 s lead-out) to `path` with the default

@@ -5,7 +5,6 @@
 
 use std::path::{Path, PathBuf};
 
-use image::ImageEncoder;
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -190,16 +189,41 @@ pub struct SimLog {
 
 /// JPEG-codes a rendered frame as the camera driver does.
 pub fn jpeg(rgb: &[u8], camera: &Camera) -> Result<Vec<u8>> {
-    let mut out = Vec::new();
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, JPEG_QUALITY)
-        .write_image(
-            rgb,
-            camera.width,
-            camera.height,
-            image::ExtendedColorType::Rgb8,
-        )
-        .map_err(|e| Error::Image(e.to_string()))?;
-    Ok(out)
+    encode_jpeg(rgb, camera.width, camera.height, JPEG_QUALITY)
+}
+
+/// JPEG-codes an RGB8 image at `quality` with libjpeg-turbo (4:2:0, as a ROS camera driver's
+/// libjpeg does), one compressor per thread: a tenth of the `image` crate's encoding time,
+/// which was half of the simulator's and of closed-loop driving's.
+pub fn encode_jpeg(rgb: &[u8], width: u32, height: u32, quality: u8) -> Result<Vec<u8>> {
+    thread_local! {
+        static COMPRESSOR: std::cell::RefCell<Option<turbojpeg::Compressor>> =
+            const { std::cell::RefCell::new(None) };
+    }
+    let (w, h) = (width as usize, height as usize);
+    if rgb.len() != w * h * 3 {
+        return Err(Error::Image(format!(
+            "{} bytes are not a {width}x{height} RGB image",
+            rgb.len()
+        )));
+    }
+    let image = turbojpeg::Image {
+        pixels: rgb,
+        width: w,
+        pitch: 3 * w,
+        height: h,
+        format: turbojpeg::PixelFormat::RGB,
+    };
+    COMPRESSOR.with_borrow_mut(|slot| {
+        let c = match slot {
+            Some(c) => c,
+            None => slot.insert(turbojpeg::Compressor::new()?),
+        };
+        c.set_quality(i32::from(quality))?;
+        c.set_subsamp(turbojpeg::Subsamp::Sub2x2)?;
+        c.compress_to_vec(image)
+    })
+    .map_err(|e| Error::Image(e.to_string()))
 }
 
 /// Writes drive `index` as `dir/drive-NNN.mcap` with its truth beside it.
