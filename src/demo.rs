@@ -88,14 +88,16 @@ impl Plan {
                 batch_size: 32,
                 patterns: vec!["ccw-1".into(), "cw-2".into()],
             },
+            // Six drives from each start, a quarter of them bad (the paper scale's share), and
+            // a few gentle epochs, to stay within 5 minutes (README, "Which way it came out").
             Scale::Default => Plan {
-                drives: 16,
-                bad: vec![(DriveKind::Zigzag, 1), (DriveKind::NoStop, 3)],
-                held_out: 2,
+                drives: 48,
+                bad: vec![(DriveKind::Zigzag, 3), (DriveKind::NoStop, 9)],
+                held_out: 4,
                 seeds: vec![0, 1, 2],
-                epochs: 10,
-                lr: 3e-4,
-                batch_size: 32,
+                epochs: 4,
+                lr: 1e-4,
+                batch_size: 64,
                 patterns: all,
             },
             Scale::Paper => Plan {
@@ -424,7 +426,8 @@ pub fn table(results: &[QResult], plan: &Plan) -> String {
             Box::new(values(|s| Some(s.drive.lateral_rms), 3)),
         ),
         (
-            "closed loop: steering jitter (mean |Δturn|)",
+            // The bars escaped: the name sits in a Markdown table.
+            "closed loop: steering jitter (mean \\|Δturn\\|)",
             Box::new(values(|s| Some(s.drive.jitter), 3)),
         ),
         (

@@ -108,6 +108,9 @@ pub struct Driver {
     rng: StdRng,
     noise: [f64; 2],
     seen: std::collections::VecDeque<Pose>,
+    /// The stick the driver meant at the last tick, before the hand's noise: the rate limit
+    /// acts on it. (Fed the noisy stick, the limit let the noise compound tick after tick:
+    /// the forward wandered between 0.25 and 1.0 on straight corridor.)
     last: [f64; 2],
     phase: Phase,
     t: f64,
@@ -173,7 +176,7 @@ impl Driver {
         };
         let clean = noisy(self.steer(seen, s, self.clean_stop_s, None));
         let phase = self.phase;
-        let action = match self.phase {
+        let meant = match self.phase {
             Phase::Rest => {
                 if self.t >= st.rest {
                     self.phase = Phase::Driving;
@@ -189,16 +192,17 @@ impl Driver {
                 if a[0] <= 0.0 {
                     self.phase = Phase::Holding { since: self.t };
                 }
-                noisy(a)
+                a
             }
         };
+        let action = noisy(meant);
         // While resting or holding, the clean driver rests or holds too.
         let clean = match phase {
             Phase::Driving => clean,
             _ => action,
         };
         let action = action.map(|x| x.clamp(-1.0, 1.0));
-        self.last = action;
+        self.last = meant.map(|x| x.clamp(-1.0, 1.0));
         self.t += dt;
         let done = match self.phase {
             Phase::Holding { since } => self.t - since >= st.hold + 0.5,
@@ -212,7 +216,7 @@ impl Driver {
     }
 
     /// Pure pursuit towards the look-ahead point and a speed that stops at `stop_s`, from the
-    /// last stick position (rate-limited), with the zigzag's oscillation `zigzag` seconds into
+    /// stick meant at the last tick (rate-limited), with the zigzag's oscillation `zigzag` seconds into
     /// it.
     fn steer(&self, seen: Pose, s: f64, stop_s: f64, zigzag: Option<f64>) -> [f64; 2] {
         let st = self.style;

@@ -392,6 +392,14 @@ mod tests {
                 "pattern {p}: {still} still ticks"
             );
             assert!(d.ticks.iter().all(|t| t.action == t.clean), "pattern {p}");
+            // The hand's noise stays the size of its σ: it must not compound through the
+            // rate limit (it did, and the forward wandered up to full deflection).
+            let style = SimOptions::default().style;
+            let fastest = d.ticks.iter().map(|t| t.action[0]).fold(0.0, f64::max);
+            assert!(
+                fastest < style.cruise + 5.0 * style.noise[0],
+                "pattern {p}: forward up to {fastest:.2}"
+            );
         }
     }
 
