@@ -2,7 +2,7 @@
 //! camera frame is rendered, JPEG-coded and decoded and resized exactly as `qbc ingest` does, at
 //! the camera's 10 Hz; the chair moves at 50 Hz on the last command. A trial ends once the
 //! chair has rested for 2 s after moving, has not moved for 10 s (stuck at a wall), has run
-//! 3 m past the line, or is out of time.
+//! 3 m past the line, has turned back 2 m along its route, or is out of time.
 //!
 //! Metrics per trial: success (stopped within ±0.3 m of the line), the stop-distance error,
 //! whether it crossed the line (more than 0.3 m past it at any time), wall contacts, lateral RMS
@@ -35,6 +35,10 @@ const REST_S: f64 = 2.0;
 const STUCK_S: f64 = 10.0;
 /// How far past the line (m) a trial goes on before it ends.
 const RUN_ON: f64 = 3.0;
+/// How far back from its farthest point along the route (m) a chair may go before the trial
+/// ends: it has turned round, and driven on the wrong way its position would project onto
+/// other legs of the route (once as "crossed the line", lateral offsets of metres).
+const TURN_BACK: f64 = 2.0;
 
 /// What a controller is shown each control tick.
 pub struct Observation<'a> {
@@ -197,6 +201,8 @@ pub struct Trial {
     pub stop_error: Option<f64>,
     /// More than [`STOP_TOLERANCE`] past the line at some moment.
     pub crossed: bool,
+    /// Turned round: [`TURN_BACK`] back along the route from the farthest point it reached.
+    pub turned_back: bool,
     /// Times it ran into a wall.
     pub contacts: u32,
     /// RMS distance from the centre line (m).
@@ -234,10 +240,15 @@ pub fn run_trial(
     let (mut contacts, mut lateral_sq, mut max_s, mut sign_frames) = (0u32, 0.0, 0.0f64, 0usize);
     let mut turns = Vec::new();
     let mut ticks = 0;
+    let mut turned_back = false;
     while ticks < max_ticks {
         let (s, lateral) = route.project(pose.position);
         max_s = max_s.max(s);
         if s > route.line_s + RUN_ON {
+            break;
+        }
+        if s < max_s - TURN_BACK {
+            turned_back = true;
             break;
         }
         lateral_sq += lateral * lateral;
@@ -302,6 +313,7 @@ pub fn run_trial(
         success: stop_error.is_some_and(|e| e.abs() <= STOP_TOLERANCE),
         stop_error,
         crossed: max_s > route.line_s + STOP_TOLERANCE,
+        turned_back,
         contacts,
         lateral_rms: (lateral_sq / ticks.max(1) as f64).sqrt(),
         jitter,
@@ -534,6 +546,39 @@ mod tests {
         // It drives on past the line, round the corner or into a wall.
         assert!(t.crossed && !t.success, "{t:?}");
         assert!(t.stop_error.is_none_or(|e| e > STOP_TOLERANCE), "{t:?}");
+    }
+
+    /// Drives on for `after` seconds, then turns round on a tight arc and drives back.
+    struct TurnsRound {
+        after: f64,
+        t: f64,
+    }
+
+    impl Controller for TurnsRound {
+        fn image_size(&self) -> (u32, u32) {
+            (96, 96)
+        }
+        fn act(&mut self, _: &Observation) -> Result<[f64; 2]> {
+            self.t += 1.0 / f64::from(RATE_HZ);
+            Ok(match self.t {
+                t if t < self.after => [0.6, 0.0],
+                t if t < self.after + std::f64::consts::PI => [0.3, 1.0],
+                _ => [0.6, 0.0],
+            })
+        }
+    }
+
+    #[test]
+    fn a_chair_that_turns_round_ends_its_trial_without_crossing() {
+        let course = Course::new(0);
+        let p = Pattern::all()[1];
+        let mut c = TurnsRound { after: 6.0, t: 0.0 };
+        let t = run_trial(&course, &Camera::default(), &Chair::default(), p, &mut c)
+            .expect("trial");
+        assert!(t.turned_back && !t.crossed && !t.success, "{t:?}");
+        // Ended on its own leg of the route: the offset stays within the corridor.
+        assert!(t.lateral_rms < 1.0, "{t:?}");
+        assert!(t.seconds < 6.0 + std::f64::consts::PI + 6.0, "{t:?}");
     }
 
     #[test]

@@ -60,10 +60,11 @@ pub fn run(a: &DriveArgs) -> anyhow::Result<Outcome> {
     )?;
     writeln!(w, "|---|---|---|---|---|---|---|")?;
     for t in &s.trials {
-        let result = match (t.success, t.crossed) {
-            (true, _) => "stopped on the line",
-            (false, true) => "crossed the line",
-            (false, false) => "stopped short",
+        let result = match (t.success, t.crossed, t.turned_back) {
+            (true, ..) => "stopped on the line",
+            (false, true, _) => "crossed the line",
+            (false, false, true) => "turned back",
+            (false, false, false) => "stopped short",
         };
         writeln!(
             w,
