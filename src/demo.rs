@@ -89,7 +89,7 @@ impl Plan {
                 patterns: vec!["ccw-1".into(), "cw-2".into()],
             },
             // Six drives from each start, a quarter of them bad (the paper scale's share), and
-            // a few gentle epochs, to stay within 5 minutes (README, "Which way it came out").
+            // a few gentle epochs, to stay within 5 minutes (README, "The two commands").
             Scale::Default => Plan {
                 drives: 48,
                 bad: vec![(DriveKind::Zigzag, 3), (DriveKind::NoStop, 9)],
@@ -375,6 +375,9 @@ pub fn table(results: &[QResult], plan: &Plan) -> String {
         }
     };
     let n = plan.patterns.len();
+    let trials = |f: fn(&DriveSummary) -> usize| {
+        move |r: &QResult| counted(&r.seeds.iter().map(|s| f(&s.drive)).collect::<Vec<_>>(), n)
+    };
     let rows: Vec<Row> = vec![
         (
             "held-out NLL, clean drives (lower is better)",
@@ -390,24 +393,15 @@ pub fn table(results: &[QResult], plan: &Plan) -> String {
         ),
         (
             "closed loop: stopped on the line",
-            Box::new(move |r: &QResult| {
-                counted(
-                    &r.seeds
-                        .iter()
-                        .map(|s| s.drive.successes)
-                        .collect::<Vec<_>>(),
-                    n,
-                )
-            }),
+            Box::new(trials(|d| d.successes)),
         ),
         (
             "closed loop: crossed the line",
-            Box::new(move |r: &QResult| {
-                counted(
-                    &r.seeds.iter().map(|s| s.drive.crossed).collect::<Vec<_>>(),
-                    n,
-                )
-            }),
+            Box::new(trials(|d| d.crossed)),
+        ),
+        (
+            "closed loop: turned back",
+            Box::new(trials(|d| d.turned_back)),
         ),
         (
             "closed loop: mean stop error (m)",

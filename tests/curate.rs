@@ -101,7 +101,8 @@ fn injected_bad_drives_rank_lowest_and_score_low_where_they_go_wrong() {
                 // zero and below every clean drive's. Whether they also cross `--flag-z` (-3.5)
                 // hangs on the short training: with 8 epochs, seeds 1-3 flag 0.88-0.94 of the
                 // zigzag, seed 0 none of it (median z -2.3) though its episode is flagged
-                // (measured 2026-12-18; issue 10 is open on the frame rule).
+                // (measured 2026-12-18 with the `image` crate's JPEG encoder, before 9ff50d2; issue 10 is
+                // open on the frame rule).
                 let z = |pick: &dyn Fn(&&qbc_schemas::curation::SampleScore) -> bool| {
                     let mut z: Vec<f32> = samples.iter().filter(pick).map(|s| s.robust_z).collect();
                     z.sort_by(f32::total_cmp);

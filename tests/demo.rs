@@ -78,7 +78,9 @@ fn quick_demo_compares_both_q_and_ranks_a_bad_drive_lowest() {
     }
     // Every row of the Markdown table has its three columns: no bar unescaped in a cell.
     for line in table.lines() {
-        let bars = line.match_indices('|').filter(|(i, _)| !line[..*i].ends_with('\\'));
+        let bars = line
+            .match_indices('|')
+            .filter(|(i, _)| !line[..*i].ends_with('\\'));
         assert_eq!(bars.count(), 4, "{line}");
     }
     // One of its policies driven again, into a recording on the dataset's layout.

@@ -38,6 +38,8 @@ const RUN_ON: f64 = 3.0;
 /// How far back from its farthest point along the route (m) a chair may go before the trial
 /// ends: it has turned round, and driven on the wrong way its position would project onto
 /// other legs of the route (once as "crossed the line", lateral offsets of metres).
+/// (A projection jumps by at most 2·(1 − r/√2) m on an inner corner's diagonal for a chair of
+/// radius r: 1.5 m for the default 0.35 m, under this.)
 const TURN_BACK: f64 = 2.0;
 
 /// What a controller is shown each control tick.
@@ -353,6 +355,8 @@ pub struct DriveSummary {
     pub successes: usize,
     /// Trials that crossed the line.
     pub crossed: usize,
+    /// Trials that turned back along their route.
+    pub turned_back: usize,
     /// Mean |stop error| over the trials that came to rest (m).
     pub mean_abs_stop_error: Option<f64>,
     /// Wall contacts over all trials.
@@ -458,6 +462,7 @@ pub fn summarise(
         run,
         successes: trials.iter().filter(|t| t.success).count(),
         crossed: trials.iter().filter(|t| t.crossed).count(),
+        turned_back: trials.iter().filter(|t| t.turned_back).count(),
         mean_abs_stop_error: (!stops.is_empty())
             .then(|| stops.iter().map(|e| e.abs()).sum::<f64>() / stops.len() as f64),
         contacts: trials.iter().map(|t| t.contacts).sum(),
@@ -573,8 +578,8 @@ mod tests {
         let course = Course::new(0);
         let p = Pattern::all()[1];
         let mut c = TurnsRound { after: 6.0, t: 0.0 };
-        let t = run_trial(&course, &Camera::default(), &Chair::default(), p, &mut c)
-            .expect("trial");
+        let t =
+            run_trial(&course, &Camera::default(), &Chair::default(), p, &mut c).expect("trial");
         assert!(t.turned_back && !t.crossed && !t.success, "{t:?}");
         // Ended on its own leg of the route: the offset stays within the corridor.
         assert!(t.lateral_rms < 1.0, "{t:?}");

@@ -226,8 +226,8 @@ impl Driver {
             (target[1] - seen.position[1]).atan2(target[0] - seen.position[0]) - seen.heading;
         let alpha = alpha.sin().atan2(alpha.cos());
         let curvature = 2.0 * alpha.sin() / st.lookahead;
-        let v = st.cruise.max(self.last[0]);
-        let mut turn = (v * curvature).clamp(-1.0, 1.0);
+        // The meant forward never exceeds the cruise: the turn is planned at cruising speed.
+        let mut turn = (st.cruise * curvature).clamp(-1.0, 1.0);
         // Braking anticipates where the chair is by now, as a driver who knows the delay does.
         let to_stop = (stop_s - s - self.last[0] * self.v_max * st.delay).max(0.0);
         let braking = (2.0 * st.decel * to_stop).sqrt();

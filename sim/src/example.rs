@@ -9,7 +9,6 @@
 
 use std::path::Path;
 
-
 use qbc_ingest::Ros2McapWriter;
 
 use crate::Result;
@@ -117,7 +116,7 @@ fn render(s: &State, (w, h): (u32, u32)) -> Result<Vec<u8>> {
             px.extend_from_slice(&c);
         }
     }
-    crate::record::encode_jpeg(&px, w, h, 85)
+    crate::record::encode_jpeg(&px, w, h, crate::record::JPEG_QUALITY)
 }
 
 /// Writes `drives` (2 s lead-in, 5 s still gaps, 2 s lead-out) to `path` with the default

@@ -196,12 +196,14 @@ pub fn jpeg(rgb: &[u8], camera: &Camera) -> Result<Vec<u8>> {
 /// libjpeg does), one compressor per thread: a tenth of the `image` crate's encoding time,
 /// which was half of the simulator's and of closed-loop driving's.
 pub fn encode_jpeg(rgb: &[u8], width: u32, height: u32, quality: u8) -> Result<Vec<u8>> {
+    // A compressor's set-up costs about as much as coding a small frame: keep one per thread.
     thread_local! {
         static COMPRESSOR: std::cell::RefCell<Option<turbojpeg::Compressor>> =
             const { std::cell::RefCell::new(None) };
     }
     let (w, h) = (width as usize, height as usize);
-    if rgb.len() != w * h * 3 {
+    // turbojpeg asserts on a short buffer: refuse it here.
+    if Some(rgb.len()) != w.checked_mul(h).and_then(|n| n.checked_mul(3)) {
         return Err(Error::Image(format!(
             "{} bytes are not a {width}x{height} RGB image",
             rgb.len()
@@ -214,16 +216,23 @@ pub fn encode_jpeg(rgb: &[u8], width: u32, height: u32, quality: u8) -> Result<V
         height: h,
         format: turbojpeg::PixelFormat::RGB,
     };
-    COMPRESSOR.with_borrow_mut(|slot| {
-        let c = match slot {
-            Some(c) => c,
-            None => slot.insert(turbojpeg::Compressor::new()?),
-        };
-        c.set_quality(i32::from(quality))?;
-        c.set_subsamp(turbojpeg::Subsamp::Sub2x2)?;
-        c.compress_to_vec(image)
-    })
-    .map_err(|e| Error::Image(e.to_string()))
+    COMPRESSOR
+        .with_borrow_mut(|slot| {
+            let c = match slot {
+                Some(c) => c,
+                None => slot.insert(turbojpeg::Compressor::new()?),
+            };
+            let coded = c
+                .set_quality(i32::from(quality))
+                .and_then(|()| c.set_subsamp(turbojpeg::Subsamp::Sub2x2))
+                .and_then(|()| c.compress_to_vec(image));
+            // A compressor that failed may be left mid-frame: the next frame gets a new one.
+            if coded.is_err() {
+                *slot = None;
+            }
+            coded
+        })
+        .map_err(|e| Error::Image(e.to_string()))
 }
 
 /// Writes drive `index` as `dir/drive-NNN.mcap` with its truth beside it.
@@ -438,6 +447,28 @@ mod tests {
         assert!((mean(&zigzag, &speed) - mean(&clean, &speed)).abs() < 0.05);
         assert!(mean(&zigzag, &steering) > 2.0 * mean(&clean, &steering));
         assert!(past_line(&course, &zigzag).abs() < 0.2);
+    }
+
+    #[test]
+    fn frames_are_jpeg_coded_close_to_the_render_and_bad_sizes_refused() {
+        let (w, h) = (64u32, 48u32);
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i / 3 % w * 3) as u8).collect();
+        let jpeg = encode_jpeg(&rgb, w, h, JPEG_QUALITY).expect("coded");
+        let msg = qbc_ingest::msg::CompressedImageMsg {
+            stamp_ns: 0,
+            format: "jpeg",
+            data: &jpeg,
+        };
+        let back =
+            qbc_ingest::image::compressed_frame(&msg, (w, h), qbc_ingest::image::JpegDecode::Full)
+                .expect("decoded");
+        let error: f64 = (rgb.iter().zip(&back.data))
+            .map(|(a, b)| f64::from(a.abs_diff(*b)))
+            .sum::<f64>()
+            / rgb.len() as f64;
+        assert!(error < 2.0, "mean error {error}");
+        assert!(encode_jpeg(&rgb[1..], w, h, JPEG_QUALITY).is_err());
+        assert!(encode_jpeg(&rgb, u32::MAX, u32::MAX, JPEG_QUALITY).is_err());
     }
 
     #[test]

@@ -82,11 +82,12 @@ pub fn run(a: &DriveArgs) -> anyhow::Result<Outcome> {
     }
     writeln!(
         w,
-        "{}: {} of {} stopped on the line, {} crossed, {} wall contacts",
+        "{}: {} of {} stopped on the line, {} crossed, {} turned back, {} wall contacts",
         s.run,
         s.successes,
         s.trials.len(),
         s.crossed,
+        s.turned_back,
         s.contacts
     )?;
     if let Some((path, bytes)) = saved {
