@@ -282,10 +282,12 @@ pub fn run_trial(
         let step = chair.step(course, pose, command);
         contacts += u32::from(step.contact && !in_contact);
         in_contact = step.contact;
+        let turning = step.pose.heading != pose.heading;
         pose = step.pose;
         ticks += 1;
         // At rest means stopped by the stick: a chair pinned against a wall is not resting,
-        // only stuck (which ends the trial after `STUCK_S`).
+        // only stuck (which ends the trial after `STUCK_S`), and one turning on the spot is
+        // not resting either.
         stuck_ticks = if step.speed.abs() > 0.0 {
             0
         } else {
@@ -294,7 +296,7 @@ pub fn run_trial(
         if stuck_ticks as f64 >= STUCK_S * f64::from(RATE_HZ) {
             break;
         }
-        if step.speed.abs() > 0.0 || step.contact {
+        if step.speed.abs() > 0.0 || step.contact || turning {
             moved |= step.speed.abs() > 0.0;
             rest_ticks = 0;
         } else if moved {
@@ -571,6 +573,36 @@ mod tests {
                 _ => [0.6, 0.0],
             })
         }
+    }
+
+    /// Drives on for 3 s, turns on the spot for 3 s, then lets go of the stick.
+    struct TurnsOnTheSpot {
+        t: f64,
+    }
+
+    impl Controller for TurnsOnTheSpot {
+        fn image_size(&self) -> (u32, u32) {
+            (96, 96)
+        }
+        fn act(&mut self, _: &Observation) -> Result<[f64; 2]> {
+            self.t += 1.0 / f64::from(RATE_HZ);
+            Ok(match self.t {
+                t if t < 3.0 => [0.6, 0.0],
+                t if t < 6.0 => [0.0, 0.5],
+                _ => [0.0, 0.0],
+            })
+        }
+    }
+
+    #[test]
+    fn turning_on_the_spot_is_not_resting() {
+        let course = Course::new(0);
+        let p = Pattern::all()[0];
+        let mut c = TurnsOnTheSpot { t: 0.0 };
+        let t =
+            run_trial(&course, &Camera::default(), &Chair::default(), p, &mut c).expect("trial");
+        // Rested for 2 s once the turning stopped, not 2 s into it.
+        assert!(t.stop_error.is_some() && t.seconds > 7.5, "{t:?}");
     }
 
     #[test]
