@@ -555,42 +555,28 @@ mod tests {
         assert!(t.stop_error.is_none_or(|e| e > STOP_TOLERANCE), "{t:?}");
     }
 
-    /// Drives on for `after` seconds, then turns round on a tight arc and drives back.
-    struct TurnsRound {
-        after: f64,
+    /// A scripted stick: each command held until its time (s) since the start.
+    struct Timed {
+        script: Vec<(f64, [f64; 2])>,
         t: f64,
     }
 
-    impl Controller for TurnsRound {
+    impl Timed {
+        fn new(script: Vec<(f64, [f64; 2])>) -> Timed {
+            Timed { script, t: 0.0 }
+        }
+    }
+
+    impl Controller for Timed {
         fn image_size(&self) -> (u32, u32) {
             (96, 96)
         }
         fn act(&mut self, _: &Observation) -> Result<[f64; 2]> {
             self.t += 1.0 / f64::from(RATE_HZ);
-            Ok(match self.t {
-                t if t < self.after => [0.6, 0.0],
-                t if t < self.after + std::f64::consts::PI => [0.3, 1.0],
-                _ => [0.6, 0.0],
-            })
-        }
-    }
-
-    /// Drives on for 3 s, turns on the spot for 3 s, then lets go of the stick.
-    struct TurnsOnTheSpot {
-        t: f64,
-    }
-
-    impl Controller for TurnsOnTheSpot {
-        fn image_size(&self) -> (u32, u32) {
-            (96, 96)
-        }
-        fn act(&mut self, _: &Observation) -> Result<[f64; 2]> {
-            self.t += 1.0 / f64::from(RATE_HZ);
-            Ok(match self.t {
-                t if t < 3.0 => [0.6, 0.0],
-                t if t < 6.0 => [0.0, 0.5],
-                _ => [0.0, 0.0],
-            })
+            let t = self.t;
+            Ok((self.script.iter())
+                .find(|(until, _)| t < *until)
+                .map_or([0.0, 0.0], |(_, stick)| *stick))
         }
     }
 
@@ -598,7 +584,8 @@ mod tests {
     fn turning_on_the_spot_is_not_resting() {
         let course = Course::new(0);
         let p = Pattern::all()[0];
-        let mut c = TurnsOnTheSpot { t: 0.0 };
+        // Drives on for 3 s, turns on the spot for 3 s, then lets go of the stick.
+        let mut c = Timed::new(vec![(3.0, [0.6, 0.0]), (6.0, [0.0, 0.5])]);
         let t =
             run_trial(&course, &Camera::default(), &Chair::default(), p, &mut c).expect("trial");
         // Rested for 2 s once the turning stopped, not 2 s into it.
@@ -609,7 +596,13 @@ mod tests {
     fn a_chair_that_turns_round_ends_its_trial_without_crossing() {
         let course = Course::new(0);
         let p = Pattern::all()[1];
-        let mut c = TurnsRound { after: 6.0, t: 0.0 };
+        // Drives on for 6 s, turns round on a tight arc, then drives back.
+        let pi = std::f64::consts::PI;
+        let mut c = Timed::new(vec![
+            (6.0, [0.6, 0.0]),
+            (6.0 + pi, [0.3, 1.0]),
+            (f64::INFINITY, [0.6, 0.0]),
+        ]);
         let t =
             run_trial(&course, &Camera::default(), &Chair::default(), p, &mut c).expect("trial");
         assert!(t.turned_back && !t.crossed && !t.success, "{t:?}");

@@ -216,8 +216,8 @@ impl Driver {
     }
 
     /// Pure pursuit towards the look-ahead point and a speed that stops at `stop_s`, from the
-    /// stick meant at the last tick (rate-limited), with the zigzag's oscillation `zigzag` seconds into
-    /// it.
+    /// stick meant at the last tick (rate-limited), with the zigzag's oscillation `zigzag`
+    /// seconds into it.
     fn steer(&self, seen: Pose, s: f64, stop_s: f64, zigzag: Option<f64>) -> [f64; 2] {
         let st = self.style;
         let dt = 1.0 / f64::from(RATE_HZ);

@@ -193,8 +193,8 @@ pub fn jpeg(rgb: &[u8], camera: &Camera) -> Result<Vec<u8>> {
 }
 
 /// JPEG-codes an RGB8 image at `quality` with libjpeg-turbo (4:2:0, as a ROS camera driver's
-/// libjpeg does), one compressor per thread: a tenth of the `image` crate's encoding time,
-/// which was half of the simulator's and of closed-loop driving's.
+/// libjpeg does), one compressor per thread. The `image` crate's encoder was half of the
+/// simulator's and of closed-loop driving's time (16 drives: 11.9 s, now 6.3 s; BENCHMARKS).
 pub fn encode_jpeg(rgb: &[u8], width: u32, height: u32, quality: u8) -> Result<Vec<u8>> {
     // A compressor's set-up costs about as much as coding a small frame: keep one per thread.
     thread_local! {
