@@ -5,8 +5,8 @@
 
 For each `scores/<run>/samples.parquet`: precision and recall of qbc's flags (`flagged`) over
 the training drives and over all drives, how many false flags lie in the held-out drives and in
-the first 10 frames of a drive (starts from rest), and, per bad drive, the median robust
-z-score of its departing frames: near 0 means the policy imitates them, and no rule on the
+the first 10 frames of a drive (starts from rest), and, per bad drive, the median surprise
+of its departing frames: near ln 2 (0.69) means the policy imitates them, and no rule on the
 likelihood can find them. The truth is each log's `*.truth.json` (`departs` per frame).
 Needs pyarrow (scripts/setup.sh installs it).
 """
@@ -45,7 +45,7 @@ def main():
         episode = np.array(rows["episode_index"])
         bad = np.array([departs[(e, t)] for e, t in zip(episode, rows["log_time_ns"])])
         flagged = np.array(rows["flagged"])
-        z = np.array(rows["robust_z"])
+        surprise = np.array(rows["surprise"])
         start = np.array(rows["frame_index"]) < 10
         trained = ~np.isin(episode, list(held_out))
 
@@ -57,14 +57,14 @@ def main():
 
         false = flagged & ~bad
         per_drive = ", ".join(
-            f"{e} {kind[e]} {np.median(z[(episode == e) & bad]):.2f}"
+            f"{e} {kind[e]} {np.median(surprise[(episode == e) & bad]):.1f}"
             for e in sorted({int(e) for e in episode[bad]})
         )
         print(
             f"{name} (held out {sorted(held_out)}): trained drives {pr(trained)}, "
             f"all drives {pr(np.ones_like(trained))}; false flags {false.sum()}, "
             f"{(false & ~trained).sum()} in held-out drives, {(false & start).sum()} at starts; "
-            f"median z of departing frames: {per_drive}"
+            f"median surprise of departing frames: {per_drive}"
         )
 
 

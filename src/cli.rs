@@ -397,21 +397,19 @@ pub struct ScoreArgs {
     /// Frames per forward pass.
     #[arg(long, default_value_t = scoring().batch_size)]
     pub batch_size: usize,
-    /// A frame is low when the robust z-score of its logp is below −Z.
-    #[arg(long, default_value_t = scoring().flag_z, value_name = "Z")]
-    pub flag_z: f64,
-    /// Low frames at most this many frames apart form one segment.
-    #[arg(long, default_value_t = scoring().merge_gap, value_name = "FRAMES")]
-    pub merge_gap: usize,
-    /// Shorter segments are not flagged.
-    #[arg(long, default_value_t = scoring().min_segment, value_name = "FRAMES")]
-    pub min_segment: usize,
-    /// An episode is flagged when the robust z-score of its mean weight is below −Z…
-    #[arg(long, default_value_t = scoring().episode_z, value_name = "Z")]
-    pub episode_z: f64,
-    /// …or when more than this fraction of its frames is flagged.
-    #[arg(long, default_value_t = scoring().episode_fraction, value_name = "FRACTION")]
-    pub episode_fraction: f64,
+    /// A frame is surprising when ½·Σ((a − μ)/σ)² of its recorded action exceeds this (nats;
+    /// a policy that fits the frame goes this far out with odds e^−NATS).
+    #[arg(long, default_value_t = scoring().flag_surprise, value_name = "NATS")]
+    pub flag_surprise: f64,
+    /// The first seconds of every episode are never flagged (setting off from rest).
+    #[arg(long, default_value_t = scoring().skip_start_s, value_name = "SECONDS")]
+    pub skip_start: f64,
+    /// Surprising frames at most this many seconds apart form one segment.
+    #[arg(long, default_value_t = scoring().merge_gap_s, value_name = "SECONDS")]
+    pub merge_gap: f64,
+    /// Shorter segments are not flagged (seconds).
+    #[arg(long, default_value_t = scoring().min_segment_s, value_name = "SECONDS")]
+    pub min_segment: f64,
     /// Thumbnails of the worst moments in the report.
     #[arg(long, default_value_t = scoring().thumbnails)]
     pub thumbnails: usize,

@@ -97,32 +97,31 @@ fn injected_bad_drives_rank_lowest_and_score_low_where_they_go_wrong() {
         match wrong {
             Some(_) if DRIVES[i] == Drive::NoStop => {}
             Some((from, to)) => {
-                // The wrong part's frames score low: their median robust z-score is well below
-                // zero and below every clean drive's. Whether they also cross `--flag-z` (-3.5)
-                // hangs on the short training: with 8 epochs, seeds 1-3 flag 0.88-0.94 of the
-                // zigzag, seed 0 none of it (median z -2.3) though its episode is flagged
-                // (measured 2026-12-18 with the `image` crate's JPEG encoder, before 9ff50d2; issue 10 is
-                // open on the frame rule).
-                let z = |pick: &dyn Fn(&&qbc_schemas::curation::SampleScore) -> bool| {
-                    let mut z: Vec<f32> = samples.iter().filter(pick).map(|s| s.robust_z).collect();
-                    z.sort_by(f32::total_cmp);
-                    z.get(z.len() / 2).copied().unwrap_or(f32::NAN)
+                // The wrong part's frames surprise the policy: their median surprise is well
+                // above a fitted frame's (ln 2) and above every clean drive's. Whether they
+                // also cross `--flag-surprise` hangs on the short training (issue 10's
+                // measurements were made on the simulator's corridor, BENCHMARKS).
+                let median = |pick: &dyn Fn(&&qbc_schemas::curation::SampleScore) -> bool| {
+                    let mut x: Vec<f32> = samples.iter().filter(pick).map(|s| s.surprise).collect();
+                    x.sort_by(f32::total_cmp);
+                    x.get(x.len() / 2).copied().unwrap_or(f32::NAN)
                 };
-                let inside =
-                    z(&|s| s.episode_index == i as i64 && (*from..=*to).contains(&s.log_time_ns));
+                let inside = median(&|s| {
+                    s.episode_index == i as i64 && (*from..=*to).contains(&s.log_time_ns)
+                });
                 let clean = (truth.wrong.iter().enumerate())
                     .filter(|(_, w)| w.is_none())
-                    .map(|(j, _)| z(&|s| s.episode_index == j as i64))
-                    .fold(f32::INFINITY, f32::min);
+                    .map(|(j, _)| median(&|s| s.episode_index == j as i64))
+                    .fold(f32::NEG_INFINITY, f32::max);
                 assert!(
-                    inside <= -1.5 && inside < clean,
-                    "drive {i}: the wrong part's median z {inside:.2}, the lowest clean drive's {clean:.2}"
+                    inside >= 3.0 && inside > clean,
+                    "drive {i}: the wrong part's median surprise {inside:.2}, the highest clean drive's {clean:.2}"
                 );
             }
             None => {
-                // Starts from rest and the stop are flagged in clean drives too (the image does
-                // not say when the driver sets off; issue 10 is open on it): bounded loosely
-                // over the whole drive, tightly over its driving between them.
+                // Starts from rest are never flagged, and a moment of surprise alone does not
+                // make a segment: bounded loosely over the whole drive, tightly over its
+                // driving after the start.
                 let share = flagged_share(&|_| true);
                 assert!(share <= 0.3, "clean drive {i}: {share:.2} flagged");
                 let (first, last) = (frames[0].log_time_ns, frames[frames.len() - 1].log_time_ns);
@@ -139,7 +138,7 @@ fn injected_bad_drives_rank_lowest_and_score_low_where_they_go_wrong() {
     let html = scores.join("report.html");
     let md = std::fs::read_to_string(scores.join("report.md")).expect("report.md");
     assert!(
-        md.contains("robust z-score") && md.contains("--flag-z"),
+        md.contains("surprise") && md.contains("--flag-surprise") && md.contains("--skip-start"),
         "{md}"
     );
     assert!(scores.join("plots/episodes.png").is_file());

@@ -173,11 +173,11 @@ fn escape(s: &str) -> String {
         .replace('"', "&quot;")
 }
 
-/// The frames at the worst moments: lowest `logp` first, at most one per `spacing` frames of
-/// an episode, so the thumbnails show different moments.
+/// The frames at the worst moments: flagged frames first, most surprising first, at most one
+/// per `spacing` frames of an episode and first one per episode.
 fn worst_moments(samples: &[SampleScore], n: usize, spacing: i64) -> Vec<SampleScore> {
     let mut order: Vec<&SampleScore> = samples.iter().collect();
-    order.sort_by(|a, b| a.logp.total_cmp(&b.logp));
+    order.sort_by(|a, b| (b.flagged.cmp(&a.flagged)).then(b.surprise.total_cmp(&a.surprise)));
     let mut picked: Vec<SampleScore> = Vec::new();
     // First the worst frame of each episode, then more of the same episodes.
     for one_per_episode in [true, false] {
@@ -223,14 +223,17 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
     blocks.push(Block::Paragraph(format!(
         "Each frame's weight is ρ = π(a|s)^(1−q) = exp((1−q)·logp) with q = {q}, and weight = \
          ρ / mean ρ (mean ρ = {mean_rho:.4}): a weight of 1 is an average frame, and q-BC gave \
-         each frame that share of an average frame's gradient. A frame is low when the robust \
-         z-score of its logp, (logp − median) / (1.4826·MAD), is below −{fz} (--flag-z); with \
-         median {med:.3} and robust SD {sd:.3} that is logp < {thr:.3}. Low frames at most {gap} \
-         frames apart are merged (--merge-gap), and runs of at least {min} frames (--min-segment) \
-         become flagged segments. Episodes are ranked by {by} (rank 1 = lowest){why_by}. An \
-         episode is flagged when the robust z-score of its {by} among the episodes is \
-         below −{ez} (--episode-z; {by} < {ethr:.3}) or when more than {frac:.0} % of its \
-         frames are in flagged segments (--episode-fraction).",
+         each frame that share of an average frame's gradient. A flag means the frame \
+         contradicts the other demonstrations, not that it is hard: a frame is surprising when \
+         the surprise of its recorded action, ½·Σ((a − μ)/σ)² under the policy's mean μ and \
+         spread σ, exceeds {fs} nats (--flag-surprise; a policy that fits a frame goes that far \
+         out with odds e^−{fs}; the median frame's surprise here is {med:.2}, and {n} frames exceed \
+         the threshold). A driver's timing alone surprises the policy for a moment: setting off from rest \
+         (a still image does not say when), so the first {skip} s of every episode are never \
+         flagged (--skip-start), and the last metre of braking, so only runs of at least {min} s \
+         (--min-segment), with gaps of at most {gap} s merged (--merge-gap), become flagged segments: a contradiction is kept up. Episodes are \
+         ranked by {by} (rank 1 = lowest){why_by}. An episode is flagged when it holds a \
+         flagged segment: a low {by} alone marks an unfamiliar drive, not a wrong one.",
         by = s.ranked_by.words(),
         why_by = match s.ranked_by {
             RankedBy::MeanWeight => "",
@@ -240,15 +243,12 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
         },
         q = s.q,
         mean_rho = s.mean_rho,
-        fz = o.flag_z,
-        med = s.logp_median,
-        sd = s.logp_scale,
-        thr = s.frame_threshold_logp,
-        gap = o.merge_gap,
-        min = o.min_segment,
-        ez = o.episode_z,
-        ethr = s.episode_threshold,
-        frac = 100.0 * o.episode_fraction,
+        fs = o.flag_surprise,
+        med = s.surprise_median,
+        n = s.surprising_frames,
+        skip = o.skip_start_s,
+        gap = o.merge_gap_s,
+        min = o.min_segment_s,
     )));
 
     if let Some(t) = &s.truth {
@@ -491,47 +491,35 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
         }
     }
 
-    // The logp histogram; the low tail is gathered into the first bin.
-    blocks.push(Block::Heading("Distribution of logp".into()));
-    let mut logp: Vec<f64> = scores.samples.iter().map(|s| s.logp as f64).collect();
-    logp.sort_by(f64::total_cmp);
-    let pick = |f: f64| logp.get(((logp.len() as f64 - 1.0) * f) as usize).copied();
-    if let (Some(lo), Some(hi)) = (pick(0.005), pick(1.0)) {
-        // The ignored frames can lie hundreds of nats below the rest: the axis shows the
-        // threshold's neighbourhood and gathers the far tail into the first bin.
-        let thr = s.frame_threshold_logp;
-        let lo = lo.min(thr).max(thr - 3.0 * (hi - thr).max(1.0));
-        const BINS: usize = 40;
-        let width = ((hi - lo) / BINS as f64).max(1e-9);
+    // The surprise histogram; the far tail is gathered into the last bin.
+    blocks.push(Block::Heading("Distribution of the surprise".into()));
+    if !scores.samples.is_empty() {
+        // Ignored frames can lie hundreds of nats out: the axis shows the threshold's
+        // neighbourhood, three times its width.
+        let thr = o.flag_surprise;
+        let hi = 3.0 * thr.max(1.0);
+        const BINS: usize = 45;
+        let width = hi / BINS as f64;
         let mut counts = [0u64; BINS];
-        for &v in &logp {
-            counts[(((v - lo) / width).max(0.0) as usize).min(BINS - 1)] += 1;
+        for x in &scores.samples {
+            let bin = (x.surprise as f64 / width).max(0.0) as usize;
+            counts[bin.min(BINS - 1)] += 1;
         }
         let bars = BarChart {
-            title: format!(
-                "logp of every frame (red: below the low threshold {:.2})",
-                s.frame_threshold_logp
-            ),
-            x_label: format!("logp (first bin holds everything below {lo:.1})"),
+            title: format!("surprise of every frame (red: above the threshold {thr})"),
+            x_label: format!("surprise, nats (last bin holds everything above {hi:.0})"),
             y_label: "frames".into(),
-            bars: counts
-                .iter()
-                .enumerate()
+            bars: (counts.iter().enumerate())
                 .map(|(i, &c)| {
-                    let a = lo + i as f64 * width;
-                    (
-                        a,
-                        a + width,
-                        c as f64,
-                        a + width / 2.0 < s.frame_threshold_logp,
-                    )
+                    let a = i as f64 * width;
+                    (a, a + width, c as f64, a + width / 2.0 > thr)
                 })
                 .collect(),
             ..BarChart::default()
         };
         blocks.push(Block::Pictures(vec![Picture {
-            file: "plots/logp_histogram.png".into(),
-            caption: "Histogram of logp".into(),
+            file: "plots/surprise_histogram.png".into(),
+            caption: "Histogram of the surprise".into(),
             png: plot::png(900, 360, &[Chart::Bar(bars)])?,
         }]));
     }
@@ -597,7 +585,7 @@ mod tests {
             logp,
             rho: 1.0,
             weight: 1.0,
-            robust_z: 0.0,
+            surprise: -logp,
             flagged: false,
         }
     }

@@ -1,10 +1,19 @@
 //! Scores every frame of a dataset with a trained policy (DESIGN §7): `logp`, the q-weight
-//! `ρ = exp((1−q)·logp)` and `weight = ρ / mean ρ`; flags frames whose `logp` is far below
-//! the rest, merges them into segments, and ranks and flags the episodes.
+//! `ρ = exp((1−q)·logp)` and `weight = ρ / mean ρ`; flags the runs of frames whose recorded
+//! action the policy finds surprising, and ranks and flags the episodes.
 //!
-//! Why robust statistics: the frames to find are the ones the policy refused to imitate, so
-//! their `logp` is extreme. A mean and standard deviation would be dragged by exactly those
-//! frames; the median and the MAD are not (Iglewicz & Hoaglin's modified z-score, 3.5).
+//! Why the surprise `½·Σ((a − μ)/σ)²` and not a z-score of `logp` among the frames: under
+//! q < 1 the policy fits the majority tightly, the median absolute deviation of `logp` is
+//! about one nat, and a robust z-score called thousands of clean frames 100-585 SDs low (the
+//! 2026-12-18 demo: 1 303 of 2 021 flags on clean frames). The surprise is measured against
+//! the policy's own spread: for a policy that fits a frame it is Exp(1)-distributed (two
+//! action dimensions), so `--flag-surprise 20` means odds of e⁻²⁰ per frame, whatever the
+//! dataset's share of bad drives or the policy's σ.
+//!
+//! Why segments of a minimum length and a skipped start: a frame contradicts the other
+//! demonstrations when the driver *keeps* doing what they would not (a zigzag, driving on at
+//! the sign); a driver's timing alone (setting off from rest, where a still image does not
+//! say when; the last metre of braking) surprises the policy for a second or less.
 
 use std::ops::Range;
 use std::path::Path;
@@ -24,17 +33,14 @@ pub struct ScoreOptions {
     pub q: Option<f64>,
     /// Frames per inference batch.
     pub batch_size: usize,
-    /// A frame is low when its robust z-score of `logp` is below `−flag_z`.
-    pub flag_z: f64,
-    /// Low frames separated by at most this many frames join one segment.
-    pub merge_gap: usize,
-    /// Segments shorter than this many frames are not flagged.
-    pub min_segment: usize,
-    /// An episode is flagged when the robust z-score of its mean weight (at q = 1, of its
-    /// mean `logp`) is below `−episode_z`…
-    pub episode_z: f64,
-    /// …or when more than this fraction of its frames is flagged.
-    pub episode_fraction: f64,
+    /// A frame is surprising when its surprise `½·Σ((a − μ)/σ)²` exceeds this (nats).
+    pub flag_surprise: f64,
+    /// The first seconds of every episode are never flagged: the chair sets off from rest.
+    pub skip_start_s: f64,
+    /// Surprising frames separated by at most this many seconds join one segment.
+    pub merge_gap_s: f64,
+    /// Segments shorter than this many seconds are not flagged.
+    pub min_segment_s: f64,
     /// Thumbnails of the worst moments in the report.
     pub thumbnails: usize,
 }
@@ -44,11 +50,10 @@ impl Default for ScoreOptions {
         ScoreOptions {
             q: None,
             batch_size: 256,
-            flag_z: 3.5,
-            merge_gap: 5,
-            min_segment: 5,
-            episode_z: 3.5,
-            episode_fraction: 0.3,
+            flag_surprise: 20.0,
+            skip_start_s: 1.0,
+            merge_gap_s: 1.0,
+            min_segment_s: 2.0,
             thumbnails: 8,
         }
     }
@@ -115,14 +120,13 @@ pub struct Summary {
     pub logp_median: f64,
     /// `1.4826 × MAD` of `logp`, the robust standard deviation.
     pub logp_scale: f64,
-    /// Frames with `logp` below this are low (`median − flag_z × scale`).
-    pub frame_threshold_logp: f64,
-    /// What the episodes are ranked and flagged by.
+    /// Median surprise of the frames (ln 2 ≈ 0.69 for a policy that fits them all).
+    pub surprise_median: f64,
+    /// Frames above `flag_surprise`, before segments are formed.
+    pub surprising_frames: usize,
+    /// What the episodes are ranked by.
     #[serde(default)]
     pub ranked_by: RankedBy,
-    /// Episodes whose value (`ranked_by`) is below this are outliers.
-    #[serde(alias = "episode_threshold_weight")]
-    pub episode_threshold: f64,
     /// Frames in flagged segments.
     pub flagged_frames: usize,
     /// Flagged segments.
@@ -179,6 +183,14 @@ pub fn robust_location_scale(values: &[f64]) -> (f64, f64) {
     (m, scale)
 }
 
+/// The surprise `½·Σ((a − μ)/σ)²` of a prediction's recorded action: `−logp` less the
+/// Gaussian's normalising terms `Σ ln σ + (d/2)·ln 2π`.
+pub fn surprise(p: &Prediction) -> f64 {
+    let log_std: f64 = p.log_std.iter().map(|&l| f64::from(l)).sum();
+    let half_log_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln() * p.log_std.len() as f64;
+    -f64::from(p.logp) - log_std - half_log_2pi
+}
+
 /// `(x − median) / scale`, 0 when the scale is 0.
 fn z(x: f64, (median, scale): (f64, f64)) -> f64 {
     if scale > 0.0 {
@@ -223,10 +235,9 @@ pub fn score_predictions(
     let n = predictions.len().max(1) as f64;
     let mean_rho = rho.iter().sum::<f64>() / n;
     let frame_stats = robust_location_scale(&logp);
-    let mut samples: Vec<SampleScore> = predictions
-        .iter()
-        .zip(&rho)
-        .map(|(p, &r)| SampleScore {
+    let surprise: Vec<f64> = predictions.iter().map(surprise).collect();
+    let mut samples: Vec<SampleScore> = (predictions.iter().zip(&rho).zip(&surprise))
+        .map(|((p, &r), &surprise)| SampleScore {
             episode_index: p.episode_index,
             frame_index: p.frame_index,
             index: p.index,
@@ -238,7 +249,7 @@ pub fn score_predictions(
             } else {
                 1.0
             },
-            robust_z: z(p.logp as f64, frame_stats) as f32,
+            surprise: surprise as f32,
             flagged: false,
         })
         .collect();
@@ -251,6 +262,12 @@ pub fn score_predictions(
     };
     let mut segments = Vec::new();
     let mut episodes = Vec::new();
+    let frames_of = |seconds: f64| (seconds * f64::from(ds.info.fps)).round() as usize;
+    let (skip, gap, min_len) = (
+        frames_of(o.skip_start_s),
+        frames_of(o.merge_gap_s),
+        frames_of(o.min_segment_s),
+    );
     let mut start = 0;
     for e in &ds.episodes {
         let len = e.length as usize;
@@ -258,11 +275,10 @@ pub fn score_predictions(
             break;
         };
         start += len;
-        let low: Vec<bool> = frames
-            .iter()
-            .map(|s| (s.robust_z as f64) < -o.flag_z)
+        let low: Vec<bool> = (frames.iter().enumerate())
+            .map(|(i, s)| i >= skip && s.surprise as f64 > o.flag_surprise)
             .collect();
-        let runs = merge_runs(&low, o.merge_gap, o.min_segment);
+        let runs = merge_runs(&low, gap, min_len);
         for r in &runs {
             let part = &mut frames[r.clone()];
             part.iter_mut().for_each(|s| s.flagged = true);
@@ -320,25 +336,25 @@ pub fn score_predictions(
         let e = &mut episodes[i];
         e.rank = rank as i64 + 1;
         e.robust_z = z(by.of(e), episode_stats) as f32;
-        let mut reasons = Vec::new();
-        if (e.robust_z as f64) < -o.episode_z {
-            reasons.push(format!(
-                "{} {:.3} is {:.1} robust SDs below the median episode's {:.3}",
+        // An episode is flagged by its segments alone: a low mean weight without one is an
+        // unfamiliar drive (a held-out one, a rare start), not a contradiction. (A robust
+        // z-score of the mean weight below −3.5 also flagged a clean drive in two of three
+        // demo runs, BENCHMARKS.)
+        e.flagged = e.segments > 0;
+        e.reason = if e.flagged {
+            format!(
+                "{} flagged segment{} ({:.0} % of its frames); {} {:.3}, {:.1} robust SDs from \
+                 the median episode's",
+                e.segments,
+                if e.segments == 1 { "" } else { "s" },
+                100.0 * e.flagged_fraction,
                 by.words(),
                 by.of(e),
-                -e.robust_z,
-                episode_stats.0
-            ));
-        }
-        if (e.flagged_fraction as f64) > o.episode_fraction {
-            reasons.push(format!(
-                "{:.0} % of its frames are in flagged segments (limit {:.0} %)",
-                100.0 * e.flagged_fraction,
-                100.0 * o.episode_fraction
-            ));
-        }
-        e.flagged = !reasons.is_empty();
-        e.reason = reasons.join("; ");
+                e.robust_z,
+            )
+        } else {
+            String::new()
+        };
     }
     let ranking: Vec<i64> = order.iter().map(|&i| episodes[i].episode_index).collect();
     let summary = Summary {
@@ -352,9 +368,9 @@ pub fn score_predictions(
         mean_rho,
         logp_median: frame_stats.0,
         logp_scale: frame_stats.1,
-        frame_threshold_logp: frame_stats.0 - o.flag_z * frame_stats.1,
+        surprise_median: robust_location_scale(&surprise).0,
+        surprising_frames: surprise.iter().filter(|&&x| x > o.flag_surprise).count(),
         ranked_by: by,
-        episode_threshold: episode_stats.0 - o.episode_z * episode_stats.1,
         flagged_frames: samples.iter().filter(|s| s.flagged).count(),
         segments: segments.len(),
         flagged_episodes: ranking

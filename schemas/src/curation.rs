@@ -36,8 +36,10 @@ pub struct SampleScore {
     pub rho: f32,
     /// `ρ / mean(ρ)` over the dataset.
     pub weight: f32,
-    /// Robust z-score of `logp`: `(logp − median) / (1.4826·MAD)`.
-    pub robust_z: f32,
+    /// The surprise of the recorded action, `½·Σ((a − μ)/σ)²` (nats): the policy's `−logp`
+    /// without its `σ` terms. A policy that fits the frame puts probability `exp(−surprise)`
+    /// on actions at least this far out (two action dimensions).
+    pub surprise: f32,
     /// Part of a flagged segment.
     pub flagged: bool,
 }
@@ -115,6 +117,7 @@ mod col {
     pub const RHO: &str = "rho";
     pub const WEIGHT: &str = "weight";
     pub const ROBUST_Z: &str = "robust_z";
+    pub const SURPRISE: &str = "surprise";
     pub const FLAGGED: &str = "flagged";
     pub const SEGMENT_INDEX: &str = "segment_index";
     pub const START_FRAME: &str = "start_frame";
@@ -145,7 +148,7 @@ pub fn write_samples(path: &Path, rows: &[SampleScore]) -> Result<()> {
         .f32(col::LOGP, |r| r.logp)
         .f32(col::RHO, |r| r.rho)
         .f32(col::WEIGHT, |r| r.weight)
-        .f32(col::ROBUST_Z, |r| r.robust_z)
+        .f32(col::SURPRISE, |r| r.surprise)
         .bool(col::FLAGGED, |r| r.flagged)
         .finish()?;
     io::write_parquet(path, &[batch])
@@ -166,7 +169,7 @@ pub fn read_samples(path: &Path) -> Result<Vec<SampleScore>> {
             c.f32(col::LOGP)?,
             c.f32(col::RHO)?,
             c.f32(col::WEIGHT)?,
-            c.f32(col::ROBUST_Z)?,
+            c.f32(col::SURPRISE)?,
         );
         let flagged = c.bool(col::FLAGGED)?;
         out.extend((0..b.num_rows()).map(|r| SampleScore {
@@ -177,7 +180,7 @@ pub fn read_samples(path: &Path) -> Result<Vec<SampleScore>> {
             logp: lp.value(r),
             rho: rho.value(r),
             weight: w.value(r),
-            robust_z: z.value(r),
+            surprise: z.value(r),
             flagged: flagged.value(r),
         }));
     }
@@ -274,7 +277,7 @@ mod tests {
             logp: -5.5,
             rho: 0.33,
             weight: 0.5,
-            robust_z: -4.0,
+            surprise: 12.5,
             flagged: true,
         }];
         let path = dir.path().join(files::SAMPLES);

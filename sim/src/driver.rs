@@ -8,8 +8,13 @@
 //!   line round the corner, and stops only `overshoot` metres later (a driver who missed the
 //!   sign and stops once the corner is behind them).
 //!
-//! Every command comes with the clean driver's command at the same perceived state and stick
-//! position ([`Command::clean`]): the ground truth of where a recorded action departs.
+//! Every command comes with the clean driver's command at the same perceived state
+//! ([`Command::clean`]): the ground truth of where a recorded action departs. The clean driver
+//! has a hand of its own (its own rate-limited stick), so a no-stop drive departs from where
+//! the clean driver starts braking, not only where it would already stand still; and once the
+//! chair is past the clean stop, the clean driver's route goes on from the stick in hand (as it
+//! does for the drives that pass that corridor on their way), so driving on departs nowhere,
+//! and stopping there departs throughout.
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -68,6 +73,8 @@ const STOP_SPREAD: f64 = 0.15;
 const ZIGZAG_AMPLITUDE: f64 = 0.45;
 /// Period of the zigzag (s).
 const ZIGZAG_PERIOD: f64 = 2.4;
+/// A chair this far past its clean stop (m) has missed it: the clean driver drives on.
+const PAST_STOP: f64 = 0.3;
 
 /// What the driver does at one control tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -112,6 +119,10 @@ pub struct Driver {
     /// acts on it. (Fed the noisy stick, the limit let the noise compound tick after tick:
     /// the forward wandered between 0.25 and 1.0 on straight corridor.)
     last: [f64; 2],
+    /// The stick the clean driver meant at the last tick, in the same states.
+    clean_last: [f64; 2],
+    /// The chair has passed the clean stop: the clean driver's route goes on from there.
+    clean_past_stop: bool,
     phase: Phase,
     t: f64,
 }
@@ -143,6 +154,8 @@ impl Driver {
             noise: [0.0; 2],
             seen: std::collections::VecDeque::new(),
             last: [0.0; 2],
+            clean_last: [0.0; 2],
+            clean_past_stop: false,
             phase: Phase::Rest,
             t: 0.0,
         }
@@ -174,7 +187,20 @@ impl Driver {
             ],
             false => [0.0, 0.0],
         };
-        let clean = noisy(self.steer(seen, s, self.clean_stop_s, None));
+        let past_stop = s > self.clean_stop_s + PAST_STOP;
+        let clean_stop = if past_stop {
+            // The clean driver placed here drives on from the stick in hand, as a drive
+            // passing this corridor does.
+            if !self.clean_past_stop {
+                self.clean_past_stop = true;
+                self.clean_last = self.last;
+            }
+            f64::INFINITY
+        } else {
+            self.clean_stop_s
+        };
+        let clean_meant = self.steer(seen, s, clean_stop, None, self.clean_last);
+        let clean = noisy(clean_meant);
         let phase = self.phase;
         let meant = match self.phase {
             Phase::Rest => {
@@ -188,7 +214,7 @@ impl Driver {
                 let zigzag = (self.kind == DriveKind::Zigzag
                     && (self.zigzag[0]..self.zigzag[1]).contains(&s))
                 .then(|| self.t - *self.zigzag_since.get_or_insert(self.t));
-                let a = self.steer(seen, s, self.stop_s, zigzag);
+                let a = self.steer(seen, s, self.stop_s, zigzag, self.last);
                 if a[0] <= 0.0 {
                     self.phase = Phase::Holding { since: self.t };
                 }
@@ -196,13 +222,15 @@ impl Driver {
             }
         };
         let action = noisy(meant);
-        // While resting or holding, the clean driver rests or holds too.
-        let clean = match phase {
-            Phase::Driving => clean,
-            _ => action,
+        // While resting, or holding on its own stop, the clean driver rests or holds too.
+        let (clean, clean_meant) = match phase {
+            Phase::Rest => (action, meant),
+            Phase::Holding { .. } if !past_stop => (action, meant),
+            _ => (clean, clean_meant),
         };
         let action = action.map(|x| x.clamp(-1.0, 1.0));
         self.last = meant.map(|x| x.clamp(-1.0, 1.0));
+        self.clean_last = clean_meant.map(|x| x.clamp(-1.0, 1.0));
         self.t += dt;
         let done = match self.phase {
             Phase::Holding { since } => self.t - since >= st.hold + 0.5,
@@ -216,9 +244,16 @@ impl Driver {
     }
 
     /// Pure pursuit towards the look-ahead point and a speed that stops at `stop_s`, from the
-    /// stick meant at the last tick (rate-limited), with the zigzag's oscillation `zigzag`
-    /// seconds into it.
-    fn steer(&self, seen: Pose, s: f64, stop_s: f64, zigzag: Option<f64>) -> [f64; 2] {
+    /// stick `last` meant at the last tick (rate-limited), with the zigzag's oscillation
+    /// `zigzag` seconds into it.
+    fn steer(
+        &self,
+        seen: Pose,
+        s: f64,
+        stop_s: f64,
+        zigzag: Option<f64>,
+        last: [f64; 2],
+    ) -> [f64; 2] {
         let st = self.style;
         let dt = 1.0 / f64::from(RATE_HZ);
         let target = self.route.at(s + st.lookahead);
@@ -229,13 +264,11 @@ impl Driver {
         // The meant forward never exceeds the cruise: the turn is planned at cruising speed.
         let mut turn = (st.cruise * curvature).clamp(-1.0, 1.0);
         // Braking anticipates where the chair is by now, as a driver who knows the delay does.
-        let to_stop = (stop_s - s - self.last[0] * self.v_max * st.delay).max(0.0);
+        let to_stop = (stop_s - s - last[0] * self.v_max * st.delay).max(0.0);
         let braking = (2.0 * st.decel * to_stop).sqrt();
         let wanted = (st.cruise - 0.25 * turn.abs()).min(braking);
         let step = st.forward_rate * dt;
-        let forward = wanted
-            .clamp(self.last[0] - step, self.last[0] + step)
-            .max(0.0);
+        let forward = wanted.clamp(last[0] - step, last[0] + step).max(0.0);
         let forward = if to_stop < 0.03 { 0.0 } else { forward };
         if let Some(t) = zigzag {
             turn += ZIGZAG_AMPLITUDE * (2.0 * std::f64::consts::PI * t / ZIGZAG_PERIOD).sin();

@@ -450,6 +450,40 @@ mod tests {
     }
 
     #[test]
+    fn a_no_stop_drive_departs_from_the_clean_braking_and_where_it_stops_late() {
+        let (course, clean) = drive(DriveKind::Clean, 1, 7);
+        let (_, no_stop) = drive(DriveKind::NoStop, 1, 7);
+        let route = course.route(Pattern::all()[1]);
+        let s = |t: &Tick| route.project(t.pose.position).0;
+        let departs = |t: &Tick| (t.action[0] - t.clean[0]).abs() > DEPARTURE;
+        // The clean driver, with its own hand, is braking before the line: departing there.
+        // The clean driver's last descent below 0.5 of forward is its braking for the line.
+        let braking = clean.ticks.iter().rposition(|t| t.action[0] > 0.5).unwrap();
+        let first = no_stop.ticks.iter().position(departs).unwrap();
+        assert!(
+            s(&no_stop.ticks[first]) < route.line_s,
+            "departs at the line at the latest"
+        );
+        assert!(
+            first.abs_diff(braking) < RATE_HZ as usize / 2,
+            "departs at tick {first}, the clean driver brakes at {braking}"
+        );
+        // Past the line it drives on as the clean drives through a corridor do, then stops
+        // where no clean driver stops: that stop departs throughout.
+        let past: Vec<&Tick> = (no_stop.ticks.iter())
+            .filter(|t| s(t) > route.line_s + 1.0)
+            .collect();
+        assert!(past.iter().any(|t| t.action[0] > 0.5 && !departs(t)));
+        let held: Vec<&&Tick> = past.iter().filter(|t| t.action == [0.0, 0.0]).collect();
+        assert!(
+            held.len() >= 3 * RATE_HZ as usize,
+            "{} ticks held",
+            held.len()
+        );
+        assert!(held.iter().all(|t| departs(t)));
+    }
+
+    #[test]
     fn frames_are_jpeg_coded_close_to_the_render_and_bad_sizes_refused() {
         let (w, h) = (64u32, 48u32);
         let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i / 3 % w * 3) as u8).collect();

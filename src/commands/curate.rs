@@ -11,11 +11,10 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
     let o = qbc_curate::ScoreOptions {
         q: a.q,
         batch_size: a.batch_size,
-        flag_z: a.flag_z,
-        merge_gap: a.merge_gap,
-        min_segment: a.min_segment,
-        episode_z: a.episode_z,
-        episode_fraction: a.episode_fraction,
+        flag_surprise: a.flag_surprise,
+        skip_start_s: a.skip_start,
+        merge_gap_s: a.merge_gap,
+        min_segment_s: a.min_segment,
         thumbnails: a.thumbnails,
     };
     let ds = qbc_schemas::Dataset::open(&a.dataset)?;
@@ -43,8 +42,12 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
     )?;
     writeln!(
         w,
-        "flagged: {} frames in {} segments (logp < {:.3}); episodes {:?}",
-        s.flagged_frames, s.segments, s.frame_threshold_logp, s.flagged_episodes
+        "flagged: {} frames in {} segments ({} frames of surprise > {}); episodes {:?}",
+        s.flagged_frames,
+        s.segments,
+        s.surprising_frames,
+        s.options.flag_surprise,
+        s.flagged_episodes
     )?;
     if let Some(t) = &s.truth {
         let pr = |c: &qbc_curate::truth::Counts| {
