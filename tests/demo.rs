@@ -73,7 +73,11 @@ fn quick_demo_compares_both_q_and_ranks_a_bad_drive_lowest() {
     // 2026-12-19's rule; asserted with margins of 0.09 and 0.14. The full-size figures, with
     // every bad drive found, are in BENCHMARKS ("Curation against the simulator's truth").
     let frames = &results[1]["seeds"][0]["agreement"]["frames"];
-    let n = |k: &str| frames[k].as_f64().unwrap_or_else(|| panic!("{k}: {frames}"));
+    let n = |k: &str| {
+        frames[k]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{k}: {frames}"))
+    };
     assert!(n("both") >= 0.9 * n("flagged"), "precision: {frames}");
     assert!(n("both") >= 0.5 * n("wrong"), "recall: {frames}");
     let table = r["table"].as_str().expect("table");

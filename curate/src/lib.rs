@@ -2,7 +2,8 @@
 //!
 //! In: a [`qbc_schemas`] dataset and a run folder of [`qbc_train`]. Out: a scores folder.
 //! - [`score`]: every frame's `logp`, `ρ = exp((1−q)·logp)` and `weight = ρ / mean ρ`; low
-//!   frames by a robust z-score, merged into segments; episodes ranked and outliers flagged;
+//!   runs of surprising frames (`½·Σ((a − μ)/σ)²` kept high) as segments; episodes ranked,
+//!   and flagged by their segments;
 //! - [`write_scores`]: `samples.parquet`, `segments.parquet`, `episodes.parquet`,
 //!   `summary.json`, `report.md` (plots beside it) and a self-contained `report.html`;
 //! - [`truth`]: the flags against ground truth (the simulator's `*.truth.json`): precision
@@ -38,7 +39,7 @@ pub use error::{Error, Result};
 pub use export::{Drop, ExportOptions, ExportSummary, Kept, export};
 pub use score::{
     RankedBy, ScoreOptions, Scores, Summary, merge_runs, robust_location_scale, score,
-    score_predictions,
+    score_predictions, surprise,
 };
 
 /// `report.md`.

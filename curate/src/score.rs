@@ -411,6 +411,23 @@ mod tests {
     }
 
     #[test]
+    fn surprise_is_half_the_squared_distance_in_sigmas() {
+        // a = (1, −2) under μ = 0, σ = (1, 2): z = (1, −1), so ½·Σz² = 1; logp adds
+        // −Σ ln σ − ln 2π.
+        let logp = -1.0 - 2f64.ln() - (2.0 * std::f64::consts::PI).ln();
+        let p = Prediction {
+            episode_index: 0,
+            frame_index: 0,
+            index: 0,
+            log_time_ns: 0,
+            mean: [0.0, 0.0],
+            log_std: [0.0, 2f32.ln()],
+            logp: logp as f32,
+        };
+        assert!((surprise(&p) - 1.0).abs() < 1e-6, "{}", surprise(&p));
+    }
+
+    #[test]
     fn runs_merge_across_small_gaps_and_short_ones_drop() {
         let low: Vec<bool> = "..xx.x..........xxxxx...x."
             .chars()
