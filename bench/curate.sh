@@ -23,7 +23,7 @@ echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -
 echo "| setting | sim seed | train seed | bad frames: precision / recall | bad episodes flagged | clean episodes flagged |"
 echo "|---|---|---|---|---|---|"
 for sim in $sims; do
-  data="$work/sim$sim"
+  data="$work/sim$sim-${bad//[:,]/-}"
   if [ ! -f "$data/dataset/meta/info.json" ]; then
     rm -rf "$data" && mkdir -p "$data"
     "$bin" sim -o "$data/logs" --drives 48 --bad "$bad" --seed "$sim" > /dev/null

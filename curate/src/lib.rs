@@ -1,7 +1,7 @@
 //! # qbc-curate: which demonstrations the q-BC policy refused to imitate, and why
 //!
 //! In: a [`qbc_schemas`] dataset and a run folder of [`qbc_train`]. Out: a scores folder.
-//! - [`score`]: every frame's `logp`, `ρ = exp((1−q)·logp)` and `weight = ρ / mean ρ`; low
+//! - [`score`]: every frame's `logp`, `ρ = exp((1−q)·logp)` and `weight = ρ / mean ρ`;
 //!   runs of surprising frames (`½·Σ((a − μ)/σ)²` kept high) as segments; episodes ranked,
 //!   and flagged by their segments;
 //! - [`write_scores`]: `samples.parquet`, `segments.parquet`, `episodes.parquet`,

@@ -13,7 +13,7 @@
 //! Why segments of a minimum length and a skipped start: a frame contradicts the other
 //! demonstrations when the driver *keeps* doing what they would not (a zigzag, driving on at
 //! the sign); a driver's timing alone (setting off from rest, where a still image does not
-//! say when; the last metre of braking) surprises the policy for a second or less.
+//! say when; the last metre of braking) surprises the policy for 1.5 s at most.
 
 use std::ops::Range;
 use std::path::Path;
@@ -26,8 +26,10 @@ use qbc_train::Run;
 
 use crate::error::{Error, Result};
 
-/// How frames, segments and episodes are flagged; every threshold is a CLI flag.
+/// How frames, segments and episodes are flagged; every threshold is a CLI flag. (Options of
+/// an older summary that are gone are ignored; missing ones take their defaults.)
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct ScoreOptions {
     /// Tsallis q of ρ; `None` takes the run's q.
     pub q: Option<f64>,
@@ -37,12 +39,32 @@ pub struct ScoreOptions {
     pub flag_surprise: f64,
     /// The first seconds of every episode are never flagged: the chair sets off from rest.
     pub skip_start_s: f64,
-    /// Surprising frames separated by at most this many seconds join one segment.
+    /// Surprising frames with at most this many seconds of other frames between them join
+    /// one segment.
     pub merge_gap_s: f64,
     /// Segments shorter than this many seconds are not flagged.
     pub min_segment_s: f64,
     /// Thumbnails of the worst moments in the report.
     pub thumbnails: usize,
+}
+
+impl ScoreOptions {
+    /// Refuses thresholds that are negative or not finite, naming the flag.
+    pub fn check(&self) -> Result<()> {
+        for (flag, v) in [
+            ("--flag-surprise", self.flag_surprise),
+            ("--skip-start", self.skip_start_s),
+            ("--merge-gap", self.merge_gap_s),
+            ("--min-segment", self.min_segment_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::Options(format!(
+                    "{flag} must be a finite number ≥ 0, not {v}"
+                )));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for ScoreOptions {
@@ -121,8 +143,10 @@ pub struct Summary {
     /// `1.4826 × MAD` of `logp`, the robust standard deviation.
     pub logp_scale: f64,
     /// Median surprise of the frames (ln 2 ≈ 0.69 for a policy that fits them all).
+    #[serde(default)]
     pub surprise_median: f64,
     /// Frames above `flag_surprise`, before segments are formed.
+    #[serde(default)]
     pub surprising_frames: usize,
     /// What the episodes are ranked by.
     #[serde(default)]
@@ -218,6 +242,7 @@ pub fn merge_runs(low: &[bool], gap: usize, min_len: usize) -> Vec<Range<usize>>
 pub fn score(ds: &Dataset, run: &Run, o: &ScoreOptions, progress: &dyn Progress) -> Result<Scores> {
     let q = o.q.unwrap_or(run.q());
     qbc_train::check_q(q).map_err(Error::Options)?;
+    o.check()?;
     let predictions = qbc_train::predict(ds, run, o.batch_size, progress)?;
     Ok(score_predictions(ds, &run.dir, &predictions, q, o))
 }
@@ -262,7 +287,7 @@ pub fn score_predictions(
     };
     let mut segments = Vec::new();
     let mut episodes = Vec::new();
-    let frames_of = |seconds: f64| (seconds * f64::from(ds.info.fps)).round() as usize;
+    let frames_of = |seconds: f64| (seconds * f64::from(ds.info.fps.max(1))).round() as usize;
     let (skip, gap, min_len) = (
         frames_of(o.skip_start_s),
         frames_of(o.merge_gap_s),
@@ -343,8 +368,8 @@ pub fn score_predictions(
         e.flagged = e.segments > 0;
         e.reason = if e.flagged {
             format!(
-                "{} flagged segment{} ({:.0} % of its frames); {} {:.3}, {:.1} robust SDs from \
-                 the median episode's",
+                "{} flagged segment{} ({:.0} % of its frames); {} {:.3}, robust z-score {:.1} \
+                 among the episodes",
                 e.segments,
                 if e.segments == 1 { "" } else { "s" },
                 100.0 * e.flagged_fraction,
@@ -369,7 +394,9 @@ pub fn score_predictions(
         logp_median: frame_stats.0,
         logp_scale: frame_stats.1,
         surprise_median: robust_location_scale(&surprise).0,
-        surprising_frames: surprise.iter().filter(|&&x| x > o.flag_surprise).count(),
+        surprising_frames: (samples.iter())
+            .filter(|s| s.surprise as f64 > o.flag_surprise)
+            .count(),
         ranked_by: by,
         flagged_frames: samples.iter().filter(|s| s.flagged).count(),
         segments: segments.len(),

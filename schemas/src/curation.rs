@@ -101,7 +101,7 @@ pub struct EpisodeScore {
     /// Robust z-score of its ranking value (mean weight, or mean `logp` at q = 1) among the
     /// episodes.
     pub robust_z: f32,
-    /// An outlier episode.
+    /// It holds a flagged segment.
     pub flagged: bool,
     /// Why it was flagged (empty when not).
     pub reason: String,

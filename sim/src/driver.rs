@@ -187,7 +187,10 @@ impl Driver {
             ],
             false => [0.0, 0.0],
         };
-        let past_stop = s > self.clean_stop_s + PAST_STOP;
+        // Only a drive that means to stop elsewhere gets past its clean stop: a clean drive that
+        // rolls a little too far is still holding on its own stop.
+        let past_stop =
+            self.stop_s > self.clean_stop_s + PAST_STOP && s > self.clean_stop_s + PAST_STOP;
         let clean_stop = if past_stop {
             // The clean driver placed here drives on from the stick in hand, as a drive
             // passing this corridor does.
