@@ -45,7 +45,7 @@ fn scored_drives(tmp: &Dir) -> (ExampleLog, PathBuf, PathBuf) {
 }
 
 #[test]
-fn injected_bad_drives_rank_lowest_and_score_low_where_they_go_wrong() {
+fn injected_bad_drives_rank_lowest_and_surprise_the_policy_where_they_go_wrong() {
     let tmp = Dir::new();
     let (truth, ds, run) = scored_drives(&tmp);
     let dataset = Dataset::open(&ds).expect("dataset");
@@ -77,11 +77,11 @@ fn injected_bad_drives_rank_lowest_and_score_low_where_they_go_wrong() {
         "flagged episodes {flagged:?}, injected {bad:?}"
     );
 
-    // The zigzag's wrong part scores low and little of the clean drives is flagged. The no-stop
-    // drive is only checked by its rank above: its wrong part (driving on past the stop line)
-    // shows a sign larger than any clean frame does, so no clean drive contradicts it and how
-    // much of it a short training flags varies from run to run (the generator's limit; the
-    // notes say more).
+    // The zigzag's wrong part surprises the policy and little of the clean drives is flagged.
+    // The no-stop drive is only checked by its rank above: its wrong part (driving on past the
+    // stop line) shows a sign larger than any clean frame does, so no clean drive contradicts
+    // it and how much of it a short training flags varies from run to run (the generator's
+    // limit; the notes say more).
     let samples = read_samples(&scores.join("samples.parquet")).expect("samples");
     let segments = read_segments(&scores.join("segments.parquet")).expect("segments");
     assert!(!segments.is_empty());
@@ -122,7 +122,7 @@ fn injected_bad_drives_rank_lowest_and_score_low_where_they_go_wrong() {
             None => {
                 // Starts from rest are never flagged, and a moment of surprise alone does not
                 // make a segment: bounded loosely over the whole drive, tightly over its
-                // driving after the start.
+                // driving between its first and last 4 s.
                 let share = flagged_share(&|_| true);
                 assert!(share <= 0.3, "clean drive {i}: {share:.2} flagged");
                 let (first, last) = (frames[0].log_time_ns, frames[frames.len() - 1].log_time_ns);
