@@ -288,6 +288,7 @@ pub fn score_predictions(
     let mut segments = Vec::new();
     let mut episodes = Vec::new();
     let frames_of = |seconds: f64| (seconds * f64::from(ds.info.fps.max(1))).round() as usize;
+    let surprising = |s: &SampleScore| s.surprise as f64 > o.flag_surprise;
     let (skip, gap, min_len) = (
         frames_of(o.skip_start_s),
         frames_of(o.merge_gap_s),
@@ -301,7 +302,7 @@ pub fn score_predictions(
         };
         start += len;
         let low: Vec<bool> = (frames.iter().enumerate())
-            .map(|(i, s)| i >= skip && s.surprise as f64 > o.flag_surprise)
+            .map(|(i, s)| i >= skip && surprising(s))
             .collect();
         let runs = merge_runs(&low, gap, min_len);
         for r in &runs {
@@ -394,9 +395,7 @@ pub fn score_predictions(
         logp_median: frame_stats.0,
         logp_scale: frame_stats.1,
         surprise_median: robust_location_scale(&surprise).0,
-        surprising_frames: (samples.iter())
-            .filter(|s| s.surprise as f64 > o.flag_surprise)
-            .count(),
+        surprising_frames: samples.iter().filter(|s| surprising(s)).count(),
         ranked_by: by,
         flagged_frames: samples.iter().filter(|s| s.flagged).count(),
         segments: segments.len(),
