@@ -39,8 +39,9 @@ for sim in $sims; do
 import json, sys
 s = json.load(open(sys.argv[1])); t = s["truth"]
 f, e = t["frames"], t["episodes"]
-p = f["both"] / max(f["flagged"], 1); r = f["both"] / max(f["wrong"], 1)
-print(f"| {sys.argv[2]} | {sys.argv[3]} | {sys.argv[4]} | {p:.3f} / {r:.3f} | "
+p = f"{f['both'] / f['flagged']:.3f}" if f["flagged"] else "– (none flagged)"
+r = f["both"] / max(f["wrong"], 1)
+print(f"| {sys.argv[2]} | {sys.argv[3]} | {sys.argv[4]} | {p} / {r:.3f} | "
       f"{e['both']} of {e['wrong']} | {e['flagged'] - e['both']} |")
 PY
   done

@@ -5,7 +5,7 @@
 
 For each `scores/<run>/samples.parquet`: precision and recall of qbc's flags (`flagged`) over
 the training drives and over all drives, how many false flags lie in the held-out drives and in
-the first 10 frames of a drive (starts from rest), and, per bad drive, the median surprise
+the first 3 s of a drive (setting off from rest; `qbc score` skips the first 1 s), and, per bad drive, the median surprise
 of its departing frames: near ln 2 (0.69) means the policy imitates them, and no rule on the
 likelihood can find them. The truth is each log's `*.truth.json` (`departs` per frame).
 Needs pyarrow (scripts/setup.sh installs it).
@@ -27,6 +27,7 @@ def main():
         help="episodes held out of training (default: each run's config.json test_episodes)",
     )
     a = ap.parse_args()
+    fps = json.load(open(f"{a.demo}/dataset/meta/info.json"))["fps"]
     sources = pq.read_table(f"{a.demo}/dataset/meta/qbc/sources.parquet").to_pylist()
     departs, kind = {}, {}
     for s in sources:
@@ -46,7 +47,7 @@ def main():
         bad = np.array([departs[(e, t)] for e, t in zip(episode, rows["log_time_ns"])])
         flagged = np.array(rows["flagged"])
         surprise = np.array(rows["surprise"])
-        start = np.array(rows["frame_index"]) < 10
+        start = np.array(rows["frame_index"]) < 3 * fps
         trained = ~np.isin(episode, list(held_out))
 
         def pr(mask):
@@ -63,7 +64,7 @@ def main():
         print(
             f"{name} (held out {sorted(held_out)}): trained drives {pr(trained)}, "
             f"all drives {pr(np.ones_like(trained))}; false flags {false.sum()}, "
-            f"{(false & ~trained).sum()} in held-out drives, {(false & start).sum()} at starts; "
+            f"{(false & ~trained).sum()} in held-out drives, {(false & start).sum()} in the first 3 s; "
             f"median surprise of departing frames: {per_drive}"
         )
 

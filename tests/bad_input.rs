@@ -408,3 +408,55 @@ fn a_broken_image_mid_drive_splits_the_episode_and_keeps_raw_actions_in_step() {
         assert!(raw.values.iter().all(|v| *v == [0.5, f64::from(0.1f32)]));
     }
 }
+
+/// Header stamps in the reverse of the recording order: every frame waits in pass 2 for the
+/// one stamped first, which comes last. Within `--max-reorder-mb` that is converted; beyond,
+/// the log is refused with advice that works, and nothing is written.
+#[test]
+fn frames_far_out_of_stamp_order_are_refused_beyond_the_reorder_bound() {
+    let tmp = Dir::new();
+    let log = tmp.path("reversed.mcap");
+    let mut w = Ros2McapWriter::create(&log).expect("create");
+    let mut noise = 1u32;
+    for k in 0..500 {
+        let t = T0 + k * 20 * MS;
+        w.joy("/whill/states/joy", t, t, &[0.1, 0.5]).expect("joy");
+        if k % 5 == 1 {
+            // 96x96 of noise: about 27 KB as PNG, 100 frames over 1 MB.
+            let px: Vec<u8> = (0..96 * 96 * 3)
+                .map(|_| {
+                    noise = noise.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                    (noise >> 24) as u8
+                })
+                .collect();
+            let stamp = T0 + (500 - k) * 20 * MS;
+            w.rgb8_image("/camera/color/image_raw", t, stamp, 96, 96, &px)
+                .expect("image");
+        }
+    }
+    w.finish().expect("finish");
+    let ingest = |extra: &[&str]| {
+        let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![&"ingest", &log, &"-o"];
+        let ds = tmp.path("ds");
+        args.push(&ds);
+        args.extend(extra.iter().map(|a| a as &dyn AsRef<std::ffi::OsStr>));
+        qbc(&args)
+    };
+    let refused = ingest(&["--stamp", "header", "--max-reorder-mb", "1"]);
+    assert_eq!(refused.status.code(), Some(1), "{}", text(&refused.stdout));
+    let err = text(&refused.stderr);
+    assert!(
+        err.contains("reversed.mcap")
+            && err.contains("--max-reorder-mb")
+            && err.contains("--stamp log"),
+        "{err}"
+    );
+    assert!(!tmp.path("ds").join("meta").exists());
+    for ok in [&["--stamp", "header"][..], &["--max-reorder-mb", "1"][..]] {
+        let out = ingest(ok);
+        assert_eq!(out.status.code(), Some(0), "{ok:?}: {}", text(&out.stderr));
+        let ds = Dataset::open(&tmp.path("ds")).expect("open");
+        assert_eq!(ds.info.total_frames, 100, "{ok:?}");
+        std::fs::remove_dir_all(tmp.path("ds")).expect("clean");
+    }
+}

@@ -228,7 +228,7 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
          the surprise of its recorded action, ½·Σ((a − μ)/σ)² under the policy's mean μ and \
          spread σ, exceeds {fs} nats (--flag-surprise; a policy that fits a frame goes that far \
          out with odds e^−{fs}; the median frame's surprise here is {med:.2}, and {n} frames \
-         exceed the threshold). A driver's timing alone surprises the policy for a moment: \
+         after the starts exceed the threshold). A driver's timing alone surprises the policy for a moment: \
          setting off from rest (a still image does not say when), so nothing in the first \
          {skip} s of an episode is flagged (--skip-start), and the last metre of braking, so \
          only runs of at least {min} s (--min-segment), with gaps of at most {gap} s merged \
@@ -356,11 +356,11 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
     // Segments, worst first.
     blocks.push(Block::Heading("Flagged segments".into()));
     let mut segments = scores.segments.clone();
-    segments.sort_by(|a, b| a.mean_logp.total_cmp(&b.mean_logp));
+    segments.sort_by(|a, b| b.mean_surprise.total_cmp(&a.mean_surprise));
     const MAX_ROWS: usize = 100;
     if segments.len() > MAX_ROWS {
         blocks.push(Block::Paragraph(format!(
-            "The {MAX_ROWS} with the lowest mean logp of {} segments; all are in segments.parquet.",
+            "The {MAX_ROWS} most surprising of {} segments; all are in segments.parquet.",
             segments.len()
         )));
     }
@@ -372,6 +372,7 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
             "frames",
             "seconds in episode",
             "log time (s)",
+            "mean surprise",
             "mean logp",
             "min logp",
             "mean weight",
@@ -397,6 +398,7 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
                         seconds(g.start_log_time_ns),
                         seconds(g.end_log_time_ns)
                     ),
+                    format!("{:.1}", g.mean_surprise),
                     format!("{:.3}", g.mean_logp),
                     format!("{:.3}", g.min_logp),
                     weight(g.mean_weight),
@@ -463,13 +465,14 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
                 file: file(""),
                 caption: format!(
                     "episode {} frame {} ({:.1} s; log time {} s): recorded [{:.2}, {:.2}], \
-                     logp {:.2}, weight {}",
+                     surprise {:.1}, logp {:.2}, weight {}",
                     w.episode_index,
                     w.frame_index,
                     w.frame_index as f64 / fps,
                     seconds(w.log_time_ns),
                     row.action[0],
                     row.action[1],
+                    w.surprise,
                     w.logp,
                     weight(w.weight)
                 ),

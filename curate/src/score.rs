@@ -145,7 +145,8 @@ pub struct Summary {
     /// Median surprise of the frames (ln 2 ≈ 0.69 for a policy that fits them all).
     #[serde(default)]
     pub surprise_median: f64,
-    /// Frames above `flag_surprise`, before segments are formed.
+    /// Frames above `flag_surprise` after every episode's start (`skip_start_s`), before
+    /// segments are formed.
     #[serde(default)]
     pub surprising_frames: usize,
     /// What the episodes are ranked by.
@@ -294,7 +295,7 @@ pub fn score_predictions(
         frames_of(o.merge_gap_s),
         frames_of(o.min_segment_s),
     );
-    let mut start = 0;
+    let (mut start, mut surprising_frames) = (0, 0);
     for e in &ds.episodes {
         let len = e.length as usize;
         let Some(frames) = samples.get_mut(start..(start + len).min(predictions.len())) else {
@@ -304,6 +305,7 @@ pub fn score_predictions(
         let low: Vec<bool> = (frames.iter().enumerate())
             .map(|(i, s)| i >= skip && surprising(s))
             .collect();
+        surprising_frames += low.iter().filter(|l| **l).count();
         let runs = merge_runs(&low, gap, min_len);
         for r in &runs {
             let part = &mut frames[r.clone()];
@@ -321,6 +323,7 @@ pub fn score_predictions(
                 mean_logp: mean(|s| s.logp) as f32,
                 min_logp: part.iter().map(|s| s.logp).fold(f32::INFINITY, f32::min),
                 mean_weight: mean(|s| s.weight) as f32,
+                mean_surprise: mean(|s| s.surprise) as f32,
                 source_file: source_file(e.episode_index as i64),
             });
         }
@@ -395,7 +398,7 @@ pub fn score_predictions(
         logp_median: frame_stats.0,
         logp_scale: frame_stats.1,
         surprise_median: robust_location_scale(&surprise).0,
-        surprising_frames: samples.iter().filter(|s| surprising(s)).count(),
+        surprising_frames,
         ranked_by: by,
         flagged_frames: samples.iter().filter(|s| s.flagged).count(),
         segments: segments.len(),

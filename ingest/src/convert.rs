@@ -314,6 +314,7 @@ pub fn convert(
         planned: &planned,
         next: (0, 0),
         decoded: HashMap::new(),
+        waiting_bytes: 0,
         part: writer.stage_part(key, &file, rate_hz)?,
         raw: Vec::new(),
         split: o.split,
@@ -352,9 +353,23 @@ pub fn convert(
                         .topic(&img.topic.name),
                 );
             }
-            stager.decoded.insert(s, r.ok());
+            stager.hold(s, r.ok());
         }
-        stager.stage_ready()
+        stager.stage_ready()?;
+        // Header stamps put a frame out of file order by a few messages, not by gigabytes.
+        if stager.waiting_bytes as u64 > o.max_reorder_mb << 20 {
+            return Err(Error::Image {
+                path: log.path.clone(),
+                topic: img.topic.name.clone(),
+                message: format!(
+                    "over {} MB of frames wait for one earlier by its stamp but later in the \
+                     file (--max-reorder-mb): the stamps are far from the recording order; \
+                     ingest with --stamp log",
+                    o.max_reorder_mb
+                ),
+            });
+        }
+        Ok(())
     };
     let mut k = 0usize;
     log::scan(log, &|t| t.name == img.topic.name, &mut |_, _, data| {
@@ -370,7 +385,7 @@ pub fn convert(
     flush(&mut batch, &mut stager, &mut faults)?;
     // A frame pass 2 never reached (the log changed under us) is a lost frame like a bad image.
     for s in (k..seq).filter(|s| needed[*s]) {
-        stager.decoded.insert(s, None);
+        stager.hold(s, None);
     }
     stager.stage_ready()?;
     let (episodes, frames) = (stager.part.episodes(), stager.part.frames());
@@ -406,6 +421,8 @@ struct Stager<'a, S: Fn(Option<(i64, i64)>, SplitReason, Vec<[f64; 2]>) -> Sourc
     next: (usize, usize),
     /// Encoded images by message number, waiting for their turn; `None` did not decode.
     decoded: HashMap<usize, Option<FrameImage>>,
+    /// What `decoded` holds, in bytes.
+    waiting_bytes: usize,
     part: PartWriter,
     /// The raw actions of the open episode's frames.
     raw: Vec<[f64; 2]>,
@@ -417,6 +434,12 @@ struct Stager<'a, S: Fn(Option<(i64, i64)>, SplitReason, Vec<[f64; 2]>) -> Sourc
 }
 
 impl<S: Fn(Option<(i64, i64)>, SplitReason, Vec<[f64; 2]>) -> Source> Stager<'_, S> {
+    /// Keeps message `seq`'s frame (`None`: lost) until its turn.
+    fn hold(&mut self, seq: usize, image: Option<FrameImage>) {
+        self.waiting_bytes += image.as_ref().map_or(0, FrameImage::stored_bytes);
+        self.decoded.insert(seq, image);
+    }
+
     /// Stages every planned frame whose image is decoded, up to the first still missing.
     fn stage_ready(&mut self) -> Result<()> {
         while let Some(p) = self.planned.get(self.next.0) {
@@ -428,6 +451,7 @@ impl<S: Fn(Option<(i64, i64)>, SplitReason, Vec<[f64; 2]>) -> Source> Stager<'_,
             let Some(image) = self.decoded.remove(&f.image.seq) else {
                 return Ok(());
             };
+            self.waiting_bytes -= image.as_ref().map_or(0, FrameImage::stored_bytes);
             match image {
                 Some(image) => {
                     (self.part).push_image(image, f.action, f.image.log_time_ns, None)?;

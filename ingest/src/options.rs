@@ -48,6 +48,10 @@ pub struct IngestOptions {
     pub task: String,
     /// Data files roll over at this size, MB (LeRobot's default 100).
     pub data_file_mb: u64,
+    /// Encoded frames a log may hold while one earlier by its stamp is still to come, MB.
+    /// It bounds memory, not the output, so it is not part of the recorded options.
+    #[serde(skip)]
+    pub max_reorder_mb: u64,
 }
 
 impl Default for IngestOptions {
@@ -68,6 +72,7 @@ impl Default for IngestOptions {
             jpeg_decode: JpegDecode::default(),
             task: qbc_schemas::layout::DEFAULT_TASK.into(),
             data_file_mb: qbc_schemas::layout::DATA_FILE_SIZE_MB,
+            max_reorder_mb: 256,
         }
     }
 }

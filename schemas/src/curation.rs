@@ -65,6 +65,8 @@ pub struct Segment {
     pub min_logp: f32,
     /// Mean weight over the segment.
     pub mean_weight: f32,
+    /// Mean surprise `½·Σ((a − μ)/σ)²` over the segment: what flagged it.
+    pub mean_surprise: f32,
     /// The source log.
     pub source_file: String,
 }
@@ -128,6 +130,7 @@ mod col {
     pub const MIN_LOGP: &str = "min_logp";
     pub const MEAN_RHO: &str = "mean_rho";
     pub const MEAN_WEIGHT: &str = "mean_weight";
+    pub const MEAN_SURPRISE: &str = "mean_surprise";
     pub const SOURCE_FILE: &str = "source_file";
     pub const FROM_INDEX: &str = "dataset_from_index";
     pub const TO_INDEX: &str = "dataset_to_index";
@@ -199,6 +202,7 @@ pub fn write_segments(path: &Path, rows: &[Segment]) -> Result<()> {
         .f32(col::MEAN_LOGP, |r| r.mean_logp)
         .f32(col::MIN_LOGP, |r| r.min_logp)
         .f32(col::MEAN_WEIGHT, |r| r.mean_weight)
+        .f32(col::MEAN_SURPRISE, |r| r.mean_surprise)
         .utf8(col::SOURCE_FILE, |r| &r.source_file)
         .finish()?;
     io::write_parquet(path, &[batch])
@@ -217,10 +221,11 @@ pub fn read_segments(path: &Path) -> Result<Vec<Segment>> {
             c.i64(col::START_LOG_TIME_NS)?,
             c.i64(col::END_LOG_TIME_NS)?,
         );
-        let (m, lo, w) = (
+        let (m, lo, w, sur) = (
             c.f32(col::MEAN_LOGP)?,
             c.f32(col::MIN_LOGP)?,
             c.f32(col::MEAN_WEIGHT)?,
+            c.f32(col::MEAN_SURPRISE)?,
         );
         let file = c.utf8(col::SOURCE_FILE)?;
         out.extend((0..b.num_rows()).map(|r| Segment {
@@ -233,6 +238,7 @@ pub fn read_segments(path: &Path) -> Result<Vec<Segment>> {
             mean_logp: m.value(r),
             min_logp: lo.value(r),
             mean_weight: w.value(r),
+            mean_surprise: sur.value(r),
             source_file: file.value(r).to_string(),
         }));
     }
@@ -293,6 +299,7 @@ mod tests {
             mean_logp: -6.0,
             min_logp: -9.0,
             mean_weight: 0.4,
+            mean_surprise: 31.5,
             source_file: "ride.mcap".into(),
         }];
         let path = dir.path().join(files::SEGMENTS);

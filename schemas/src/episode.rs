@@ -150,6 +150,11 @@ impl FrameImage {
             histogram: Histogram::of(rgb),
         })
     }
+
+    /// Bytes it holds in memory (the PNG; the histogram is fixed-size).
+    pub fn stored_bytes(&self) -> usize {
+        self.png.len() + std::mem::size_of::<FrameImage>()
+    }
 }
 
 /// PNG-encodes an RGB8 image. Fast deflate with the Sub filter: camera frames barely compress

@@ -16,6 +16,7 @@ pub fn options(a: &IngestArgs) -> IngestOptions {
         still: a.still,
         split_on_stop_s: a.split_on_stop,
         data_file_mb: a.data_file_mb,
+        max_reorder_mb: a.max_reorder_mb,
         ..IngestOptions::default()
     }
     .image_topic(a.topics.image_topic.clone())
