@@ -5,9 +5,9 @@
 
 For each `scores/<run>/samples.parquet`: precision and recall of qbc's flags (`flagged`) over
 the training drives and over all drives, how many false flags lie in the held-out drives and in
-the first 3 s of a drive (setting off from rest; `qbc score` skips the first 1 s), and, per bad drive, the median surprise
-of its departing frames: near ln 2 (0.69) means the policy imitates them, and no rule on the
-likelihood can find them. The truth is each log's `*.truth.json` (`departs` per frame).
+the first 3 s of a drive (setting off from rest; `qbc score --skip-start` never flags the first
+second or so), and, per bad drive, the median surprise of its departing frames: near ln 2
+(0.69) means the policy imitates them, and no rule on the likelihood can find them. The truth is each log's `*.truth.json` (`departs` per frame).
 Needs pyarrow (scripts/setup.sh installs it).
 """
 import argparse
@@ -64,7 +64,8 @@ def main():
         print(
             f"{name} (held out {sorted(held_out)}): trained drives {pr(trained)}, "
             f"all drives {pr(np.ones_like(trained))}; false flags {false.sum()}, "
-            f"{(false & ~trained).sum()} in held-out drives, {(false & start).sum()} in the first 3 s; "
+            f"{(false & ~trained).sum()} in held-out drives, "
+            f"{(false & start).sum()} in the first 3 s; "
             f"median surprise of departing frames: {per_drive}"
         )
 

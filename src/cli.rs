@@ -262,8 +262,8 @@ pub struct IngestArgs {
     /// Data files roll over at this size in MB (LeRobot's default).
     #[arg(long, default_value_t = ingest().data_file_mb)]
     pub data_file_mb: u64,
-    /// Frames waiting for an earlier one (by header stamp) later in the file may take this
-    /// many MB; a log whose stamps are further from its recording order is refused.
+    /// Frames waiting for an earlier one (by time) later in the file may take this many MB per
+    /// log being converted; a log further out of order is refused.
     #[arg(long, default_value_t = ingest().max_reorder_mb)]
     pub max_reorder_mb: u64,
     /// Worker threads (default: all cores).

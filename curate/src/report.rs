@@ -222,15 +222,15 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
     ));
     blocks.push(Block::Paragraph(format!(
         "Each frame's weight is ρ = π(a|s)^(1−q) = exp((1−q)·logp) with q = {q}, and weight = \
-         ρ / mean ρ (mean ρ = {mean_rho:.4}): a weight of 1 is an average frame, and q-BC gave \
-         each frame that share of an average frame's gradient. A flag means the frame \
-         contradicts the other demonstrations, not that it is hard: a frame is surprising when \
-         the surprise of its recorded action, ½·Σ((a − μ)/σ)² under the policy's mean μ and \
-         spread σ, exceeds {fs} nats (--flag-surprise; a policy that fits a frame goes that far \
-         out with odds e^−{fs}; the median frame's surprise here is {med:.2}, and {n} frames \
-         after the starts exceed the threshold). A driver's timing alone surprises the policy for a moment: \
-         setting off from rest (a still image does not say when), so nothing in the first \
-         {skip} s of an episode is flagged (--skip-start), and the last metre of braking, so \
+         ρ / mean ρ (mean ρ = {mean_rho:.4}): a weight of 1 is an average frame, and q-BC \
+         gave each frame that share of an average frame's gradient. A flag means the frame \
+         contradicts the other demonstrations, not that it is hard: a frame is surprising \
+         when the surprise of its recorded action, ½·Σ((a − μ)/σ)² under the policy's mean μ \
+         and spread σ, exceeds {fs} nats (--flag-surprise; a policy that fits a frame goes \
+         that far out with odds e^−{fs}; the median frame's surprise here is {med:.2}, and \
+         {n} frames after the starts exceed the threshold). A driver's timing alone surprises \
+         the policy for a moment: setting off from rest (a still image does not say when), so \
+         nothing in the first {skip} s of an episode is flagged (--skip-start), and the last metre of braking, so \
          only runs of at least {min} s (--min-segment), with gaps of at most {gap} s merged \
          (--merge-gap), become flagged segments: a contradiction is kept up. Episodes are \
          ranked by {by} (rank 1 = lowest){why_by}. An episode is flagged when it holds a \

@@ -456,6 +456,80 @@ mod tests {
         assert!((surprise(&p) - 1.0).abs() < 1e-6, "{}", surprise(&p));
     }
 
+    /// A prediction of `surprise` nats at σ = 1 (so `logp = −surprise − ln 2π`).
+    fn predicted(episode: i64, frame: i64, index: i64, surprise: f64) -> Prediction {
+        Prediction {
+            episode_index: episode,
+            frame_index: frame,
+            index,
+            log_time_ns: index * 100_000_000,
+            mean: [0.0, 0.0],
+            log_std: [0.0, 0.0],
+            logp: (-surprise - (2.0 * std::f64::consts::PI).ln()) as f32,
+        }
+    }
+
+    /// Two episodes of 40 frames at 10 fps: the first surprising at its start (frames 0-9,
+    /// the skipped second) and over frames 15-37 at 30 nats, the second over frames 10-34 at
+    /// 50 nats.
+    #[test]
+    fn segments_carry_their_surprise_and_the_skipped_start_is_not_counted() {
+        let meta = |e: u64| qbc_schemas::EpisodeMeta {
+            episode_index: e,
+            tasks: vec!["drive".into()],
+            length: 40,
+            dataset_from_index: 40 * e,
+            dataset_to_index: 40 * e + 40,
+            data_chunk_index: 0,
+            data_file_index: 0,
+            stats: Default::default(),
+        };
+        let ds = Dataset {
+            root: "ds".into(),
+            info: qbc_schemas::Info::new(10, (96, 96), false, 100, 2, 80, 1),
+            episodes: vec![meta(0), meta(1)],
+            sources: Vec::new(),
+            tasks: vec!["drive".into()],
+        };
+        let predictions: Vec<Prediction> = (0..80)
+            .map(|i| {
+                let (e, f) = (i / 40, i % 40);
+                let nats = match (e, f) {
+                    (0, 0..10) => 100.0,
+                    (0, 15..38) => 30.0,
+                    (1, 10..35) => 50.0,
+                    _ => 0.5,
+                };
+                predicted(e, f, i, nats)
+            })
+            .collect();
+        let scores = score_predictions(
+            &ds,
+            "run".as_ref(),
+            &predictions,
+            0.8,
+            &ScoreOptions::default(),
+        );
+        let found: Vec<(i64, i64, i64, f32)> = (scores.segments.iter())
+            .map(|g| (g.episode_index, g.start_frame, g.end_frame, g.mean_surprise))
+            .collect();
+        assert_eq!(found.len(), 2, "{found:?}");
+        for ((e, start, end, mean), want) in
+            found.iter().zip([(0, 15, 38, 30.0), (1, 10, 35, 50.0)])
+        {
+            assert_eq!((*e, *start, *end), (want.0, want.1, want.2));
+            assert!((*mean - want.3).abs() < 1e-3, "{mean} vs {}", want.3);
+        }
+        // The 10 frames of the first second are surprising but neither flagged nor counted.
+        assert_eq!(scores.summary.surprising_frames, 23 + 25);
+        assert_eq!(scores.summary.flagged_frames, 23 + 25);
+        assert_eq!(
+            scores.summary.flagged_episodes,
+            vec![0, 1],
+            "worst (lowest mean weight) first"
+        );
+    }
+
     #[test]
     fn runs_merge_across_small_gaps_and_short_ones_drop() {
         let low: Vec<bool> = "..xx.x..........xxxxx...x."

@@ -355,21 +355,29 @@ pub fn convert(
             }
             stager.hold(s, r.ok());
         }
-        stager.stage_ready()?;
-        // Header stamps put a frame out of file order by a few messages, not by gigabytes.
-        if stager.waiting_bytes as u64 > o.max_reorder_mb << 20 {
-            return Err(Error::Image {
-                path: log.path.clone(),
-                topic: img.topic.name.clone(),
-                message: format!(
-                    "over {} MB of frames wait for one earlier by its stamp but later in the \
-                     file (--max-reorder-mb): the stamps are far from the recording order; \
-                     ingest with --stamp log",
-                    o.max_reorder_mb
-                ),
-            });
+        stager.stage_ready()
+    };
+    // Frames decoded ahead of their turn wait; stamps put a frame out of file order by a few
+    // messages, not by gigabytes. (Checked while reading: at the end, the frames still waiting
+    // are staged with the missing ones lost.)
+    let max_waiting = o.max_reorder_mb.saturating_mul(1 << 20);
+    let out_of_order = |waiting: usize| -> Result<()> {
+        if waiting as u64 <= max_waiting {
+            return Ok(());
         }
-        Ok(())
+        let why = match o.stamp {
+            Stamp::Header => "header stamps far from the recording order; ingest with --stamp log",
+            Stamp::Log => "files or chunks far out of time order; raise --max-reorder-mb",
+        };
+        Err(Error::Image {
+            path: log.path.clone(),
+            topic: img.topic.name.clone(),
+            message: format!(
+                "over {} MB of frames wait for one earlier by its time but later in the file \
+                 (--max-reorder-mb): {why}",
+                o.max_reorder_mb
+            ),
+        })
     };
     let mut k = 0usize;
     log::scan(log, &|t| t.name == img.topic.name, &mut |_, _, data| {
@@ -377,6 +385,7 @@ pub fn convert(
             batch.push((k, data.to_vec()));
             if batch.len() == BATCH {
                 flush(&mut batch, &mut stager, &mut faults)?;
+                out_of_order(stager.waiting_bytes)?;
             }
         }
         k += 1;

@@ -48,8 +48,9 @@ pub struct IngestOptions {
     pub task: String,
     /// Data files roll over at this size, MB (LeRobot's default 100).
     pub data_file_mb: u64,
-    /// Encoded frames a log may hold while one earlier by its stamp is still to come, MB.
-    /// It bounds memory, not the output, so it is not part of the recorded options.
+    /// Encoded frames a log may hold while one earlier by its time is still to come, MB (per
+    /// log converted at once; 0 refuses any frame waiting past a batch of 64). It bounds
+    /// memory, not the output, so it is not part of the recorded options.
     #[serde(skip)]
     pub max_reorder_mb: u64,
 }

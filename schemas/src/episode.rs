@@ -151,9 +151,9 @@ impl FrameImage {
         })
     }
 
-    /// Bytes it holds in memory (the PNG; the histogram is fixed-size).
+    /// Bytes it holds in memory: the PNG's buffer, the histogram's counts and itself.
     pub fn stored_bytes(&self) -> usize {
-        self.png.len() + std::mem::size_of::<FrameImage>()
+        self.png.capacity() + std::mem::size_of::<[[u32; 256]; 3]>() + std::mem::size_of::<Self>()
     }
 }
 

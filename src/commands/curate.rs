@@ -42,7 +42,8 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
     )?;
     writeln!(
         w,
-        "flagged: {} frames in {} segments ({} frames of surprise > {}); episodes {:?}",
+        "flagged: {} frames in {} segments ({} frames after the starts of surprise > {}); \
+         episodes {:?}",
         s.flagged_frames,
         s.segments,
         s.surprising_frames,

@@ -108,7 +108,13 @@ pub struct Curation {
 impl Curation {
     /// Reads `samples.parquet` and `segments.parquet` of a scores folder, checked against `ds`.
     pub fn read(dir: &Path, ds: &Dataset) -> Result<Curation> {
-        let samples = read_samples(&dir.join(files::SAMPLES))?;
+        // A column missing is most likely scores of an older qbc (`surprise`, `mean_surprise`).
+        let older = |e: qbc_schemas::Error| {
+            Error::Options(format!(
+                "{e} (scores of an older qbc? run `qbc score` again)"
+            ))
+        };
+        let samples = read_samples(&dir.join(files::SAMPLES)).map_err(older)?;
         if samples.len() as u64 != ds.info.total_frames {
             return Err(Error::Options(format!(
                 "{} scores {} frames, {} has {}: score this dataset first",
@@ -118,7 +124,7 @@ impl Curation {
                 ds.info.total_frames
             )));
         }
-        let segments = read_segments(&dir.join(files::SEGMENTS))?;
+        let segments = read_segments(&dir.join(files::SEGMENTS)).map_err(older)?;
         Ok(Curation { samples, segments })
     }
 }
