@@ -445,13 +445,9 @@ mod tests {
         // −Σ ln σ − ln 2π.
         let logp = -1.0 - 2f64.ln() - (2.0 * std::f64::consts::PI).ln();
         let p = Prediction {
-            episode_index: 0,
-            frame_index: 0,
-            index: 0,
-            log_time_ns: 0,
-            mean: [0.0, 0.0],
             log_std: [0.0, 2f32.ln()],
             logp: logp as f32,
+            ..predicted(0, 0, 0, 0.0)
         };
         assert!((surprise(&p) - 1.0).abs() < 1e-6, "{}", surprise(&p));
     }

@@ -153,7 +153,7 @@ impl FrameImage {
 
     /// Bytes it holds in memory: the PNG's buffer, the histogram's counts and itself.
     pub fn stored_bytes(&self) -> usize {
-        self.png.capacity() + std::mem::size_of::<[[u32; 256]; 3]>() + std::mem::size_of::<Self>()
+        self.png.capacity() + self.histogram.heap_bytes() + std::mem::size_of::<Self>()
     }
 }
 

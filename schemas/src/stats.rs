@@ -172,6 +172,11 @@ impl Default for ImageStats {
 pub struct Histogram(Box<[[u32; 256]; 3]>);
 
 impl Histogram {
+    /// Bytes its counts take on the heap.
+    pub fn heap_bytes(&self) -> usize {
+        std::mem::size_of_val(&*self.0)
+    }
+
     /// The counts of an interleaved RGB8 image (a frame has far fewer than 2^32 pixels).
     pub fn of(rgb: &[u8]) -> Histogram {
         // Even and odd pixels count into separate tables, so that neighbouring equal values
