@@ -414,6 +414,10 @@ pub struct ScoreArgs {
     /// Shorter segments are not flagged (seconds).
     #[arg(long, default_value_t = scoring().min_segment_s, value_name = "SECONDS")]
     pub min_segment: f64,
+    /// A trained episode whose mean logp lies more than this many robust SDs below the
+    /// trained episodes' median is flagged, with or without segments.
+    #[arg(long, default_value_t = scoring().flag_episode_z, value_name = "SDS")]
+    pub flag_episode_z: f64,
     /// Thumbnails of the worst moments in the report.
     #[arg(long, default_value_t = scoring().thumbnails)]
     pub thumbnails: usize,

@@ -125,7 +125,7 @@ pub struct SeedResult {
     pub scores: String,
     /// Held-out NLL of the clean held-out drives after the last epoch.
     pub test_nll: Option<f64>,
-    /// The training episodes by mean weight, lowest first.
+    /// The training episodes, lowest mean logp first.
     pub ranking: Vec<i64>,
     /// Flags against the truth, over the training episodes.
     pub agreement: Agreement,

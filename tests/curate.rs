@@ -293,8 +293,8 @@ fn render_in_chromium(html: &Path, png: &Path) {
     );
 }
 
-/// At q = 1 every weight is exactly 1: the episodes are ranked by mean logp instead, and the
-/// summary and the report say so.
+/// At q = 1 every weight is exactly 1: the episodes are ranked by mean logp (as at every q),
+/// and the summary and the report say so.
 #[test]
 fn at_q_one_the_ranking_follows_mean_logp() {
     let tmp = Dir::new();

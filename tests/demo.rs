@@ -53,7 +53,7 @@ fn quick_demo_compares_both_q_and_ranks_a_bad_drive_lowest() {
         }
     }
     // q-BC at q = 0.8 ranks an injected bad drive lowest (the zigzag: wrong over most of the
-    // drive; a no-stop drive is wrong only past the line, and its mean weight need not be low,
+    // drive; a no-stop drive is wrong only past the line, and its mean logp need not be low,
     // see the closing note of 2026-12-16) and flags no clean training drive.
     let ranking: Vec<i64> = results[1]["seeds"][0]["ranking"]
         .as_array()

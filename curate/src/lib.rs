@@ -38,8 +38,8 @@ use qbc_train::Policy;
 pub use error::{Error, Result};
 pub use export::{Drop, ExportOptions, ExportSummary, Kept, export};
 pub use score::{
-    RankedBy, ScoreOptions, Scores, Summary, merge_runs, robust_location_scale, score,
-    score_predictions, surprise,
+    ScoreOptions, Scores, Summary, merge_runs, robust_location_scale, score, score_predictions,
+    surprise,
 };
 
 /// `report.md`.

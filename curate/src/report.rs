@@ -12,7 +12,7 @@ use qbc_train::plot::{self, BarChart, Chart, LineChart, Series};
 use qbc_train::{Frames, Policy};
 
 use crate::error::Result;
-use crate::score::{RankedBy, Scores};
+use crate::score::{MIN_EPISODES_FOR_Z, Scores};
 
 /// A PNG image of the report, with the file name it gets beside `report.md`.
 #[derive(Debug, Clone)]
@@ -233,14 +233,27 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
          nothing in the first {skip} s of an episode is flagged (--skip-start), and the last metre of braking, so \
          only runs of at least {min} s (--min-segment), with gaps of at most {gap} s merged \
          (--merge-gap), become flagged segments: a contradiction is kept up. Episodes are \
-         ranked by {by} (rank 1 = lowest){why_by}. An episode is flagged when it holds a \
-         flagged segment: a low {by} alone marks an unfamiliar drive, not a wrong one.",
-        by = s.ranked_by.words(),
-        why_by = match s.ranked_by {
-            RankedBy::MeanWeight => "",
-            RankedBy::MeanLogp =>
-                ": at q = 1 every weight is exactly 1, so the policy's \
-                log-likelihood of the recorded actions ranks them",
+         ranked by mean logp (rank 1 = lowest; {why_logp}). An episode is flagged when it holds a flagged segment, or when the policy \
+         trained on it and its mean logp still lies more than {ez} robust SDs below the \
+         trained episodes' median (--flag-episode-z; with at least {min_z} trained episodes): \
+         it contradicts the others as a whole. {held}",
+        why_logp = if s.q < 1.0 {
+            "at q < 1 this is the order of their mean ln ρ = (1−q)·logp, which a few sharply \
+             fitted frames cannot lift as they lift the mean of ρ"
+        } else {
+            "at q = 1 every weight is exactly 1, so the policy's log-likelihood of the \
+             recorded actions ranks them"
+        },
+        ez = o.flag_episode_z,
+        min_z = MIN_EPISODES_FOR_Z,
+        held = if s.held_out.is_empty() {
+            "Every episode was trained on.".to_string()
+        } else {
+            format!(
+                "Episodes {:?} were held out of training: unfamiliar is not wrong, so only \
+                 their segments flag them.",
+                s.held_out
+            )
         },
         q = s.q,
         mean_rho = s.mean_rho,
@@ -287,7 +300,7 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
     // Episodes, worst first.
     let mut ranked = scores.episodes.clone();
     ranked.sort_by_key(|e| e.rank);
-    let by = s.ranked_by.words();
+    let by = "mean logp";
     blocks.push(Block::Heading(format!("Episodes by {by}")));
     let bars = BarChart {
         title: format!("Episodes sorted by {by}, labelled with their number (red: flagged)"),
@@ -297,7 +310,7 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
             .iter()
             .map(|e| {
                 let x = e.rank as f64;
-                (x - 0.9, x - 0.1, s.ranked_by.of(e), e.flagged)
+                (x - 0.9, x - 0.1, e.mean_logp as f64, e.flagged)
             })
             .collect(),
         labels: ranked.iter().map(|e| e.episode_index.to_string()).collect(),

@@ -14,6 +14,12 @@
 //! demonstrations when the driver *keeps* doing what they would not (a zigzag, driving on at
 //! the sign); a driver's timing alone (setting off from rest, where a still image does not
 //! say when; the last metre of braking) surprises the policy for 1.5 s at most.
+//!
+//! Why episodes by mean `logp` and not by mean weight: a drive can contradict the others all
+//! along without a run long or surprising enough for a segment (a no-stop drive half learned),
+//! and its mean `logp` says so; the mean of ρ = π^(1−q) is lifted by the few frames a policy
+//! fits sharply. Over 18 simulated runs no clean trained drive came below −2.7 robust SDs
+//! (BENCHMARKS, "Episodes by mean logp").
 
 use std::ops::Range;
 use std::path::Path;
@@ -44,6 +50,9 @@ pub struct ScoreOptions {
     pub merge_gap_s: f64,
     /// Segments shorter than this many seconds are not flagged.
     pub min_segment_s: f64,
+    /// A trained episode whose mean `logp` lies more than this many robust SDs below the
+    /// trained episodes' median is flagged, segments or not.
+    pub flag_episode_z: f64,
     /// Thumbnails of the worst moments in the report.
     pub thumbnails: usize,
 }
@@ -56,6 +65,7 @@ impl ScoreOptions {
             ("--skip-start", self.skip_start_s),
             ("--merge-gap", self.merge_gap_s),
             ("--min-segment", self.min_segment_s),
+            ("--flag-episode-z", self.flag_episode_z),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(Error::Options(format!(
@@ -76,48 +86,18 @@ impl Default for ScoreOptions {
             skip_start_s: 1.0,
             merge_gap_s: 1.0,
             min_segment_s: 2.0,
+            flag_episode_z: 3.5,
             thumbnails: 8,
         }
     }
 }
 
-/// What the episodes are ranked and flagged by.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum RankedBy {
-    /// The mean weight ρ / mean ρ: what q-BC gave the episode (q < 1).
-    #[default]
-    MeanWeight,
-    /// The mean `logp`: at q = 1 every weight is exactly 1, so the log-likelihood ranks.
-    MeanLogp,
-}
+/// What the episodes are ranked by, in `summary.json`.
+pub const RANKED_BY: &str = "mean_logp";
 
-impl RankedBy {
-    /// The rule for q: weights where they differ, log-likelihood at q = 1.
-    pub fn for_q(q: f64) -> RankedBy {
-        if q < 1.0 {
-            RankedBy::MeanWeight
-        } else {
-            RankedBy::MeanLogp
-        }
-    }
-
-    /// The episode's value under this rule.
-    pub fn of(self, e: &EpisodeScore) -> f64 {
-        match self {
-            RankedBy::MeanWeight => e.mean_weight as f64,
-            RankedBy::MeanLogp => e.mean_logp as f64,
-        }
-    }
-
-    /// In words, for the report and the console (`mean weight`, `mean logp`).
-    pub fn words(self) -> &'static str {
-        match self {
-            RankedBy::MeanWeight => "mean weight",
-            RankedBy::MeanLogp => "mean logp",
-        }
-    }
-}
+/// Fewer trained episodes than this are not flagged by their mean `logp` alone: the median
+/// and spread of the episodes need a majority of at least three to describe the driver.
+pub const MIN_EPISODES_FOR_Z: usize = 5;
 
 /// The numbers behind the flags, for the report and `--json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -149,16 +129,21 @@ pub struct Summary {
     /// segments are formed.
     #[serde(default)]
     pub surprising_frames: usize,
-    /// What the episodes are ranked by.
+    /// What the episodes are ranked by: [`RANKED_BY`] (summaries of an older qbc may say
+    /// `mean_weight`).
     #[serde(default)]
-    pub ranked_by: RankedBy,
+    pub ranked_by: String,
+    /// The episodes held out of the policy's training: scored and ranked, flagged by their
+    /// segments only.
+    #[serde(default)]
+    pub held_out: Vec<i64>,
     /// Frames in flagged segments.
     pub flagged_frames: usize,
     /// Flagged segments.
     pub segments: usize,
     /// Flagged episodes, worst first.
     pub flagged_episodes: Vec<i64>,
-    /// Every episode, lowest `ranked_by` first.
+    /// Every episode, lowest mean `logp` first.
     pub ranking: Vec<i64>,
     /// The options used.
     pub options: ScoreOptions,
@@ -245,14 +230,24 @@ pub fn score(ds: &Dataset, run: &Run, o: &ScoreOptions, progress: &dyn Progress)
     qbc_train::check_q(q).map_err(Error::Options)?;
     o.check()?;
     let predictions = qbc_train::predict(ds, run, o.batch_size, progress)?;
-    Ok(score_predictions(ds, &run.dir, &predictions, q, o))
+    let held_out = &run.config.test_episodes;
+    Ok(score_predictions(
+        ds,
+        &run.dir,
+        &predictions,
+        held_out,
+        q,
+        o,
+    ))
 }
 
-/// The statistics of [`score`] from the policy's predictions (in dataset order).
+/// The statistics of [`score`] from the policy's predictions (in dataset order);
+/// `held_out` are the episodes the policy did not train on.
 pub fn score_predictions(
     ds: &Dataset,
     run: &Path,
     predictions: &[Prediction],
+    held_out: &[u64],
     q: f64,
     o: &ScoreOptions,
 ) -> Scores {
@@ -350,39 +345,42 @@ pub fn score_predictions(
         });
     }
 
-    // Rank by mean weight; at q = 1 every weight is 1 and the mean logp ranks instead.
-    let by = RankedBy::for_q(q);
+    // Rank by mean logp, for every q: it orders the episodes as their mean ln ρ =
+    // (1 − q)·logp does, while the mean of ρ itself is lifted by a few sharply fitted frames
+    // (densities far above 1) and ranked no-stop drives as high as 14th of 48 (BENCHMARKS).
     let mut order: Vec<usize> = (0..episodes.len()).collect();
-    order.sort_by(|&a, &b| {
-        let (a, b) = (&episodes[a], &episodes[b]);
-        by.of(a)
-            .total_cmp(&by.of(b))
-            .then(a.mean_logp.total_cmp(&b.mean_logp))
-    });
-    let values: Vec<f64> = episodes.iter().map(|e| by.of(e)).collect();
-    let episode_stats = robust_location_scale(&values);
+    order.sort_by(|&a, &b| episodes[a].mean_logp.total_cmp(&episodes[b].mean_logp));
+    let trained = |e: &EpisodeScore| !held_out.contains(&(e.episode_index as u64));
+    let trained_logp: Vec<f64> = (episodes.iter().filter(|e| trained(e)))
+        .map(|e| e.mean_logp as f64)
+        .collect();
+    let episode_stats = robust_location_scale(&trained_logp);
+    let judge_by_z = trained_logp.len() >= MIN_EPISODES_FOR_Z;
     for (rank, &i) in order.iter().enumerate() {
         let e = &mut episodes[i];
         e.rank = rank as i64 + 1;
-        e.robust_z = z(by.of(e), episode_stats) as f32;
-        // An episode is flagged by its segments alone: a low mean weight without one is an
-        // unfamiliar drive (a held-out one, a rare start), not a contradiction. (A robust
-        // z-score of the mean weight below −3.5 also flagged a clean drive in two of three
-        // demo runs, BENCHMARKS.)
-        e.flagged = e.segments > 0;
-        e.reason = if e.flagged {
+        e.robust_z = z(e.mean_logp as f64, episode_stats) as f32;
+        // A drive the policy trained on and still finds far less likely than the others
+        // contradicts them as a whole, even where no segment is kept up for long enough.
+        // Held-out drives are unfamiliar rather than wrong: their z is shown, never judged.
+        let far_below = judge_by_z && trained(e) && f64::from(e.robust_z) < -o.flag_episode_z;
+        e.flagged = e.segments > 0 || far_below;
+        let segments = (e.segments > 0).then(|| {
             format!(
-                "{} flagged segment{} ({:.0} % of its frames); {} {:.3}, robust z-score {:.1} \
-                 among the episodes",
+                "{} flagged segment{} ({:.0} % of its frames)",
                 e.segments,
                 if e.segments == 1 { "" } else { "s" },
                 100.0 * e.flagged_fraction,
-                by.words(),
-                by.of(e),
-                e.robust_z,
             )
-        } else {
-            String::new()
+        });
+        let z_words = format!(
+            "mean logp {:.2}, {:.1} robust SDs from the trained episodes' median",
+            e.mean_logp, e.robust_z
+        );
+        e.reason = match (segments, far_below) {
+            (Some(s), _) => format!("{s}; {z_words}"),
+            (None, true) => format!("{z_words} (beyond −{})", o.flag_episode_z),
+            (None, false) => String::new(),
         };
     }
     let ranking: Vec<i64> = order.iter().map(|&i| episodes[i].episode_index).collect();
@@ -399,7 +397,8 @@ pub fn score_predictions(
         logp_scale: frame_stats.1,
         surprise_median: robust_location_scale(&surprise).0,
         surprising_frames,
-        ranked_by: by,
+        ranked_by: RANKED_BY.into(),
+        held_out: held_out.iter().map(|&e| e as i64).collect(),
         flagged_frames: samples.iter().filter(|s| s.flagged).count(),
         segments: segments.len(),
         flagged_episodes: ranking
@@ -465,28 +464,110 @@ mod tests {
         }
     }
 
+    /// A dataset of `lengths.len()` episodes at 10 fps.
+    fn dataset(lengths: &[u64]) -> Dataset {
+        let starts: Vec<u64> = (lengths.iter())
+            .scan(0, |at, &n| {
+                *at += n;
+                Some(*at - n)
+            })
+            .collect();
+        let total = lengths.iter().sum();
+        Dataset {
+            root: "ds".into(),
+            info: qbc_schemas::Info::new(10, (96, 96), false, 100, lengths.len() as u64, total, 1),
+            episodes: (lengths.iter().zip(&starts).enumerate())
+                .map(|(e, (&length, &from))| qbc_schemas::EpisodeMeta {
+                    episode_index: e as u64,
+                    tasks: vec!["drive".into()],
+                    length,
+                    dataset_from_index: from,
+                    dataset_to_index: from + length,
+                    data_chunk_index: 0,
+                    data_file_index: 0,
+                    stats: Default::default(),
+                })
+                .collect(),
+            sources: Vec::new(),
+            tasks: vec!["drive".into()],
+        }
+    }
+
+    /// Episodes of 40 frames, each at its own surprise (nats, σ = 1) throughout.
+    fn uniform_episodes(nats: &[f64]) -> (Dataset, Vec<Prediction>) {
+        let predictions = (0..nats.len() * 40)
+            .map(|i| predicted((i / 40) as i64, (i % 40) as i64, i as i64, nats[i / 40]))
+            .collect();
+        (dataset(&vec![40; nats.len()]), predictions)
+    }
+
+    /// Six drives whose frames all sit below `--flag-surprise`, one of them at 15 nats against
+    /// the others' 0.4-0.9: no segment anywhere, and that drive lies 48 robust SDs below the
+    /// median (the median drive is at 0.7 nats, the MAD 0.2 nats, so the SD 0.30).
+    #[test]
+    fn a_trained_drive_far_below_the_others_is_flagged_by_its_mean_logp_alone() {
+        let nats = [0.5, 0.9, 15.0, 0.4, 0.8, 0.6];
+        let (ds, predictions) = uniform_episodes(&nats);
+        let o = ScoreOptions::default();
+        let scores = score_predictions(&ds, "run".as_ref(), &predictions, &[], 0.8, &o);
+        assert_eq!(scores.summary.segments, 0);
+        assert_eq!(scores.summary.flagged_episodes, vec![2]);
+        let e = &scores.episodes[2];
+        assert!(
+            e.robust_z < -3.5 && e.reason.contains("robust SDs"),
+            "{e:?}"
+        );
+        assert_eq!(scores.summary.ranking, vec![2, 1, 4, 5, 0, 3]);
+        // Held out, the same drive is unfamiliar rather than wrong: ranked, never flagged.
+        let held = score_predictions(&ds, "run".as_ref(), &predictions, &[2], 0.8, &o);
+        assert!(held.summary.flagged_episodes.is_empty());
+        assert_eq!(held.summary.held_out, vec![2]);
+        assert_eq!(held.summary.ranking[0], 2);
+        // Fewer than MIN_EPISODES_FOR_Z trained drives say too little about the driver.
+        let (few, few_predictions) = uniform_episodes(&nats[..4]);
+        let few = score_predictions(&few, "run".as_ref(), &few_predictions, &[], 0.8, &o);
+        assert!(few.summary.flagged_episodes.is_empty(), "{:?}", few.summary);
+    }
+
+    /// Episode 0 misses most frames by 3 nats at σ = 1 and fits 4 of its 40 sharply (σ = e⁻³,
+    /// density e⁶/2π); episode 1 misses every frame by 1.5 nats. Episode 0's mean logp is
+    /// lower, (36·(−4.84) + 4·4.16)/40 = −3.94 against −3.34, but its sharp frames (ρ = π^0.2
+    /// = 2.30 against 0.38) lift its mean ρ to 0.57 against 0.51: the ranking follows mean
+    /// logp.
+    #[test]
+    fn episodes_are_ranked_by_mean_logp_not_by_mean_weight() {
+        let sharp = |p: Prediction| Prediction {
+            log_std: [-3.0, -3.0],
+            logp: p.logp + 6.0,
+            ..p
+        };
+        let predictions: Vec<Prediction> = (0..80)
+            .map(|i| match (i / 40, i % 40) {
+                (0, f @ 0..4) => sharp(predicted(0, f, i, 0.0)),
+                (0, f) => predicted(0, f, i, 3.0),
+                (_, f) => predicted(1, f, i, 1.5),
+            })
+            .collect();
+        let (ds, o) = (dataset(&[40, 40]), ScoreOptions::default());
+        let scores = score_predictions(&ds, "run".as_ref(), &predictions, &[], 0.8, &o);
+        let [a, b] = &scores.episodes[..] else {
+            panic!("two episodes")
+        };
+        assert!(
+            a.mean_logp < b.mean_logp && a.mean_weight > b.mean_weight,
+            "{a:?} {b:?}"
+        );
+        assert!((a.mean_logp + 3.94).abs() < 0.01, "{}", a.mean_logp);
+        assert_eq!(scores.summary.ranking, vec![0, 1]);
+        assert_eq!(scores.summary.ranked_by, RANKED_BY);
+    }
+
     /// Two episodes of 40 frames at 10 fps: the first surprising at its start (frames 0-9,
     /// the skipped second) and over frames 15-37 at 30 nats, the second over frames 10-34 at
     /// 50 nats.
     #[test]
     fn segments_carry_their_surprise_and_the_skipped_start_is_not_counted() {
-        let meta = |e: u64| qbc_schemas::EpisodeMeta {
-            episode_index: e,
-            tasks: vec!["drive".into()],
-            length: 40,
-            dataset_from_index: 40 * e,
-            dataset_to_index: 40 * e + 40,
-            data_chunk_index: 0,
-            data_file_index: 0,
-            stats: Default::default(),
-        };
-        let ds = Dataset {
-            root: "ds".into(),
-            info: qbc_schemas::Info::new(10, (96, 96), false, 100, 2, 80, 1),
-            episodes: vec![meta(0), meta(1)],
-            sources: Vec::new(),
-            tasks: vec!["drive".into()],
-        };
+        let ds = dataset(&[40, 40]);
         let predictions: Vec<Prediction> = (0..80)
             .map(|i| {
                 let (e, f) = (i / 40, i % 40);
@@ -503,6 +584,7 @@ mod tests {
             &ds,
             "run".as_ref(),
             &predictions,
+            &[],
             0.8,
             &ScoreOptions::default(),
         );
@@ -522,7 +604,7 @@ mod tests {
         assert_eq!(
             scores.summary.flagged_episodes,
             vec![0, 1],
-            "worst (lowest mean weight) first"
+            "worst (lowest mean logp) first"
         );
     }
 

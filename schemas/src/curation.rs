@@ -98,12 +98,12 @@ pub struct EpisodeScore {
     pub flagged_fraction: f32,
     /// Flagged segments in it.
     pub segments: i64,
-    /// 1 = the lowest mean weight of the dataset (mean `logp` at q = 1).
+    /// 1 = the lowest mean `logp` of the dataset.
     pub rank: i64,
-    /// Robust z-score of its ranking value (mean weight, or mean `logp` at q = 1) among the
-    /// episodes.
+    /// Robust z-score of its mean `logp` among the episodes the policy trained on.
     pub robust_z: f32,
-    /// It holds a flagged segment.
+    /// It holds a flagged segment, or it was trained on and its `robust_z` is below
+    /// `−flag_episode_z`.
     pub flagged: bool,
     /// Why it was flagged (empty when not).
     pub reason: String,

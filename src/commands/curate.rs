@@ -15,6 +15,7 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
         skip_start_s: a.skip_start,
         merge_gap_s: a.merge_gap,
         min_segment_s: a.min_segment,
+        flag_episode_z: a.flag_episode_z,
         thumbnails: a.thumbnails,
     };
     let ds = qbc_schemas::Dataset::open(&a.dataset)?;
@@ -63,12 +64,7 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
             pr(&t.segments)
         )?;
     }
-    writeln!(
-        w,
-        "episodes, lowest {} first: {:?}",
-        s.ranked_by.words(),
-        s.ranking
-    )?;
+    writeln!(w, "episodes, lowest mean logp first: {:?}", s.ranking)?;
     writeln!(
         w,
         "report: {}",
