@@ -434,7 +434,8 @@ pub struct ScoreArgs {
 /// What `qbc export` leaves out.
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum DropArg {
-    /// The frames of flagged segments (an episode cut in the middle becomes two).
+    /// The frames of flagged segments (an episode cut in the middle becomes two; an episode
+    /// flagged by its mean logp alone has no segment and stays whole).
     Segments,
     /// Whole flagged episodes.
     Episodes,

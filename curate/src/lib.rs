@@ -2,8 +2,9 @@
 //!
 //! In: a [`qbc_schemas`] dataset and a run folder of [`qbc_train`]. Out: a scores folder.
 //! - [`score`]: every frame's `logp`, `ρ = exp((1−q)·logp)` and `weight = ρ / mean ρ`;
-//!   runs of surprising frames (`½·Σ((a − μ)/σ)²` kept high) as segments; episodes ranked,
-//!   and flagged by their segments;
+//!   runs of surprising frames (`½·Σ((a − μ)/σ)²` kept high) as segments; episodes ranked by
+//!   mean `logp`, and flagged by their segments or, when trained on, by a mean `logp` far
+//!   below the others';
 //! - [`write_scores`]: `samples.parquet`, `segments.parquet`, `episodes.parquet`,
 //!   `summary.json`, `report.md` (plots beside it) and a self-contained `report.html`;
 //! - [`truth`]: the flags against ground truth (the simulator's `*.truth.json`): precision

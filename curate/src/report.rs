@@ -250,8 +250,8 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
             "Every episode was trained on.".to_string()
         } else {
             format!(
-                "Episodes {:?} were held out of training: unfamiliar is not wrong, so only \
-                 their segments flag them.",
+                "Episodes {:?} were not trained on (held out, or ingested since): unfamiliar is \
+                 not wrong, so only their segments flag them.",
                 s.held_out
             )
         },

@@ -133,8 +133,8 @@ pub struct Summary {
     /// `mean_weight`).
     #[serde(default)]
     pub ranked_by: String,
-    /// The episodes held out of the policy's training: scored and ranked, flagged by their
-    /// segments only.
+    /// The episodes the policy did not train on (held out, or added to the dataset after
+    /// training): scored and ranked, flagged by their segments only.
     #[serde(default)]
     pub held_out: Vec<i64>,
     /// Frames in flagged segments.
@@ -230,24 +230,17 @@ pub fn score(ds: &Dataset, run: &Run, o: &ScoreOptions, progress: &dyn Progress)
     qbc_train::check_q(q).map_err(Error::Options)?;
     o.check()?;
     let predictions = qbc_train::predict(ds, run, o.batch_size, progress)?;
-    let held_out = &run.config.test_episodes;
-    Ok(score_predictions(
-        ds,
-        &run.dir,
-        &predictions,
-        held_out,
-        q,
-        o,
-    ))
+    let trained = &run.config.train_episodes;
+    Ok(score_predictions(ds, &run.dir, &predictions, trained, q, o))
 }
 
 /// The statistics of [`score`] from the policy's predictions (in dataset order);
-/// `held_out` are the episodes the policy did not train on.
+/// `trained` are the episodes the policy trained on.
 pub fn score_predictions(
     ds: &Dataset,
     run: &Path,
     predictions: &[Prediction],
-    held_out: &[u64],
+    trained: &[u64],
     q: f64,
     o: &ScoreOptions,
 ) -> Scores {
@@ -347,12 +340,13 @@ pub fn score_predictions(
 
     // Rank by mean logp, for every q: it orders the episodes as their mean ln ρ =
     // (1 − q)·logp does, while the mean of ρ itself is lifted by a few sharply fitted frames
-    // (densities far above 1) and ranked no-stop drives as high as 14th of 48 (BENCHMARKS).
+    // (densities far above 1) and ranked no-stop drives 14th to 43rd of 48 (BENCHMARKS).
     let mut order: Vec<usize> = (0..episodes.len()).collect();
     order.sort_by(|&a, &b| episodes[a].mean_logp.total_cmp(&episodes[b].mean_logp));
-    let trained = |e: &EpisodeScore| !held_out.contains(&(e.episode_index as u64));
-    let trained_logp: Vec<f64> = (episodes.iter().filter(|e| trained(e)))
+    let trained_on = |e: &EpisodeScore| trained.contains(&(e.episode_index as u64));
+    let trained_logp: Vec<f64> = (episodes.iter().filter(|e| trained_on(e)))
         .map(|e| e.mean_logp as f64)
+        .filter(|l| l.is_finite())
         .collect();
     let episode_stats = robust_location_scale(&trained_logp);
     let judge_by_z = trained_logp.len() >= MIN_EPISODES_FOR_Z;
@@ -362,8 +356,9 @@ pub fn score_predictions(
         e.robust_z = z(e.mean_logp as f64, episode_stats) as f32;
         // A drive the policy trained on and still finds far less likely than the others
         // contradicts them as a whole, even where no segment is kept up for long enough.
-        // Held-out drives are unfamiliar rather than wrong: their z is shown, never judged.
-        let far_below = judge_by_z && trained(e) && f64::from(e.robust_z) < -o.flag_episode_z;
+        // Drives it did not train on are unfamiliar rather than wrong: their z is shown, never
+        // judged.
+        let far_below = judge_by_z && trained_on(e) && f64::from(e.robust_z) < -o.flag_episode_z;
         e.flagged = e.segments > 0 || far_below;
         let segments = (e.segments > 0).then(|| {
             format!(
@@ -377,9 +372,11 @@ pub fn score_predictions(
             "mean logp {:.2}, {:.1} robust SDs from the trained episodes' median",
             e.mean_logp, e.robust_z
         );
+        let beyond = format!("{z_words} (beyond −{})", o.flag_episode_z);
         e.reason = match (segments, far_below) {
-            (Some(s), _) => format!("{s}; {z_words}"),
-            (None, true) => format!("{z_words} (beyond −{})", o.flag_episode_z),
+            (Some(s), true) => format!("{s}; {beyond}"),
+            (Some(s), false) => format!("{s}; {z_words}"),
+            (None, true) => beyond,
             (None, false) => String::new(),
         };
     }
@@ -398,7 +395,10 @@ pub fn score_predictions(
         surprise_median: robust_location_scale(&surprise).0,
         surprising_frames,
         ranked_by: RANKED_BY.into(),
-        held_out: held_out.iter().map(|&e| e as i64).collect(),
+        held_out: (episodes.iter())
+            .filter(|e| !trained_on(e))
+            .map(|e| e.episode_index)
+            .collect(),
         flagged_frames: samples.iter().filter(|s| s.flagged).count(),
         segments: segments.len(),
         flagged_episodes: ranking
@@ -509,7 +509,8 @@ mod tests {
         let nats = [0.5, 0.9, 15.0, 0.4, 0.8, 0.6];
         let (ds, predictions) = uniform_episodes(&nats);
         let o = ScoreOptions::default();
-        let scores = score_predictions(&ds, "run".as_ref(), &predictions, &[], 0.8, &o);
+        let every: Vec<u64> = (0..6).collect();
+        let scores = score_predictions(&ds, "run".as_ref(), &predictions, &every, 0.8, &o);
         assert_eq!(scores.summary.segments, 0);
         assert_eq!(scores.summary.flagged_episodes, vec![2]);
         let e = &scores.episodes[2];
@@ -518,14 +519,16 @@ mod tests {
             "{e:?}"
         );
         assert_eq!(scores.summary.ranking, vec![2, 1, 4, 5, 0, 3]);
-        // Held out, the same drive is unfamiliar rather than wrong: ranked, never flagged.
-        let held = score_predictions(&ds, "run".as_ref(), &predictions, &[2], 0.8, &o);
+        // Not trained on, the same drive is unfamiliar rather than wrong: ranked, never flagged.
+        let trained = [0, 1, 3, 4, 5];
+        let held = score_predictions(&ds, "run".as_ref(), &predictions, &trained, 0.8, &o);
         assert!(held.summary.flagged_episodes.is_empty());
         assert_eq!(held.summary.held_out, vec![2]);
         assert_eq!(held.summary.ranking[0], 2);
         // Fewer than MIN_EPISODES_FOR_Z trained drives say too little about the driver.
         let (few, few_predictions) = uniform_episodes(&nats[..4]);
-        let few = score_predictions(&few, "run".as_ref(), &few_predictions, &[], 0.8, &o);
+        let four = [0, 1, 2, 3];
+        let few = score_predictions(&few, "run".as_ref(), &few_predictions, &four, 0.8, &o);
         assert!(few.summary.flagged_episodes.is_empty(), "{:?}", few.summary);
     }
 
@@ -549,7 +552,7 @@ mod tests {
             })
             .collect();
         let (ds, o) = (dataset(&[40, 40]), ScoreOptions::default());
-        let scores = score_predictions(&ds, "run".as_ref(), &predictions, &[], 0.8, &o);
+        let scores = score_predictions(&ds, "run".as_ref(), &predictions, &[0, 1], 0.8, &o);
         let [a, b] = &scores.episodes[..] else {
             panic!("two episodes")
         };
@@ -584,7 +587,7 @@ mod tests {
             &ds,
             "run".as_ref(),
             &predictions,
-            &[],
+            &[0, 1],
             0.8,
             &ScoreOptions::default(),
         );

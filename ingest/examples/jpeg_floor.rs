@@ -6,6 +6,9 @@
 //!   `JpegDecode::Scaled` picks for the stored size (the best of 3 passes), on one core and on
 //!   all cores at once: the floor of an ingest is the scaled one-core time divided by the cores
 //!   (or, what the machine really gives, the all-cores time);
+//! - times, on one core, each step qbc takes for a kept frame (the scaled decode with the area
+//!   resize, the resize alone, the PNG encode and the histogram): what an ingest costs
+//!   beyond the floor;
 //! - compares each frame as `--full-jpeg-decode` stores it with the default (scaled) one:
 //!   the mean absolute difference per image over all channels, and the largest single value.
 
@@ -13,7 +16,7 @@ use std::collections::{BTreeMap, HashSet};
 use std::path::Path;
 use std::time::Instant;
 
-use qbc_ingest::image::{JpegDecode, compressed_frame, jpeg_scale};
+use qbc_ingest::image::{JpegDecode, compressed_frame, compressed_to_rgb, jpeg_scale, resize_area};
 use qbc_ingest::msg::{self, CompressedImageMsg};
 use qbc_schemas::Dataset;
 
@@ -103,15 +106,67 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             one / cores as f64,
         );
     }
-    let (mut means, mut worst) = (Vec::with_capacity(jpegs.len()), 0u8);
-    for j in &jpegs {
-        let msg = CompressedImageMsg {
+    let messages: Vec<CompressedImageMsg<'_>> = (jpegs.iter())
+        .map(|j| CompressedImageMsg {
             stamp_ns: 0,
             format: "jpeg",
             data: j,
-        };
-        let full = compressed_frame(&msg, size, JpegDecode::Full)?;
-        let scaled = compressed_frame(&msg, size, JpegDecode::Scaled)?;
+        })
+        .collect();
+    // Each step over every frame, the best of 3 passes; each step's input made before.
+    let best_of_3 = |step: &mut dyn FnMut() -> Result<(), String>| -> Result<f64, String> {
+        let mut best = f64::INFINITY;
+        for _ in 0..3 {
+            let t0 = Instant::now();
+            step()?;
+            best = best.min(t0.elapsed().as_secs_f64());
+        }
+        Ok(best)
+    };
+    let mut frames = Vec::new();
+    let decode_resize = best_of_3(&mut || {
+        frames = (messages.iter())
+            .map(|m| compressed_frame(m, size, JpegDecode::Scaled))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(())
+    })?;
+    // The resize alone, over a few frames again and again (their pixels stay in cache, as a
+    // frame just decoded is).
+    let decoded = (messages.iter().take(64))
+        .map(|m| compressed_to_rgb(m, size, JpegDecode::Scaled))
+        .collect::<Result<Vec<_>, _>>()?;
+    let resize = best_of_3(&mut || {
+        for rgb in decoded.iter().cycle().take(messages.len()) {
+            std::hint::black_box(resize_area(rgb, size.0, size.1));
+        }
+        Ok(())
+    })?;
+    let png = best_of_3(&mut || {
+        for f in &frames {
+            qbc_schemas::encode_png(&f.data, f.width, f.height).map_err(|e| e.to_string())?;
+        }
+        Ok(())
+    })?;
+    let histogram = best_of_3(&mut || {
+        for f in &frames {
+            std::hint::black_box(qbc_schemas::stats::Histogram::of(&f.data));
+        }
+        Ok(())
+    })?;
+    let ms = |t: f64| 1e3 * t / jpegs.len() as f64;
+    println!(
+        "qbc's steps of a kept frame on one core, ms per frame: scaled decode and area resize \
+         {:.4} (of which the resize {:.4}), PNG encode {:.4}, histogram {:.4}",
+        ms(decode_resize),
+        ms(resize),
+        ms(png),
+        ms(histogram)
+    );
+
+    let (mut means, mut worst) = (Vec::with_capacity(jpegs.len()), 0u8);
+    for msg in &messages {
+        let full = compressed_frame(msg, size, JpegDecode::Full)?;
+        let scaled = compressed_frame(msg, size, JpegDecode::Scaled)?;
         let diffs = full
             .data
             .iter()
