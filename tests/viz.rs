@@ -44,9 +44,20 @@ fn saved_recordings_hold_every_entity_on_the_three_timelines() {
         .iter()
         .filter_map(|v| v.as_u64().map(|n| n as usize))
         .collect();
+    let scores = demo.join("scores/q0.8-seed0");
     let segments =
-        qbc_schemas::curation::read_segments(&demo.join("scores/q0.8-seed0/segments.parquet"))
-            .expect("segments");
+        qbc_schemas::curation::read_segments(&scores.join("segments.parquet")).expect("segments");
+    let episodes = qbc_schemas::curation::read_episode_scores(&scores.join("episodes.parquet"))
+        .expect("episode scores");
+    // A flagged episode (q = 0.8 flags a bad drive of the quick demo, tests/demo.rs) and an
+    // unflagged one.
+    let pick = |flagged: bool| {
+        (episodes.iter().find(|e| e.flagged == flagged))
+            .map(|e| e.episode_index)
+            .expect("a flagged and an unflagged episode")
+    };
+    let shown = [pick(true), pick(false)];
+    let lengths = shown.map(|e| lengths[e as usize]);
     let rrd = tmp.path("demo.rrd");
     let summary = json(&qbc_ok(&[
         &"viz",
@@ -56,7 +67,7 @@ fn saved_recordings_hold_every_entity_on_the_three_timelines() {
         &"--scores",
         &demo.join("scores/q0.8-seed0"),
         &"--episodes",
-        &"0,1",
+        &format!("{},{}", shown[0], shown[1]),
         &"--save",
         &rrd,
         &"--json",
@@ -100,8 +111,15 @@ fn saved_recordings_hold_every_entity_on_the_three_timelines() {
         }
         logged_segments += rows.get("curation/segments").copied().unwrap_or(0);
     }
-    let flagged = segments.iter().filter(|s| s.episode_index < 2).count();
-    assert_eq!(logged_segments, flagged, "a text line per flagged segment");
+    let flagged = segments
+        .iter()
+        .filter(|s| shown.contains(&s.episode_index))
+        .count();
+    assert_eq!(
+        logged_segments,
+        1 + flagged,
+        "a text line for the flagged episode and one per flagged segment"
+    );
     seen.sort();
     let mut want = vec![lengths[0], lengths[1]];
     want.sort();

@@ -268,12 +268,60 @@ pub fn write_episode_scores(path: &Path, rows: &[EpisodeScore]) -> Result<()> {
     io::write_parquet(path, &[batch])
 }
 
+/// Reads `episodes.parquet`.
+pub fn read_episode_scores(path: &Path) -> Result<Vec<EpisodeScore>> {
+    let mut out = Vec::new();
+    for b in io::read_parquet(path, None)? {
+        let c = Columns::new(&b, path);
+        let (e, t0, t1, from, to, n) = (
+            c.i64(col::EPISODE_INDEX)?,
+            c.i64(col::START_LOG_TIME_NS)?,
+            c.i64(col::END_LOG_TIME_NS)?,
+            c.i64(col::FROM_INDEX)?,
+            c.i64(col::TO_INDEX)?,
+            c.i64(col::FRAMES)?,
+        );
+        let (logp, rho, w, part, z) = (
+            c.f32(col::MEAN_LOGP)?,
+            c.f32(col::MEAN_RHO)?,
+            c.f32(col::MEAN_WEIGHT)?,
+            c.f32(col::FLAGGED_FRACTION)?,
+            c.f32(col::ROBUST_Z)?,
+        );
+        let (segments, rank, flagged) = (
+            c.i64(col::SEGMENTS)?,
+            c.i64(col::RANK)?,
+            c.bool(col::FLAGGED)?,
+        );
+        let (file, reason) = (c.utf8(col::SOURCE_FILE)?, c.utf8(col::REASON)?);
+        out.extend((0..b.num_rows()).map(|r| EpisodeScore {
+            episode_index: e.value(r),
+            source_file: file.value(r).to_string(),
+            start_log_time_ns: t0.value(r),
+            end_log_time_ns: t1.value(r),
+            dataset_from_index: from.value(r),
+            dataset_to_index: to.value(r),
+            frames: n.value(r),
+            mean_logp: logp.value(r),
+            mean_rho: rho.value(r),
+            mean_weight: w.value(r),
+            flagged_fraction: part.value(r),
+            segments: segments.value(r),
+            rank: rank.value(r),
+            robust_z: z.value(r),
+            flagged: flagged.value(r),
+            reason: reason.value(r).to_string(),
+        }));
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
-    fn samples_and_segments_round_trip() -> Result<()> {
+    fn samples_segments_and_episodes_round_trip() -> Result<()> {
         let dir = tempfile::tempdir().map_err(crate::Error::io("tmp"))?;
         let samples = vec![SampleScore {
             episode_index: 1,
@@ -305,6 +353,27 @@ mod tests {
         let path = dir.path().join(files::SEGMENTS);
         write_segments(&path, &segments)?;
         assert_eq!(read_segments(&path)?, segments);
+        let episodes = vec![EpisodeScore {
+            episode_index: 1,
+            source_file: "ride.mcap".into(),
+            start_log_time_ns: 4,
+            end_log_time_ns: 900,
+            dataset_from_index: 10,
+            dataset_to_index: 20,
+            frames: 10,
+            mean_logp: -7.5,
+            mean_rho: 0.3,
+            mean_weight: 0.6,
+            flagged_fraction: 0.7,
+            segments: 1,
+            rank: 1,
+            robust_z: -12.5,
+            flagged: true,
+            reason: "1 flagged segment".into(),
+        }];
+        let path = dir.path().join(files::EPISODES);
+        write_episode_scores(&path, &episodes)?;
+        assert_eq!(read_episode_scores(&path)?, episodes);
         Ok(())
     }
 }

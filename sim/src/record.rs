@@ -458,8 +458,9 @@ mod tests {
         let departs = |t: &Tick| (t.action[0] - t.clean[0]).abs() > DEPARTURE;
         // The clean driver, with its own hand, is braking before the line: departing there.
         // The clean driver's last descent below 0.5 of forward is its braking for the line.
-        let braking = clean.ticks.iter().rposition(|t| t.action[0] > 0.5).unwrap();
-        let first = no_stop.ticks.iter().position(departs).unwrap();
+        let braking = (clean.ticks.iter().rposition(|t| t.action[0] > 0.5))
+            .expect("the clean driver drives at more than half speed");
+        let first = (no_stop.ticks.iter().position(departs)).expect("the no-stop drive departs");
         assert!(
             s(&no_stop.ticks[first]) < route.line_s,
             "departs at the line at the latest"

@@ -12,7 +12,9 @@ use std::path::{Path, PathBuf};
 use candle_core::{DType, Device};
 use serde::Serialize;
 
-use qbc_schemas::curation::{SampleScore, Segment, files, read_samples, read_segments};
+use qbc_schemas::curation::{
+    EpisodeScore, SampleScore, Segment, files, read_episode_scores, read_samples, read_segments,
+};
 use qbc_schemas::layout::col;
 use qbc_schemas::{Dataset, EpisodeMeta, FrameRow, Progress, write_atomic};
 use qbc_train::{Frames, Run};
@@ -42,7 +44,7 @@ pub mod entity {
     pub const WEIGHT: &str = "curation/weight";
     /// 1 inside a flagged segment, else 0.
     pub const FLAGGED: &str = "curation/flagged";
-    /// A text line at the start of each flagged segment, with why it was flagged.
+    /// A text line at the start of each flagged episode and segment, with why it was flagged.
     pub const SEGMENTS: &str = "curation/segments";
 
     /// The attention overlay of a VisualBackProp variant, under the camera entity.
@@ -103,10 +105,13 @@ pub struct Curation {
     pub samples: Vec<SampleScore>,
     /// Flagged segments.
     pub segments: Vec<Segment>,
+    /// Per episode, with why it was flagged.
+    pub episodes: Vec<EpisodeScore>,
 }
 
 impl Curation {
-    /// Reads `samples.parquet` and `segments.parquet` of a scores folder, checked against `ds`.
+    /// Reads `samples.parquet`, `segments.parquet` and `episodes.parquet` of a scores folder,
+    /// checked against `ds`.
     pub fn read(dir: &Path, ds: &Dataset) -> Result<Curation> {
         // A column missing is most likely scores of an older qbc (`surprise`, `mean_surprise`).
         let older = |e: qbc_schemas::Error| {
@@ -125,7 +130,12 @@ impl Curation {
             )));
         }
         let segments = read_segments(&dir.join(files::SEGMENTS)).map_err(older)?;
-        Ok(Curation { samples, segments })
+        let episodes = read_episode_scores(&dir.join(files::EPISODES)).map_err(older)?;
+        Ok(Curation {
+            samples,
+            segments,
+            episodes,
+        })
     }
 }
 
@@ -348,6 +358,20 @@ fn log_episode(
                 &rerun::Scalars::single(f64::from(u8::from(s.flagged))),
             )?;
         }
+    }
+    // A flagged episode says why at its first frame: one flagged by its mean logp alone has
+    // no segment to show it.
+    for s in (curation.iter().flat_map(|c| &c.episodes))
+        .filter(|s| s.episode_index as u64 == e.episode_index && s.flagged)
+    {
+        rec.set_time_sequence("frame_index", 0);
+        rec.set_duration_secs("timestamp", 0.0);
+        rec.set_timestamp_nanos_since_epoch("log_time", s.start_log_time_ns);
+        let text = format!("episode {} flagged: {}", s.episode_index, s.reason);
+        rec.log(
+            entity::SEGMENTS,
+            &rerun::TextLog::new(text).with_level(rerun::TextLogLevel::WARN),
+        )?;
     }
     for s in curation
         .iter()
