@@ -155,10 +155,14 @@ fn score_checks_its_flags_against_the_simulators_truth() {
         &"3e-4",
         &"--batch-size",
         &"32",
+        &"--test-episodes",
+        &"3",
     ]);
     let s = json(&qbc_ok(&[
         &"score", &ds, &"--model", &run, &"-o", &scores, &"--truth", &logs, &"--json",
     ]));
+    // The episode held out of training is scored, and the report says it was not trained on.
+    assert_eq!(s["held_out"], serde_json::json!([3]), "{s}");
     let t = &s["truth"];
     assert_eq!(t["episodes"]["wrong"], 2, "{t}");
     let n = |part: &str, k: &str| {
@@ -177,6 +181,7 @@ fn score_checks_its_flags_against_the_simulators_truth() {
     assert_eq!(written["truth"], s["truth"]);
     let md = std::fs::read_to_string(scores.join("report.md")).expect("report");
     assert!(md.contains("Against the ground truth"), "{md}");
+    assert!(md.contains("Episodes [3] were not trained on"), "{md}");
     // A truth that names no log of the dataset is refused, naming the log it misses.
     let other = tmp.path("other");
     std::fs::create_dir_all(&other).expect("mkdir");

@@ -360,7 +360,15 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
                     weight(e.mean_weight),
                     format!("{:.1} %", 100.0 * e.flagged_fraction),
                     if e.flagged { "yes" } else { "" }.into(),
-                    e.reason.clone(),
+                    if e.flagged || !s.held_out.contains(&e.episode_index) {
+                        e.reason.clone()
+                    } else {
+                        format!(
+                            "not trained on: {:.1} robust SDs from the trained episodes' \
+                             median, not judged by it",
+                            e.robust_z
+                        )
+                    },
                 ]
             })
             .collect(),
