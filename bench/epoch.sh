@@ -2,7 +2,7 @@
 # Epoch rate against step rate: a whole `qbc train` epoch (batch assembly, steps, held-out NLL,
 # checkpoint, learning curve) against the bare training step of `bench_step`, same kernels,
 # same batch, 2 threads. DESIGN/issue target: the epoch within 10 % of the step.
-#   bash bench/epoch.sh [LOGS] [EPOCHS]     (default 3 logs of 5 drives, about 3 400 frames; 5 epochs)
+#   bash bench/epoch.sh [LOGS] [EPOCHS]     (default 3 logs of 5 drives, 4 006 frames; 5 epochs)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 logs=${1:-3}

@@ -74,7 +74,7 @@ pub struct DriveArgs {
     #[arg(long, value_delimiter = ',', default_value = "all")]
     pub patterns: Vec<String>,
     /// Seed of the course (the shelves): the one the training logs were simulated with.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = qbc_sim::closed_loop::DriveOptions::default().course_seed)]
     pub seed: u64,
     /// Skip the attention-on-the-sign measurement (faster).
     #[arg(long)]

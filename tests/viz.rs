@@ -156,6 +156,51 @@ fn viz_needs_a_sink_and_names_a_bad_episode() {
         !tmp.path("x.rrd").exists(),
         "nothing written for a failed run"
     );
+    // Scores of as many frames that are not this dataset's: refused, not shown on its frames.
+    let frames = qbc_schemas::Dataset::open(&ds)
+        .expect("dataset")
+        .info
+        .total_frames;
+    let sample = |index: i64| qbc_schemas::curation::SampleScore {
+        episode_index: 0,
+        frame_index: index,
+        index,
+        log_time_ns: 7,
+        logp: -1.0,
+        rho: 0.8,
+        weight: 1.0,
+        surprise: 0.5,
+        flagged: false,
+    };
+    let scores = tmp.path("scores");
+    std::fs::create_dir_all(&scores).expect("scores folder");
+    qbc_schemas::curation::write_segments(&scores.join("segments.parquet"), &[]).expect("write");
+    qbc_schemas::curation::write_episode_scores(&scores.join("episodes.parquet"), &[])
+        .expect("write");
+    for (rows, says) in [
+        (
+            (0..frames as i64).map(sample).collect::<Vec<_>>(),
+            "of another frame",
+        ),
+        (
+            (0..frames as i64).rev().map(sample).collect(),
+            "scores dataset row",
+        ),
+    ] {
+        qbc_schemas::curation::write_samples(&scores.join("samples.parquet"), &rows)
+            .expect("write");
+        let other = qbc(&[
+            &"viz",
+            &ds,
+            &"--scores",
+            &scores,
+            &"--save",
+            &tmp.path("x.rrd"),
+        ]);
+        let err = crate::util::text(&other.stderr);
+        assert!(!other.status.success() && err.contains(says), "{err}");
+        assert!(!tmp.path("x.rrd").exists());
+    }
 }
 
 #[test]

@@ -276,6 +276,14 @@ pub fn run_trial(
         };
         let camera_tick = obs.image.is_some();
         let command = controller.act(&obs)?;
+        // A NaN stick would pass the wall check and project to the route's start: a drive
+        // judged on numbers that mean nothing.
+        if !command.iter().all(|c| c.is_finite()) {
+            return Err(Error::Command(format!(
+                "the driver's command at tick {ticks} ({:.1} s) is not finite: {command:?}",
+                ticks as f64 / f64::from(RATE_HZ)
+            )));
+        }
         if camera_tick {
             turns.push(command[1]);
         }
@@ -590,6 +598,21 @@ mod tests {
             run_trial(&course, &Camera::default(), &Chair::default(), p, &mut c).expect("trial");
         // Rested for 2 s once the turning stopped, not 2 s into it.
         assert!(t.stop_error.is_some() && t.seconds > 7.5, "{t:?}");
+    }
+
+    #[test]
+    fn a_command_that_is_not_a_number_ends_the_trial_with_an_error() {
+        let course = Course::new(0);
+        let p = Pattern::all()[0];
+        let mut c = Timed::new(vec![(1.0, [0.6, 0.0]), (f64::INFINITY, [f64::NAN, 0.0])]);
+        let e = run_trial(&course, &Camera::default(), &Chair::default(), p, &mut c)
+            .err()
+            .map(|e| e.to_string());
+        assert!(
+            e.as_deref()
+                .is_some_and(|e| e.contains("not finite") && e.contains("1.0 s")),
+            "{e:?}"
+        );
     }
 
     #[test]

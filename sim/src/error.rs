@@ -31,6 +31,9 @@ pub enum Error {
     /// The options do not fit.
     #[error("{0}")]
     Options(String),
+    /// The driver gave a command that cannot be driven.
+    #[error("{0}")]
+    Command(String),
 }
 
 /// The result type of this crate.

@@ -25,7 +25,8 @@ pub enum Drive {
     NoStop,
 }
 
-/// The drives of `qbc demo`: four clean drives with a zigzag and a no-stop drive among them.
+/// Six drives for the curation tests: four clean drives with a zigzag and a no-stop drive
+/// among them.
 pub const DEMO_DRIVES: [Drive; 6] = [
     Drive::Clean,
     Drive::Clean,
@@ -97,12 +98,14 @@ fn render(s: &State, (w, h): (u32, u32)) -> Result<Vec<u8>> {
             40.0
         };
     let (cx, cy) = (w as f64 * 0.75, h as f64 * 0.35);
-    let mut px = Vec::with_capacity((w * h * 3) as usize);
+    let mut px = Vec::with_capacity(w as usize * h as usize * 3);
     for yy in 0..h {
         for xx in 0..w {
             let (x, y) = (xx as f64, yy as f64);
+            // Brighter towards the chair; white from 165 rows below the middle on (cameras
+            // over 330 rows high).
             let floor = if yy > h / 2 {
-                90 + (yy - h / 2) as u8
+                90u8.saturating_add((yy - h / 2).min(255) as u8)
             } else {
                 170
             };
@@ -258,4 +261,25 @@ pub fn write_example_with(
     }
     out.finish()?;
     Ok(log)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A camera of any size: the floor's shade once overflowed from 334 rows on (a panic in
+    /// debug builds, wrapped colours in release); it now turns white towards the bottom.
+    #[test]
+    fn frames_render_at_any_camera_size() {
+        let s = State {
+            y: 0.1,
+            h: 0.0,
+            d: 3.0,
+        };
+        for size in [(160, 120), (320, 240), (640, 480), (64, 1000)] {
+            let jpeg = render(&s, size).expect("render");
+            let header = turbojpeg::read_header(&jpeg).expect("a JPEG");
+            assert_eq!((header.width as u32, header.height as u32), size);
+        }
+    }
 }

@@ -34,8 +34,26 @@ pub const JPEG_QUALITY: u8 = 85;
 pub const DEPARTURE: f64 = 0.1;
 /// See [`DEPARTURE`]: the longest gap bridged, seconds (a zigzag's zero crossings).
 pub const DEPARTURE_WINDOW_S: f64 = 0.5;
+/// Marks the ticks between two marked ones that are at most `window` ticks apart: a gap
+/// that short is part of the departure around it; longer gaps stay unmarked.
+fn close_gaps(marked: &mut [bool], window: usize) {
+    let mut last = None;
+    for i in 0..marked.len() {
+        if !marked[i] {
+            continue;
+        }
+        if let Some(a) = last.filter(|a| i - a <= window) {
+            marked[a + 1..i].iter_mut().for_each(|m| *m = true);
+        }
+        last = Some(i);
+    }
+}
+
 /// Log time of the first drive; each later drive starts 1 000 s after the one before.
 const START_NS: i64 = 1_750_000_000_000_000_000;
+/// Most drives one `qbc sim` writes: a log of about a megabyte each, and log times 1 000 s
+/// apart from [`START_NS`] stay far inside `i64` nanoseconds.
+pub const MAX_DRIVES: usize = 100_000;
 /// Longest drive (s): a driver that has not finished by then stops recording.
 const MAX_DRIVE_S: f64 = 120.0;
 
@@ -76,7 +94,13 @@ impl Default for SimOptions {
 impl SimOptions {
     /// The kind of every drive: the bad ones at seeded places among the clean ones.
     pub fn kinds(&self) -> Result<Vec<DriveKind>> {
-        let bad: usize = self.bad.iter().map(|(_, n)| n).sum();
+        if self.drives > MAX_DRIVES {
+            return Err(Error::Options(format!(
+                "{} drives asked for; at most {MAX_DRIVES} (one log each)",
+                self.drives
+            )));
+        }
+        let bad = (self.bad.iter()).fold(0usize, |sum, (_, n)| sum.saturating_add(*n));
         if bad > self.drives {
             return Err(Error::Options(format!(
                 "{bad} bad drives asked for among {} drives",
@@ -253,18 +277,13 @@ fn write_drive(
     let window = (DEPARTURE_WINDOW_S * f64::from(RATE_HZ)) as usize;
     // A frame departs when its tick does, or when it lies in a gap shorter than the window
     // between departing ticks (a zigzag's zero crossings): gaps are closed, ends not widened.
-    let departing = |t: &Tick| {
-        (t.action[0] - t.clean[0]).abs() > DEPARTURE || (t.action[1] - t.clean[1]).abs() > DEPARTURE
-    };
-    let departs_at = |k: usize| {
-        let before = drive.ticks[k.saturating_sub(window)..=k]
-            .iter()
-            .any(departing);
-        let after = drive.ticks[k..(k + window + 1).min(drive.ticks.len())]
-            .iter()
-            .any(departing);
-        before && after
-    };
+    let mut departs: Vec<bool> = (drive.ticks.iter())
+        .map(|t| {
+            (t.action[0] - t.clean[0]).abs() > DEPARTURE
+                || (t.action[1] - t.clean[1]).abs() > DEPARTURE
+        })
+        .collect();
+    close_gaps(&mut departs, window);
     let mut out = Ros2McapWriter::create(&path)?;
     let mut frames = Vec::new();
     for (k, t) in drive.ticks.iter().enumerate() {
@@ -289,7 +308,7 @@ fn write_drive(
             )?;
             frames.push(FrameTruth {
                 log_time_ns: log_time,
-                departs: departs_at(k),
+                departs: departs[k],
                 sign_box: frame.sign_box,
             });
         }
@@ -360,6 +379,27 @@ pub fn write_logs(dir: &Path, o: &SimOptions, progress: &dyn Progress) -> Result
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Gaps up to the window are closed whole; a longer gap stays open everywhere, its middle
+    /// too; the ends of a departure are not widened.
+    #[test]
+    fn gaps_shorter_than_the_window_are_closed_and_longer_ones_left_open() {
+        let marks = |at: &[usize], n: usize, window: usize| {
+            let mut m = vec![false; n];
+            at.iter().for_each(|&i| m[i] = true);
+            close_gaps(&mut m, window);
+            (0..n).filter(|&i| m[i]).collect::<Vec<_>>()
+        };
+        assert_eq!(marks(&[2, 5], 10, 3), vec![2, 3, 4, 5]);
+        assert_eq!(marks(&[2, 6], 10, 3), vec![2, 6]);
+        // 0.5-1 s apart at 50 Hz: once the middle of such a gap was marked.
+        assert_eq!(marks(&[0, 40], 60, 25), vec![0, 40]);
+        assert_eq!(
+            marks(&[0, 10, 30, 55], 60, 25),
+            (0..=55).collect::<Vec<_>>()
+        );
+        assert_eq!(marks(&[], 5, 3), Vec::<usize>::new());
+    }
 
     /// Where a drive ended up, along its route, relative to the stop line.
     fn past_line(course: &Course, d: &SimDrive) -> f64 {
@@ -518,5 +558,20 @@ mod tests {
             ..SimOptions::default()
         };
         assert!(too_many.kinds().is_err());
+        // Counts from the command line that would overflow or exhaust memory are refused.
+        let huge = SimOptions {
+            bad: vec![(DriveKind::Zigzag, usize::MAX), (DriveKind::NoStop, 1)],
+            ..SimOptions::default()
+        };
+        assert!(huge.kinds().is_err());
+        let endless = SimOptions {
+            drives: usize::MAX,
+            ..SimOptions::default()
+        };
+        assert!(
+            endless
+                .kinds()
+                .is_err_and(|e| e.to_string().contains("at most"))
+        );
     }
 }

@@ -106,7 +106,8 @@ impl Run {
         let policy = Policy::new(
             &config.options.policy,
             VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu),
-        )?;
+        )
+        .map_err(in_file(&dir.join(CONFIG)))?;
         let model = committed_model(dir)?;
         vm.load(&model).map_err(in_file(&model))?;
         Ok(Run {

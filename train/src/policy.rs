@@ -251,6 +251,13 @@ impl Policy {
     /// kernel set this CPU does not run.
     pub fn new(config: &PolicyConfig, vb: VarBuilder) -> Result<Self> {
         config.feature_sizes().map_err(candle_core::Error::msg)?;
+        // Datasets, predictions, the viewer and the driver all carry `[forward, turn]`.
+        if config.action_dim != 2 {
+            return Err(candle_core::Error::msg(format!(
+                "action_dim is {}; qbc's policies act on [forward, turn], 2",
+                config.action_dim
+            )));
+        }
         config.kernels.conv_path()?;
         let mut convs = Vec::new();
         let mut conv_norms = Vec::new();

@@ -102,7 +102,7 @@ impl LiveCurves {
     /// Flushes the recording; for a file, renames it into place and returns its path and size.
     /// The first error of any logging call is returned here.
     pub fn finish(self) -> Result<Option<(String, u64)>> {
-        self.rec.flush_blocking()?;
+        let flushed = self.rec.flush_blocking();
         let LiveCurves {
             rec,
             saving,
@@ -110,7 +110,9 @@ impl LiveCurves {
         } = self;
         // Dropping the stream closes the file sink.
         drop(rec);
-        if let Some(e) = failed.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        let failed = failed.into_inner().unwrap_or_else(|p| p.into_inner());
+        // A failed flush or logging call leaves no temporary file behind.
+        if let Some(e) = flushed.err().map(Into::into).or(failed) {
             if let Some((tmp, _)) = &saving {
                 let _ = std::fs::remove_file(tmp);
             }

@@ -129,6 +129,14 @@ impl Curation {
                 ds.info.total_frames
             )));
         }
+        // In dataset order, as `qbc score` writes them.
+        if let Some((i, s)) = (samples.iter().enumerate()).find(|(i, s)| s.index != *i as i64) {
+            return Err(Error::Options(format!(
+                "{}: row {i} scores dataset row {}, not {i}: score this dataset again",
+                dir.join(files::SAMPLES).display(),
+                s.index
+            )));
+        }
         let segments = read_segments(&dir.join(files::SEGMENTS)).map_err(older)?;
         let episodes = read_episode_scores(&dir.join(files::EPISODES)).map_err(older)?;
         Ok(Curation {
@@ -246,7 +254,9 @@ struct PolicyFrames {
 /// A trained policy with what VisualBackProp reads of its weights, made once per run.
 struct Model<'a> {
     run: &'a Run,
-    net: Backprojection,
+    /// Only when attention maps are asked for: it needs a last convolution that acts as a
+    /// fully connected layer, and sorts every weight.
+    net: Option<Backprojection>,
 }
 
 fn run_policy(
@@ -271,13 +281,9 @@ fn run_policy(
         let std: Vec<Vec<f32>> = g.log_std.exp()?.to_vec2()?;
         out.mean.extend(mean.iter().map(|m| [m[0], m[1]]));
         out.std.extend(std.iter().map(|s| [s[0], s[1]]));
-        if !o.attention.is_empty() {
-            out.maps.extend(crate::attention_maps(
-                &run.policy,
-                &model.net,
-                &x,
-                &o.attention,
-            )?);
+        if let Some(net) = model.net.as_ref().filter(|_| !o.attention.is_empty()) {
+            out.maps
+                .extend(crate::attention_maps(&run.policy, net, &x, &o.attention)?);
         }
     }
     Ok(out)
@@ -325,6 +331,18 @@ fn log_episode(
         let range = e.dataset_from_index as usize..e.dataset_to_index as usize;
         c.samples.get(range).unwrap_or_default()
     });
+    // Scores of another dataset with as many frames would put ρ on the wrong frames.
+    if let Some(k) = (scores.iter().flat_map(|s| s.iter()).zip(&rows))
+        .position(|(s, row)| s.log_time_ns != row.log_time_ns)
+    {
+        return Err(Error::Options(format!(
+            "the scores of episode {} frame {k} are of another frame (log time {} against \
+             the dataset's {}): score this dataset first",
+            e.episode_index,
+            scores.and_then(|s| s.get(k)).map_or(0, |s| s.log_time_ns),
+            rows[k].log_time_ns
+        )));
+    }
     let mut maps = 0;
     for (k, row) in rows.iter().enumerate() {
         rec.set_time_sequence("frame_index", row.frame_index);
@@ -416,7 +434,9 @@ pub fn log_dataset(
 ) -> Result<VizSummary> {
     let model = run
         .map(|run| -> Result<Model> {
-            let net = Backprojection::of(&run.policy)?;
+            let net = (!o.attention.is_empty())
+                .then(|| Backprojection::of(&run.policy))
+                .transpose()?;
             Ok(Model { run, net })
         })
         .transpose()?;

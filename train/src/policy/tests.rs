@@ -178,6 +178,26 @@ fn activations_agree_across_kernel_sets() -> Result<()> {
     Ok(())
 }
 
+/// Every reader of a policy (predictions, the viewer, the driver) takes `[forward, turn]`:
+/// a configuration of another action count is refused when the policy is built, not a panic
+/// later.
+#[test]
+fn a_policy_of_other_than_two_actions_is_refused() {
+    for action_dim in [0, 1, 3] {
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+        let config = PolicyConfig {
+            action_dim,
+            ..PolicyConfig::paper()
+        };
+        let e = Policy::new(&config, vb).err().map(|e| e.to_string());
+        assert!(
+            e.as_deref().is_some_and(|e| e.contains("action_dim is")),
+            "{action_dim}: {e:?}"
+        );
+    }
+}
+
 #[test]
 fn paper_network_has_the_pytorch_names_and_shapes() {
     let vm = VarMap::new();
