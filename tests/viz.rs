@@ -157,15 +157,17 @@ fn viz_needs_a_sink_and_names_a_bad_episode() {
         "nothing written for a failed run"
     );
     // Scores of as many frames that are not this dataset's: refused, not shown on its frames.
-    let frames = qbc_schemas::Dataset::open(&ds)
-        .expect("dataset")
-        .info
-        .total_frames;
+    // The first episode's fit, so the failure comes after one recording went to the file.
+    let dataset = qbc_schemas::Dataset::open(&ds).expect("dataset");
+    let frames = dataset.info.total_frames;
+    let first: Vec<i64> = (dataset.frames(0).expect("frames").iter())
+        .map(|r| r.log_time_ns)
+        .collect();
     let sample = |index: i64| qbc_schemas::curation::SampleScore {
         episode_index: 0,
         frame_index: index,
         index,
-        log_time_ns: 7,
+        log_time_ns: first.get(index as usize).copied().unwrap_or(7),
         logp: -1.0,
         rho: 0.8,
         weight: 1.0,
@@ -180,7 +182,7 @@ fn viz_needs_a_sink_and_names_a_bad_episode() {
     for (rows, says) in [
         (
             (0..frames as i64).map(sample).collect::<Vec<_>>(),
-            "of another frame",
+            "episode 1 frame 0 are of another frame",
         ),
         (
             (0..frames as i64).rev().map(sample).collect(),
@@ -199,7 +201,11 @@ fn viz_needs_a_sink_and_names_a_bad_episode() {
         ]);
         let err = crate::util::text(&other.stderr);
         assert!(!other.status.success() && err.contains(says), "{err}");
-        assert!(!tmp.path("x.rrd").exists());
+        let left: Vec<_> = (std::fs::read_dir(tmp.path(".")).expect("read the folder"))
+            .filter_map(|f| f.ok())
+            .filter(|f| f.file_name().to_string_lossy().starts_with("x.rrd"))
+            .collect();
+        assert!(left.is_empty(), "nothing left of the file: {left:?}");
     }
 }
 

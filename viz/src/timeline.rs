@@ -487,18 +487,25 @@ pub fn log_dataset(
     Ok(summary)
 }
 
-/// Several recordings on their way to one sink; for a file, kept in memory and written as one
-/// `.rrd` (under a temporary name) by [`Recordings::finish`].
+/// Several recordings on their way to one sink. For a file, each recording is held in memory
+/// only while it is logged: opening the next (or [`Recordings::finish`]) appends it to the
+/// `.rrd` under its temporary name, as one more stream (Rerun's decoder reads concatenated
+/// streams), so a save of any length holds one episode at a time. Dropped unfinished (an
+/// error, Ctrl-C), it removes the temporary file.
 pub(crate) struct Recordings<'a> {
     sink: &'a Sink,
-    memory: Vec<rerun::sink::MemorySinkStorage>,
+    /// The recording being logged to a file.
+    current: Option<rerun::sink::MemorySinkStorage>,
+    /// The `.rrd` being written: its temporary name, the file and the bytes written.
+    file: Option<(PathBuf, std::io::BufWriter<std::fs::File>, u64)>,
 }
 
 impl<'a> Recordings<'a> {
     pub(crate) fn new(sink: &'a Sink) -> Recordings<'a> {
         Recordings {
             sink,
-            memory: Vec::new(),
+            current: None,
+            file: None,
         }
     }
 
@@ -511,9 +518,10 @@ impl<'a> Recordings<'a> {
     ) -> Result<rerun::RecordingStream> {
         let builder = rerun::RecordingStreamBuilder::new(APPLICATION).recording_name(name);
         let rec = match self.sink {
-            Sink::Save(_) => {
+            Sink::Save(path) => {
+                self.append_current(path)?;
                 let (rec, storage) = builder.memory()?;
-                self.memory.push(storage);
+                self.current = Some(storage);
                 rec
             }
             Sink::Connect(url) => builder.connect_grpc_opts(url.clone())?,
@@ -523,15 +531,56 @@ impl<'a> Recordings<'a> {
         Ok(rec)
     }
 
-    /// Writes the `.rrd` of a file sink: its path and size.
-    pub(crate) fn finish(self) -> Result<Option<(String, u64)>> {
+    /// Appends the recording being logged (if any) to the temporary `.rrd` of `path`.
+    fn append_current(&mut self, path: &Path) -> Result<()> {
+        use std::io::Write;
+        let Some(storage) = self.current.take() else {
+            return Ok(());
+        };
+        let bytes = (storage.drain_as_bytes())
+            .map_err(|e| Error::Rerun(format!("{}: {e}", path.display())))?;
+        if self.file.is_none() {
+            qbc_schemas::create_parent(path)?;
+            let tmp = qbc_schemas::temporary(path);
+            let file = std::fs::File::create(&tmp).map_err(qbc_schemas::Error::io(&tmp))?;
+            self.file = Some((tmp, std::io::BufWriter::new(file), 0));
+        }
+        if let Some((tmp, file, written)) = &mut self.file {
+            file.write_all(&bytes)
+                .map_err(qbc_schemas::Error::io(tmp.as_path()))?;
+            *written += bytes.len() as u64;
+        }
+        Ok(())
+    }
+
+    /// Writes the `.rrd` of a file sink into place: its path and size.
+    pub(crate) fn finish(mut self) -> Result<Option<(String, u64)>> {
         let Sink::Save(path) = self.sink else {
             return Ok(None);
         };
-        let sinks: Vec<&rerun::sink::MemorySinkStorage> = self.memory.iter().collect();
-        let bytes = rerun::sink::MemorySinkStorage::concat_memory_sinks_as_bytes(&sinks)
-            .map_err(|e| Error::Rerun(format!("{}: {e}", path.display())))?;
-        write_atomic(path, &bytes)?;
-        Ok(Some((path.display().to_string(), bytes.len() as u64)))
+        self.append_current(path)?;
+        let Some((tmp, file, written)) = self.file.take() else {
+            // No recording at all: an empty stream.
+            let bytes = rerun::sink::MemorySinkStorage::concat_memory_sinks_as_bytes(&[])
+                .map_err(|e| Error::Rerun(format!("{}: {e}", path.display())))?;
+            write_atomic(path, &bytes)?;
+            return Ok(Some((path.display().to_string(), bytes.len() as u64)));
+        };
+        let closed = (file.into_inner().map_err(|e| e.into_error()))
+            .and_then(|f| f.sync_all())
+            .and_then(|()| std::fs::rename(&tmp, path));
+        if let Err(e) = closed {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(qbc_schemas::Error::io(path)(e).into());
+        }
+        Ok(Some((path.display().to_string(), written)))
+    }
+}
+
+impl Drop for Recordings<'_> {
+    fn drop(&mut self) {
+        if let Some((tmp, ..)) = self.file.take() {
+            let _ = std::fs::remove_file(tmp);
+        }
     }
 }
