@@ -89,7 +89,7 @@ impl Plan {
                 patterns: vec!["ccw-1".into(), "cw-2".into()],
             },
             // Six drives from each start, a quarter of them bad (the paper scale's share), and
-            // a few gentle epochs, to stay within 5 minutes (README, "The two commands").
+            // a few gentle epochs, to stay within minutes on 2 cores (287-435 s measured, README).
             Scale::Default => Plan {
                 drives: 48,
                 bad: vec![(DriveKind::Zigzag, 3), (DriveKind::NoStop, 9)],
