@@ -37,6 +37,20 @@ pub struct Ros2McapWriter {
     channels: BTreeMap<String, (u16, u32)>,
     tmp: PathBuf,
     path: PathBuf,
+    /// Removes the temporary file of a writer dropped before [`Ros2McapWriter::finish`] (an
+    /// error, Ctrl-C): no `*.mcap.partial` is left behind.
+    unfinished: RemoveOnDrop,
+}
+
+/// Removes its file when dropped, unless it was taken.
+struct RemoveOnDrop(Option<PathBuf>);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        if let Some(path) = self.0.take() {
+            let _ = std::fs::remove_file(path);
+        }
+    }
 }
 
 impl Ros2McapWriter {
@@ -52,6 +66,7 @@ impl Ros2McapWriter {
         Ok(Ros2McapWriter {
             writer,
             channels: BTreeMap::new(),
+            unfinished: RemoveOnDrop(Some(tmp.clone())),
             tmp,
             path: path.into(),
         })
@@ -152,7 +167,9 @@ impl Ros2McapWriter {
     pub fn finish(mut self) -> Result<()> {
         self.writer.finish().map_err(|e| mcap_error(&self.tmp, e))?;
         drop(self.writer);
-        std::fs::rename(&self.tmp, &self.path).map_err(Error::io(&self.path))
+        std::fs::rename(&self.tmp, &self.path).map_err(Error::io(&self.path))?;
+        self.unfinished.0 = None;
+        Ok(())
     }
 }
 
@@ -161,5 +178,28 @@ fn mcap_error(path: &Path, e: mcap::McapError) -> Error {
         path: path.into(),
         offset: 0,
         message: format!("writing MCAP: {e}"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A writer that never finishes (an error or Ctrl-C in the program writing) leaves neither
+    /// the log nor its temporary file; one that finishes leaves only the log.
+    #[test]
+    fn an_unfinished_log_leaves_no_file_behind() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let path = dir.path().join("drive.mcap");
+        let files = || std::fs::read_dir(dir.path()).expect("list").count();
+        let mut w = Ros2McapWriter::create(&path).expect("create");
+        w.joy("/joy", 1, 1, &[0.1, 0.5]).expect("joy");
+        assert_eq!(files(), 1, "the temporary file while writing");
+        drop(w);
+        assert_eq!(files(), 0);
+        let mut w = Ros2McapWriter::create(&path).expect("create");
+        w.joy("/joy", 1, 1, &[0.1, 0.5]).expect("joy");
+        w.finish().expect("finish");
+        assert!(path.exists() && files() == 1);
     }
 }
