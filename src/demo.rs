@@ -299,6 +299,8 @@ pub fn run(
         results.push(QResult { q, seeds });
     }
     let rrd = o.out.join("demo.rrd");
+    // A Ctrl-C during the last drive ends the demo here, not after the whole recording.
+    interrupted(&rrd)?;
     let first =
         (results.last().and_then(|r| r.seeds.first())).context("the plan trained no q-BC run")?;
     let run = qbc_train::Run::open(Path::new(&first.run))?;
