@@ -283,6 +283,7 @@ pub fn run(
                     course_seed: sim.seed,
                     ..DriveOptions::default()
                 },
+                progress,
             )?;
             seeds.push(SeedResult {
                 seed,

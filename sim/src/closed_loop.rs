@@ -16,7 +16,7 @@ use serde::Serialize;
 
 use qbc_ingest::image::{JpegDecode, compressed_frame};
 use qbc_ingest::msg::CompressedImageMsg;
-use qbc_schemas::encode_png;
+use qbc_schemas::{Progress, encode_png};
 use qbc_train::attention::{Backprojection, Variant, attention_maps, attention_mass, box_mask};
 use qbc_train::{Policy, Run, hwc_to_chw};
 use qbc_viz::drive::DriveFrame;
@@ -424,9 +424,11 @@ pub fn dataset_decode(run: &Run) -> Option<JpegDecode> {
     qbc_ingest::IngestOptions::recorded_jpeg_decode(&ds.sources.first()?.options_json)
 }
 
-/// Drives `run`'s policy from every start of `o`, the trials in parallel.
-pub fn drive_policy(run: &Run, o: &DriveOptions) -> Result<DriveSummary> {
+/// Drives `run`'s policy from every start of `o`, the trials in parallel; `progress` counts
+/// the trials done.
+pub fn drive_policy(run: &Run, o: &DriveOptions, progress: &dyn Progress) -> Result<DriveSummary> {
     let course = Course::new(o.course_seed);
+    progress.start("driving", o.patterns.len() as u64, "trials");
     let trials = o
         .patterns
         .par_iter()
@@ -434,9 +436,11 @@ pub fn drive_policy(run: &Run, o: &DriveOptions) -> Result<DriveSummary> {
             let mut c = PolicyController::new(run, o.jpeg_decode, o.attention, o.record)?;
             let mut t = run_trial(&course, &o.camera, &o.chair, *p, &mut c)?;
             t.attention_on_sign = mean_attention(&c.on_sign);
+            progress.advance(1);
             Ok((t, c.on_sign, c.recording))
         })
         .collect::<Result<Vec<_>>>()?;
+    progress.finish("");
     let all: Vec<SignAttention> = (trials.iter())
         .flat_map(|(_, a, _)| a.iter().copied())
         .collect();
