@@ -7,6 +7,7 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use mcap::records::MessageHeader;
+use qbc_schemas::TempFile;
 
 use crate::error::{Error, Result};
 use crate::msg::CdrWriter;
@@ -35,22 +36,10 @@ fn definition(msg_type: &str) -> String {
 pub struct Ros2McapWriter {
     writer: mcap::Writer<BufWriter<File>>,
     channels: BTreeMap<String, (u16, u32)>,
-    tmp: PathBuf,
+    /// The `*.mcap.partial` being written; a writer dropped before [`Ros2McapWriter::finish`]
+    /// (an error, Ctrl-C) removes it.
+    tmp: TempFile,
     path: PathBuf,
-    /// Removes the temporary file of a writer dropped before [`Ros2McapWriter::finish`] (an
-    /// error, Ctrl-C): no `*.mcap.partial` is left behind.
-    unfinished: RemoveOnDrop,
-}
-
-/// Removes its file when dropped, unless it was taken.
-struct RemoveOnDrop(Option<PathBuf>);
-
-impl Drop for RemoveOnDrop {
-    fn drop(&mut self) {
-        if let Some(path) = self.0.take() {
-            let _ = std::fs::remove_file(path);
-        }
-    }
 }
 
 impl Ros2McapWriter {
@@ -58,15 +47,15 @@ impl Ros2McapWriter {
     pub fn create(path: &Path) -> Result<Self> {
         let tmp = path.with_extension("mcap.partial");
         let file = File::create(&tmp).map_err(Error::io(&tmp))?;
+        let tmp = TempFile::new(tmp);
         let writer = mcap::WriteOptions::new()
             .profile("ros2")
             .compression(Some(mcap::Compression::Zstd))
             .create(BufWriter::new(file))
-            .map_err(|e| mcap_error(&tmp, e))?;
+            .map_err(|e| mcap_error(tmp.path(), e))?;
         Ok(Ros2McapWriter {
             writer,
             channels: BTreeMap::new(),
-            unfinished: RemoveOnDrop(Some(tmp.clone())),
             tmp,
             path: path.into(),
         })
@@ -80,11 +69,11 @@ impl Ros2McapWriter {
         let schema = self
             .writer
             .add_schema(msg_type, "ros2msg", definition(msg_type).as_bytes())
-            .map_err(|e| mcap_error(&self.tmp, e))?;
+            .map_err(|e| mcap_error(self.tmp.path(), e))?;
         let id = self
             .writer
             .add_channel(schema, topic, "cdr", &BTreeMap::new())
-            .map_err(|e| mcap_error(&self.tmp, e))?;
+            .map_err(|e| mcap_error(self.tmp.path(), e))?;
         self.channels.insert(topic.into(), (id, 1));
         Ok((id, 1))
     }
@@ -100,7 +89,7 @@ impl Ros2McapWriter {
         };
         self.writer
             .write_to_known_channel(&header, data)
-            .map_err(|e| mcap_error(&self.tmp, e))
+            .map_err(|e| mcap_error(self.tmp.path(), e))
     }
 
     /// A `sensor_msgs/msg/CompressedImage`.
@@ -165,11 +154,11 @@ impl Ros2McapWriter {
 
     /// Writes the summary and renames the file into place.
     pub fn finish(mut self) -> Result<()> {
-        self.writer.finish().map_err(|e| mcap_error(&self.tmp, e))?;
+        self.writer
+            .finish()
+            .map_err(|e| mcap_error(self.tmp.path(), e))?;
         drop(self.writer);
-        std::fs::rename(&self.tmp, &self.path).map_err(Error::io(&self.path))?;
-        self.unfinished.0 = None;
-        Ok(())
+        Ok(self.tmp.persist(&self.path)?)
     }
 }
 

@@ -30,6 +30,41 @@ pub fn temporary(path: &Path) -> PathBuf {
     path.with_file_name(name)
 }
 
+/// A file being written under a temporary name, for writers that stream: [`TempFile::persist`]
+/// renames it into place; dropped before that (an error, Ctrl-C), it removes the file, so
+/// nothing half-written is left behind.
+pub struct TempFile {
+    tmp: PathBuf,
+    armed: bool,
+}
+
+impl TempFile {
+    /// Guards the temporary file `tmp` (created by the caller).
+    pub fn new(tmp: PathBuf) -> TempFile {
+        TempFile { tmp, armed: true }
+    }
+
+    /// The temporary name.
+    pub fn path(&self) -> &Path {
+        &self.tmp
+    }
+
+    /// Renames the file to `path`; on failure the temporary file is removed.
+    pub fn persist(mut self, path: &Path) -> Result<()> {
+        fs::rename(&self.tmp, path).map_err(Error::io(path))?;
+        self.armed = false;
+        Ok(())
+    }
+}
+
+impl Drop for TempFile {
+    fn drop(&mut self) {
+        if self.armed {
+            let _ = fs::remove_file(&self.tmp);
+        }
+    }
+}
+
 /// Creates the parent folders of `path`.
 pub fn create_parent(path: &Path) -> Result<()> {
     if let Some(parent) = path.parent() {

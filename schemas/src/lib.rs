@@ -46,7 +46,7 @@ pub use episode::{
 };
 pub use error::{Error, Result};
 pub use io::{
-    create_parent, read_json, recover_replaced, replace_dir, temporary, write_atomic,
+    TempFile, create_parent, read_json, recover_replaced, replace_dir, temporary, write_atomic,
     write_atomic_with, write_json,
 };
 pub use meta::{

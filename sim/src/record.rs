@@ -34,21 +34,6 @@ pub const JPEG_QUALITY: u8 = 85;
 pub const DEPARTURE: f64 = 0.1;
 /// See [`DEPARTURE`]: the longest gap bridged, seconds (a zigzag's zero crossings).
 pub const DEPARTURE_WINDOW_S: f64 = 0.5;
-/// Marks the ticks between two marked ones that are at most `window` ticks apart: a gap
-/// that short is part of the departure around it; longer gaps stay unmarked.
-fn close_gaps(marked: &mut [bool], window: usize) {
-    let mut last = None;
-    for i in 0..marked.len() {
-        if !marked[i] {
-            continue;
-        }
-        if let Some(a) = last.filter(|a| i - a <= window) {
-            marked[a + 1..i].iter_mut().for_each(|m| *m = true);
-        }
-        last = Some(i);
-    }
-}
-
 /// Log time of the first drive; each later drive starts 1 000 s after the one before.
 const START_NS: i64 = 1_750_000_000_000_000_000;
 /// Most drives one `qbc sim` writes: a log of about a megabyte each, and log times 1 000 s
@@ -257,6 +242,21 @@ pub fn encode_jpeg(rgb: &[u8], width: u32, height: u32, quality: u8) -> Result<V
             coded
         })
         .map_err(|e| Error::Image(e.to_string()))
+}
+
+/// Marks the ticks between two marked ones that are at most `window` ticks apart: a gap
+/// that short is part of the departure around it; longer gaps stay unmarked.
+fn close_gaps(marked: &mut [bool], window: usize) {
+    let mut last = None;
+    for i in 0..marked.len() {
+        if !marked[i] {
+            continue;
+        }
+        if let Some(a) = last.filter(|a| i - a <= window) {
+            marked[a + 1..i].iter_mut().for_each(|m| *m = true);
+        }
+        last = Some(i);
+    }
 }
 
 /// Writes drive `index` as `dir/drive-NNN.mcap` with its truth beside it.

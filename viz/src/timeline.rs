@@ -16,7 +16,7 @@ use qbc_schemas::curation::{
     EpisodeScore, SampleScore, Segment, files, read_episode_scores, read_samples, read_segments,
 };
 use qbc_schemas::layout::col;
-use qbc_schemas::{Dataset, EpisodeMeta, FrameRow, Progress, write_atomic};
+use qbc_schemas::{Dataset, EpisodeMeta, FrameRow, Progress, TempFile, write_atomic};
 use qbc_train::{Frames, Run};
 
 use crate::attention::{Backprojection, Map, Variant};
@@ -281,7 +281,7 @@ fn run_policy(
         let std: Vec<Vec<f32>> = g.log_std.exp()?.to_vec2()?;
         out.mean.extend(mean.iter().map(|m| [m[0], m[1]]));
         out.std.extend(std.iter().map(|s| [s[0], s[1]]));
-        if let Some(net) = model.net.as_ref().filter(|_| !o.attention.is_empty()) {
+        if let Some(net) = &model.net {
             out.maps
                 .extend(crate::attention_maps(&run.policy, net, &x, &o.attention)?);
         }
@@ -332,15 +332,13 @@ fn log_episode(
         c.samples.get(range).unwrap_or_default()
     });
     // Scores of another dataset with as many frames would put ρ on the wrong frames.
-    if let Some(k) = (scores.iter().flat_map(|s| s.iter()).zip(&rows))
-        .position(|(s, row)| s.log_time_ns != row.log_time_ns)
+    if let Some((k, (s, row))) = (scores.iter().flat_map(|s| s.iter()).zip(&rows).enumerate())
+        .find(|(_, (s, row))| s.log_time_ns != row.log_time_ns)
     {
         return Err(Error::Options(format!(
             "the scores of episode {} frame {k} are of another frame (log time {} against \
              the dataset's {}): score this dataset first",
-            e.episode_index,
-            scores.and_then(|s| s.get(k)).map_or(0, |s| s.log_time_ns),
-            rows[k].log_time_ns
+            e.episode_index, s.log_time_ns, row.log_time_ns
         )));
     }
     let mut maps = 0;
@@ -496,8 +494,8 @@ pub(crate) struct Recordings<'a> {
     sink: &'a Sink,
     /// The recording being logged to a file.
     current: Option<rerun::sink::MemorySinkStorage>,
-    /// The `.rrd` being written: its temporary name, the file and the bytes written.
-    file: Option<(PathBuf, std::io::BufWriter<std::fs::File>, u64)>,
+    /// The `.rrd` being written: the file, its temporary name and the bytes written.
+    file: Option<(std::io::BufWriter<std::fs::File>, TempFile, u64)>,
 }
 
 impl<'a> Recordings<'a> {
@@ -539,17 +537,18 @@ impl<'a> Recordings<'a> {
         };
         let bytes = (storage.drain_as_bytes())
             .map_err(|e| Error::Rerun(format!("{}: {e}", path.display())))?;
-        if self.file.is_none() {
-            qbc_schemas::create_parent(path)?;
-            let tmp = qbc_schemas::temporary(path);
-            let file = std::fs::File::create(&tmp).map_err(qbc_schemas::Error::io(&tmp))?;
-            self.file = Some((tmp, std::io::BufWriter::new(file), 0));
-        }
-        if let Some((tmp, file, written)) = &mut self.file {
-            file.write_all(&bytes)
-                .map_err(qbc_schemas::Error::io(tmp.as_path()))?;
-            *written += bytes.len() as u64;
-        }
+        let (file, tmp, written) = match &mut self.file {
+            Some(open) => open,
+            None => {
+                qbc_schemas::create_parent(path)?;
+                let tmp = qbc_schemas::temporary(path);
+                let file = std::fs::File::create(&tmp).map_err(qbc_schemas::Error::io(&tmp))?;
+                (self.file).insert((std::io::BufWriter::new(file), TempFile::new(tmp), 0))
+            }
+        };
+        file.write_all(&bytes)
+            .map_err(qbc_schemas::Error::io(tmp.path()))?;
+        *written += bytes.len() as u64;
         Ok(())
     }
 
@@ -559,28 +558,17 @@ impl<'a> Recordings<'a> {
             return Ok(None);
         };
         self.append_current(path)?;
-        let Some((tmp, file, written)) = self.file.take() else {
+        let Some((file, tmp, written)) = self.file.take() else {
             // No recording at all: an empty stream.
             let bytes = rerun::sink::MemorySinkStorage::concat_memory_sinks_as_bytes(&[])
                 .map_err(|e| Error::Rerun(format!("{}: {e}", path.display())))?;
             write_atomic(path, &bytes)?;
             return Ok(Some((path.display().to_string(), bytes.len() as u64)));
         };
-        let closed = (file.into_inner().map_err(|e| e.into_error()))
+        (file.into_inner().map_err(|e| e.into_error()))
             .and_then(|f| f.sync_all())
-            .and_then(|()| std::fs::rename(&tmp, path));
-        if let Err(e) = closed {
-            let _ = std::fs::remove_file(&tmp);
-            return Err(qbc_schemas::Error::io(path)(e).into());
-        }
+            .map_err(qbc_schemas::Error::io(tmp.path()))?;
+        tmp.persist(path)?;
         Ok(Some((path.display().to_string(), written)))
-    }
-}
-
-impl Drop for Recordings<'_> {
-    fn drop(&mut self) {
-        if let Some((tmp, ..)) = self.file.take() {
-            let _ = std::fs::remove_file(tmp);
-        }
     }
 }
