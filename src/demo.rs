@@ -198,7 +198,8 @@ fn prepare(out: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Runs the demo into `o.out`. `stop` (Ctrl-C) ends it between stages or during training.
+/// Runs the demo into `o.out`. `stop` (Ctrl-C) ends it between stages, during training or
+/// during a closed-loop drive.
 pub fn run(
     o: &DemoOptions,
     progress: &dyn Progress,
@@ -284,6 +285,7 @@ pub fn run(
                     ..DriveOptions::default()
                 },
                 progress,
+                stop,
             )?;
             seeds.push(SeedResult {
                 seed,

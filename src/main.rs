@@ -1,6 +1,7 @@
 //! `qbc`: the command-line front of the qbc stages. It only parses arguments, calls a stage
 //! and prints; exit codes: 0 success, 1 error, 3 some inputs failed while the rest succeeded,
-//! 130 stopped by Ctrl-C (training keeps its last complete epoch).
+//! 130 stopped by Ctrl-C (training keeps its last complete epoch; closed-loop driving
+//! writes nothing).
 
 #![forbid(unsafe_code)]
 
@@ -34,12 +35,16 @@ fn main() -> ExitCode {
     }
 }
 
-/// Whether training was stopped by Ctrl-C (exit 130, as shells report SIGINT).
+/// Whether training or closed-loop driving was stopped by Ctrl-C (exit 130, as shells report
+/// SIGINT).
 fn is_interrupt(e: &anyhow::Error) -> bool {
     e.chain().any(|c| {
         matches!(
             c.downcast_ref::<qbc_train::Error>(),
             Some(qbc_train::Error::Interrupted { .. })
+        ) || matches!(
+            c.downcast_ref::<qbc_sim::Error>(),
+            Some(qbc_sim::Error::Interrupted)
         )
     })
 }

@@ -10,6 +10,8 @@
 //! share of VisualBackProp's mass on the stop sign while it is in view (original and
 //! modified).
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use candle_core::{Device, Tensor};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -234,7 +236,7 @@ pub fn run_trial(
         heading,
     };
     let per_frame = (RATE_HZ / CAMERA_HZ) as usize;
-    let max_ticks = ((route.length() / 0.2 + 20.0) * f64::from(RATE_HZ)) as usize;
+    let max_ticks = max_ticks(&route);
     let (w, h) = controller.image_size();
     let decode = controller.jpeg_decode();
     let (mut rest_ticks, mut moved, mut in_contact) = (0usize, false, false);
@@ -335,6 +337,47 @@ pub fn run_trial(
     })
 }
 
+/// Control ticks a trial on `route` may last: the route at 0.2 m/s, and 20 s more.
+fn max_ticks(route: &Route) -> usize {
+    ((route.length() / 0.2 + 20.0) * f64::from(RATE_HZ)) as usize
+}
+
+/// Camera frames a trial on `route` may last (the ticks that render one).
+fn max_frames(route: &Route) -> u64 {
+    max_ticks(route).div_ceil((RATE_HZ / CAMERA_HZ) as usize) as u64
+}
+
+/// A controller whose camera frames move a progress bar, and which ends its trial with
+/// [`Error::Interrupted`] once `stop` is set (Ctrl-C): a trial drives up to a minute.
+struct Watched<'a, C> {
+    inner: C,
+    progress: &'a dyn Progress,
+    stop: &'a AtomicBool,
+    /// Camera frames seen.
+    frames: u64,
+}
+
+impl<C: Controller> Controller for Watched<'_, C> {
+    fn image_size(&self) -> (u32, u32) {
+        self.inner.image_size()
+    }
+
+    fn jpeg_decode(&self) -> JpegDecode {
+        self.inner.jpeg_decode()
+    }
+
+    fn act(&mut self, obs: &Observation) -> Result<[f64; 2]> {
+        if obs.image.is_some() {
+            if self.stop.load(Ordering::Relaxed) {
+                return Err(Error::Interrupted);
+            }
+            self.frames += 1;
+            self.progress.advance(1);
+        }
+        self.inner.act(obs)
+    }
+}
+
 /// The frame as the dataset would hold it: JPEG-coded as the camera driver does, decoded and
 /// area-resized by ingest's own function.
 pub fn as_ingested(
@@ -425,18 +468,32 @@ pub fn dataset_decode(run: &Run) -> Option<JpegDecode> {
 }
 
 /// Drives `run`'s policy from every start of `o`, the trials in parallel; `progress` counts
-/// the trials done.
-pub fn drive_policy(run: &Run, o: &DriveOptions, progress: &dyn Progress) -> Result<DriveSummary> {
+/// camera frames (a trial that ends early counts the frames it had left), and `stop` (Ctrl-C)
+/// ends every trial at its next frame with [`Error::Interrupted`].
+pub fn drive_policy(
+    run: &Run,
+    o: &DriveOptions,
+    progress: &dyn Progress,
+    stop: &AtomicBool,
+) -> Result<DriveSummary> {
     let course = Course::new(o.course_seed);
-    progress.start("driving", o.patterns.len() as u64, "trials");
-    let trials = o
-        .patterns
-        .par_iter()
-        .map(|p| {
-            let mut c = PolicyController::new(run, o.jpeg_decode, o.attention, o.record)?;
+    let budgets: Vec<u64> = (o.patterns.iter())
+        .map(|p| max_frames(&course.route(*p)))
+        .collect();
+    progress.start("driving", budgets.iter().sum(), "frames");
+    let trials = (o.patterns.par_iter().zip(&budgets))
+        .map(|(p, budget)| {
+            let inner = PolicyController::new(run, o.jpeg_decode, o.attention, o.record)?;
+            let mut c = Watched {
+                inner,
+                progress,
+                stop,
+                frames: 0,
+            };
             let mut t = run_trial(&course, &o.camera, &o.chair, *p, &mut c)?;
+            progress.advance(budget.saturating_sub(c.frames));
+            let c = c.inner;
             t.attention_on_sign = mean_attention(&c.on_sign);
-            progress.advance(1);
             Ok((t, c.on_sign, c.recording))
         })
         .collect::<Result<Vec<_>>>()?;
@@ -617,6 +674,39 @@ mod tests {
                 .is_some_and(|e| e.contains("not finite") && e.contains("1.0 s")),
             "{e:?}"
         );
+    }
+
+    /// Counts what a progress bar is told.
+    #[derive(Default)]
+    struct Counted(std::sync::atomic::AtomicU64);
+
+    impl Progress for Counted {
+        fn advance(&self, n: u64) {
+            self.0.fetch_add(n, Ordering::Relaxed);
+        }
+    }
+
+    #[test]
+    fn a_watched_trial_counts_its_camera_frames_and_stops_on_ctrl_c() {
+        let course = Course::new(0);
+        let p = Pattern::all()[0];
+        let (progress, stop) = (Counted::default(), AtomicBool::new(false));
+        let mut c = Watched {
+            inner: scripted(&course, p, false),
+            progress: &progress,
+            stop: &stop,
+            frames: 0,
+        };
+        let t =
+            run_trial(&course, &Camera::default(), &Chair::default(), p, &mut c).expect("trial");
+        // One frame every fifth tick from the first, within the trial's budget.
+        let ticks = (t.seconds * f64::from(RATE_HZ)).round() as u64;
+        assert_eq!(c.frames, ticks.div_ceil(5), "{t:?}");
+        assert_eq!(progress.0.load(Ordering::Relaxed), c.frames);
+        assert!(c.frames < max_frames(&course.route(p)));
+        stop.store(true, Ordering::Relaxed);
+        let e = run_trial(&course, &Camera::default(), &Chair::default(), p, &mut c);
+        assert!(matches!(e, Err(Error::Interrupted)), "{:?}", e.err());
     }
 
     #[test]

@@ -31,6 +31,9 @@ pub enum Error {
     /// The options do not fit.
     #[error("{0}")]
     Options(String),
+    /// Closed-loop driving was stopped (Ctrl-C) before its trials ended.
+    #[error("interrupted (Ctrl-C) while driving in closed loop")]
+    Interrupted,
     /// The driver gave a command that cannot be driven.
     #[error("{0}")]
     Command(String),

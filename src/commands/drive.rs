@@ -8,7 +8,7 @@ use qbc_sim::course::Pattern;
 use qbc_sim::record::CAMERA_HZ;
 
 use crate::cli::DriveArgs;
-use crate::commands::output::{Bar, Outcome, print_json};
+use crate::commands::output::{Bar, Outcome, print_json, stop_on_ctrl_c};
 
 pub fn run(a: &DriveArgs) -> anyhow::Result<Outcome> {
     let patterns = if a.patterns.iter().any(|p| p == "all") {
@@ -36,7 +36,7 @@ pub fn run(a: &DriveArgs) -> anyhow::Result<Outcome> {
         },
         ..DriveOptions::default()
     };
-    let s = drive_policy(&run, &o, &Bar::new(a.json))?;
+    let s = drive_policy(&run, &o, &Bar::new(a.json), stop_on_ctrl_c()?)?;
     let saved = match &a.save {
         Some(path) => {
             qbc_viz::drive::log_trials(

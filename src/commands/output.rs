@@ -73,7 +73,8 @@ impl Drop for Bar {
     }
 }
 
-/// Set by Ctrl-C: training stops after the current step and keeps its last complete epoch.
+/// Set by Ctrl-C: training stops after the current step and keeps its last complete epoch;
+/// closed-loop driving stops at its next camera frame.
 static STOP: AtomicBool = AtomicBool::new(false);
 
 /// Installs the Ctrl-C handler; a second Ctrl-C exits at once (the checkpoint files are
