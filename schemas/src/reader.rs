@@ -101,6 +101,10 @@ impl Dataset {
 
     fn check_metadata(&self) -> Result<()> {
         let fail = |path: &str, m: String| Err(Error::layout(self.root.join(path), m));
+        // Timestamps are frame_index / fps.
+        if self.info.fps == 0 {
+            return fail(layout::INFO, "fps is 0".into());
+        }
         if self.episodes.len() as u64 != self.info.total_episodes {
             return fail(
                 layout::INFO,
@@ -233,7 +237,9 @@ impl Dataset {
         // Sized by the rows read, not by the length `meta/episodes` claims.
         let mut rows = Vec::with_capacity(batches.iter().map(|b| b.num_rows()).sum());
         for b in &batches {
-            rows.extend(tables::frame_rows(b, true)?);
+            rows.extend(
+                tables::frame_rows(b, true).map_err(|e| Error::layout(&path, e.to_string()))?,
+            );
         }
         if rows.len() as u64 != e.length {
             return Err(Error::layout(
@@ -242,6 +248,25 @@ impl Dataset {
                     "episode {episode_index} has {} rows, expected {}",
                     rows.len(),
                     e.length
+                ),
+            ));
+        }
+        // Row groups in another order than `meta/episodes` would hand one episode's frames
+        // to another (a held-out drive trained on): every row says whose it is.
+        let from = e.dataset_from_index as i64;
+        if let Some((k, r)) = rows.iter().enumerate().find(|(k, r)| {
+            (r.episode_index, r.frame_index, r.index)
+                != (episode_index as i64, *k as i64, from + *k as i64)
+        }) {
+            return Err(Error::layout(
+                path,
+                format!(
+                    "row {k} of episode {episode_index} is frame {} of episode {} (index {}), \
+                     not frame {k} (index {})",
+                    r.frame_index,
+                    r.episode_index,
+                    r.index,
+                    from + k as i64
                 ),
             ));
         }

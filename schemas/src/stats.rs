@@ -50,29 +50,50 @@ impl FeatureStats {
             .chain(QUANTILES.iter().map(|(q, _)| *q))
     }
 
-    /// Builds from statistic name → values (the inverse of [`FeatureStats::get`]).
+    /// Builds from statistic name → values (the inverse of [`FeatureStats::get`]); `None`
+    /// when a statistic is missing, the statistics differ in length (or are empty), or a value
+    /// is not finite: pooling indexes every statistic by the first one's dimensions.
     pub fn from_named(count: u64, get: impl Fn(&str) -> Option<Vec<f64>>) -> Option<Self> {
         let q = |i: usize| get(QUANTILES[i].0);
-        Some(FeatureStats {
+        let stats = FeatureStats {
             min: get("min")?,
             max: get("max")?,
             mean: get("mean")?,
             std: get("std")?,
             count,
             quantiles: [q(0)?, q(1)?, q(2)?, q(3)?, q(4)?],
-        })
+        };
+        let dims = stats.mean.len();
+        let all = || {
+            [&stats.min, &stats.max, &stats.mean, &stats.std]
+                .into_iter()
+                .chain(&stats.quantiles)
+        };
+        let sound =
+            dims > 0 && all().all(|v| v.len() == dims) && all().flatten().all(|v| v.is_finite());
+        sound.then_some(stats)
     }
 
     /// Pools per-episode statistics into dataset statistics: exact count-weighted mean, min, max
     /// and pooled variance; quantiles as the count-weighted mean of the episode quantiles (what
     /// LeRobot's `aggregate_stats` does, since exact quantiles would need every sample again).
+    /// `None` when no part has a count, the parts differ in dimensions, or the counts overflow.
     pub fn aggregate<'a>(
         parts: impl IntoIterator<Item = &'a FeatureStats>,
     ) -> Option<FeatureStats> {
         let parts: Vec<&FeatureStats> = parts.into_iter().filter(|p| p.count > 0).collect();
         let first = parts.first()?;
         let dims = first.mean.len();
-        let total: u64 = parts.iter().map(|p| p.count).sum();
+        let same_dims = |p: &&&FeatureStats| {
+            [&p.min, &p.max, &p.mean, &p.std]
+                .into_iter()
+                .chain(&p.quantiles)
+                .all(|v| v.len() == dims)
+        };
+        if !parts.iter().all(|p| same_dims(&p)) {
+            return None;
+        }
+        let total = parts.iter().try_fold(0u64, |t, p| t.checked_add(p.count))?;
         let w = |p: &FeatureStats| p.count as f64 / total as f64;
         let per_dim = |f: &dyn Fn(usize) -> f64| (0..dims).map(f).collect::<Vec<f64>>();
         let mean = per_dim(&|d| parts.iter().map(|p| w(p) * p.mean[d]).sum());

@@ -213,9 +213,15 @@ pub fn frame_rows(batch: &RecordBatch, with_png: bool) -> Result<Vec<FrameRow>> 
         .as_struct_opt()
         .ok_or_else(|| bad_column(col::IMAGE))?;
     let png = image
-        .column(0)
-        .as_binary_opt::<i32>()
+        .column_by_name("bytes")
+        .and_then(|c| c.as_binary_opt::<i32>())
         .ok_or_else(|| bad_column(col::IMAGE))?;
+    if png.null_count() > 0 {
+        return Err(Error::layout(
+            col::IMAGE,
+            "frames without their bytes (stored by path?): qbc reads images held in the file",
+        ));
+    }
     let action = column(batch, col::ACTION)?
         .as_fixed_size_list_opt()
         .ok_or_else(|| bad_column(col::ACTION))?;
@@ -247,22 +253,54 @@ pub fn frame_rows(batch: &RecordBatch, with_png: bool) -> Result<Vec<FrameRow>> 
         i64col(col::INDEX)?,
         i64col(col::LOG_TIME_NS)?,
     );
-    Ok((0..batch.num_rows())
-        .map(|r| FrameRow {
-            png: if with_png {
-                png.value(r).to_vec()
-            } else {
-                Vec::new()
-            },
-            action: [values.value(2 * r), values.value(2 * r + 1)],
-            timestamp: ts.value(r),
-            frame_index: fi.value(r),
-            episode_index: ei.value(r),
-            index: ix.value(r),
-            log_time_ns: lt.value(r),
-            weight: weight.map(|w| w.value(r)),
+    // A null reads as 0 (or as no image) through `value`: refused, as a wrong value.
+    let nullable: [(&str, &dyn Array); 7] = [
+        (col::ACTION, action),
+        (col::ACTION, values),
+        (col::TIMESTAMP, ts),
+        (col::FRAME_INDEX, fi),
+        (col::EPISODE_INDEX, ei),
+        (col::INDEX, ix),
+        (col::LOG_TIME_NS, lt),
+    ];
+    if let Some((name, _)) = nullable.iter().find(|(_, a)| a.null_count() > 0) {
+        return Err(Error::layout(*name, "column holds nulls"));
+    }
+    if weight.is_some_and(|w| w.null_count() > 0) {
+        return Err(Error::layout(col::WEIGHT, "column holds nulls"));
+    }
+    // A NaN or infinite action trains a NaN policy, and a NaN timestamp puts a frame nowhere
+    // on a timeline: refused here, where every reader of frames passes.
+    let finite = |name: &str, r: usize, v: f32| match v.is_finite() {
+        true => Ok(v),
+        false => Err(Error::layout(
+            name,
+            format!("row {r} holds {v}, not a finite number"),
+        )),
+    };
+    (0..batch.num_rows())
+        .map(|r| {
+            Ok(FrameRow {
+                png: if with_png {
+                    png.value(r).to_vec()
+                } else {
+                    Vec::new()
+                },
+                action: [
+                    finite(col::ACTION, r, values.value(2 * r))?,
+                    finite(col::ACTION, r, values.value(2 * r + 1))?,
+                ],
+                timestamp: finite(col::TIMESTAMP, r, ts.value(r))?,
+                frame_index: fi.value(r),
+                episode_index: ei.value(r),
+                index: ix.value(r),
+                log_time_ns: lt.value(r),
+                weight: weight
+                    .map(|w| finite(col::WEIGHT, r, w.value(r)))
+                    .transpose()?,
+            })
         })
-        .collect())
+        .collect()
 }
 
 fn list_f64(rows: impl Iterator<Item = Vec<f64>>) -> ListArray {
@@ -388,7 +426,13 @@ pub fn episodes_from_batch(batch: &RecordBatch) -> Result<Vec<EpisodeMeta>> {
         })
         .collect();
     stat_features.sort();
-    let u = |a: &Int64Array, r: usize| u64::try_from(a.value(r)).unwrap_or(0);
+    // Negative or null, a position would read as 0: refused.
+    let u = |name: &str, a: &Int64Array, r: usize| -> Result<u64> {
+        (a.is_valid(r)
+            .then(|| u64::try_from(a.value(r)).ok())
+            .flatten())
+        .ok_or_else(|| Error::layout(name, format!("row {r}: {} is not 0 or more", a.value(r))))
+    };
     let mut out = Vec::with_capacity(batch.num_rows());
     for r in 0..batch.num_rows() {
         let task_list = tasks.value(r);
@@ -408,27 +452,54 @@ pub fn episodes_from_batch(batch: &RecordBatch) -> Result<Vec<EpisodeMeta>> {
                         .to_vec(),
                 )
             };
+            let count_column = meta::stats_column(feature, "count");
             let count = batch
-                .column_by_name(&meta::stats_column(feature, "count"))
+                .column_by_name(&count_column)
                 .and_then(|c| c.as_list_opt::<i32>())
+                .filter(|c| c.is_valid(r))
                 .and_then(|c| {
-                    c.value(r)
-                        .as_primitive_opt::<Int64Type>()
-                        .map(|v| v.value(0))
+                    let v = c.value(r);
+                    let v = v.as_primitive_opt::<Int64Type>()?;
+                    (v.len() == 1 && v.is_valid(0)).then(|| u64::try_from(v.value(0)).ok())?
                 })
-                .unwrap_or(0);
-            if let Some(s) = FeatureStats::from_named(count.max(0) as u64, get) {
-                stats.insert(feature.clone(), s);
+                .ok_or_else(|| {
+                    Error::layout(
+                        &count_column,
+                        format!("row {r}: not one count of 0 or more"),
+                    )
+                })?;
+            // Statistics of an older writer may lack some (the quantiles), and a feature
+            // without statistics is written with a count of 0: both left out. Present but of
+            // unequal lengths or not finite, they would break the pooled statistics.
+            let present = count > 0
+                && FeatureStats::names().all(|stat| {
+                    batch
+                        .column_by_name(&meta::stats_column(feature, stat))
+                        .is_some()
+                });
+            match FeatureStats::from_named(count, get) {
+                Some(s) => {
+                    stats.insert(feature.clone(), s);
+                }
+                None if present => {
+                    return Err(Error::layout(
+                        meta::stats_column(feature, "*"),
+                        format!(
+                            "row {r}: statistics of unequal lengths, empty or not finite numbers"
+                        ),
+                    ));
+                }
+                None => {}
             }
         }
         out.push(EpisodeMeta {
-            episode_index: u(idx, r),
+            episode_index: u(ep::EPISODE_INDEX, idx, r)?,
             tasks: task_strings.iter().flatten().map(str::to_string).collect(),
-            length: u(len, r),
-            dataset_from_index: u(from, r),
-            dataset_to_index: u(to, r),
-            data_chunk_index: u(chunk, r),
-            data_file_index: u(file, r),
+            length: u(ep::LENGTH, len, r)?,
+            dataset_from_index: u(ep::FROM, from, r)?,
+            dataset_to_index: u(ep::TO, to, r)?,
+            data_chunk_index: u(ep::DATA_CHUNK, chunk, r)?,
+            data_file_index: u(ep::DATA_FILE, file, r)?,
             stats,
         });
     }
@@ -666,6 +737,124 @@ mod tests {
             options_json: "{}".into(),
             raw_action,
         }
+    }
+
+    fn frame(action: [f32; 2]) -> EncodedFrame {
+        EncodedFrame {
+            png: vec![1, 2, 3],
+            action,
+            log_time_ns: 7,
+            weight: None,
+        }
+    }
+
+    fn placed() -> Placement {
+        Placement {
+            episode_index: 0,
+            first_index: 0,
+            first_frame: 0,
+            fps: 10,
+        }
+    }
+
+    /// A NaN or infinite action would train a NaN policy: the reader names the column and row.
+    #[test]
+    fn frames_with_an_action_that_is_not_a_number_are_refused() {
+        let schema = frame_schema((4, 4), false);
+        let good = frames_batch(&schema, &[frame([0.5, -0.1])], placed()).expect("batch");
+        assert_eq!(
+            frame_rows(&good, true).expect("rows")[0].action,
+            [0.5, -0.1]
+        );
+        for bad in [f32::NAN, f32::INFINITY] {
+            let frames = [frame([0.5, 0.0]), frame([0.0, bad])];
+            let batch = frames_batch(&schema, &frames, placed()).expect("batch");
+            let e = frame_rows(&batch, false).expect_err("refused").to_string();
+            assert!(e.contains("action") && e.contains("row 1"), "{e}");
+        }
+        // A null image (stored by path elsewhere) says so, not "bad PNG".
+        let image = StructArray::try_new(
+            image_fields(),
+            vec![
+                Arc::new(BinaryArray::from(vec![None::<&[u8]>])),
+                Arc::new(StringArray::from(vec![Some("frames/0.png")])),
+            ],
+            None,
+        )
+        .expect("image");
+        let mut columns = good.columns().to_vec();
+        columns[0] = Arc::new(image);
+        let by_path = RecordBatch::try_new(schema.clone(), columns).expect("batch");
+        let e = frame_rows(&by_path, true).expect_err("refused").to_string();
+        assert!(e.contains("stored by path"), "{e}");
+    }
+
+    fn episode(stats: FeatureStats) -> EpisodeMeta {
+        EpisodeMeta {
+            episode_index: 0,
+            tasks: vec!["drive".into()],
+            length: 3,
+            dataset_from_index: 0,
+            dataset_to_index: 3,
+            data_chunk_index: 0,
+            data_file_index: 0,
+            stats: BTreeMap::from([(col::ACTION.to_string(), stats)]),
+        }
+    }
+
+    /// Statistics of unequal lengths or a broken count are an error naming the row, not a
+    /// panic when they are pooled; an older table without some statistics reads without them.
+    #[test]
+    fn episode_statistics_that_cannot_be_pooled_are_refused() {
+        let stats = |dims: usize| FeatureStats {
+            min: vec![0.0; dims],
+            max: vec![1.0; dims],
+            mean: vec![0.5; dims],
+            std: vec![0.1; dims],
+            count: 3,
+            quantiles: std::array::from_fn(|_| vec![0.5; dims]),
+        };
+        let features = meta::features((4, 4), false);
+        let good = episodes_batch(&[episode(stats(2))], &features).expect("batch");
+        let back = episodes_from_batch(&good).expect("episodes");
+        assert_eq!(back[0].stats[col::ACTION], stats(2));
+
+        let mut short = stats(2);
+        short.quantiles[1] = vec![0.5];
+        let e = episodes_from_batch(&episodes_batch(&[episode(short)], &features).expect("batch"))
+            .expect_err("refused")
+            .to_string();
+        assert!(e.contains("row 0") && e.contains("unequal lengths"), "{e}");
+        let mut nan = stats(2);
+        nan.mean[0] = f64::NAN;
+        assert!(
+            episodes_from_batch(&episodes_batch(&[episode(nan)], &features).expect("batch"))
+                .is_err()
+        );
+        assert!(FeatureStats::aggregate([&stats(2), &stats(1)]).is_none());
+
+        // An older writer's table without the quantiles: the statistics are left out.
+        let keep: Vec<usize> = (0..good.num_columns())
+            .filter(|&i| !good.schema().field(i).name().contains("/q"))
+            .collect();
+        let older = good.project(&keep).expect("project");
+        let back = episodes_from_batch(&older).expect("older episodes");
+        assert!(!back[0].stats.contains_key(col::ACTION));
+
+        // A count column of the wrong type reads as no count: an error, not a count of 0.
+        let count = meta::stats_column(col::ACTION, "count");
+        let i = good.schema().index_of(&count).expect("count column");
+        let mut columns = good.columns().to_vec();
+        columns[i] = Arc::new(list_f64(std::iter::once(vec![])));
+        let mut fields: Vec<Field> = (good.schema().fields().iter())
+            .map(|f| f.as_ref().clone())
+            .collect();
+        fields[i] = Field::new(&count, columns[i].data_type().clone(), true);
+        let broken = RecordBatch::try_new(Arc::new(Schema::new(fields)), columns).expect("batch");
+        let e = episodes_from_batch(&broken)
+            .expect_err("refused")
+            .to_string();
+        assert!(e.contains("count") && e.contains("row 0"), "{e}");
     }
 
     /// Raw commands survive a Parquet file unchanged, episode by episode, beside sources that

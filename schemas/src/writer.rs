@@ -581,10 +581,22 @@ impl DatasetWriter {
         io::write_json(&root.join(layout::INFO), &info)?;
         let mut stats = serde_json::Map::new();
         for (name, feature) in &info.features {
-            if let Some(s) =
-                FeatureStats::aggregate(episodes.iter().filter_map(|e| e.stats.get(name)))
-            {
-                stats.insert(name.clone(), meta::stats_to_json(feature, &s));
+            let parts: Vec<&FeatureStats> =
+                episodes.iter().filter_map(|e| e.stats.get(name)).collect();
+            match FeatureStats::aggregate(parts.iter().copied()) {
+                Some(s) => {
+                    stats.insert(name.clone(), meta::stats_to_json(feature, &s));
+                }
+                // Episodes read from another writer's table, whose statistics disagree.
+                None if parts.iter().any(|p| p.count > 0) => {
+                    return Err(Error::layout(
+                        root.join(layout::STATS),
+                        format!(
+                            "the episodes' statistics of {name} cannot be pooled: of different dimensions, or counts past 2^64"
+                        ),
+                    ));
+                }
+                None => {}
             }
         }
         io::write_json(&root.join(layout::STATS), &Value::Object(stats))?;
@@ -734,6 +746,33 @@ mod tests {
         let e = ds.frames(0).expect_err("a damaged data file");
         assert!(e.to_string().contains("claims bytes"), "{e}");
         assert!(ds.validate().is_err());
+    }
+
+    /// Row groups in another order than `meta/episodes` (another writer's file, or one
+    /// rewritten) would hand one episode's frames to the other: reading says whose they are.
+    #[test]
+    fn frames_of_another_episode_are_refused() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let root = tmp.path().join("ds");
+        let w = DatasetWriter::open(&root, DatasetSpec::new((4, 4), "t")).expect("open");
+        w.stage(&staged("a", 3)).expect("stage");
+        w.stage(&staged("b", 3)).expect("stage");
+        w.finish(&["a".into(), "b".into()], None).expect("finish");
+        let ds = Dataset::open(&root).expect("open");
+        assert_eq!(ds.frames(1).expect("episode 1")[2].index, 5);
+        let data = root.join(layout::data_file(0, 0));
+        let group = |g: usize| io::read_parquet(&data, Some(vec![g])).expect("read");
+        let groups = [group(1), group(0)].concat();
+        io::write_parquet(&data, &groups).expect("rewrite");
+        let e = Dataset::open(&root)
+            .expect("open")
+            .frames(0)
+            .expect_err("swapped");
+        assert!(
+            e.to_string()
+                .contains("row 0 of episode 0 is frame 0 of episode 1"),
+            "{e}"
+        );
     }
 
     /// PNG bytes are stored as they are (they do not compress further); the small columns are
