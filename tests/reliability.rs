@@ -75,8 +75,9 @@ fn a_second_ingest_into_a_dataset_being_written_is_refused() {
     assert_eq!(Dataset::open(&ds).expect("open").episodes.len(), 1);
 }
 
-/// `info.json` claiming 4 294 967 295 × 4 294 967 295 frames: training and prediction end in
-/// an error naming the problem, not in an abort from a wrapped size or a huge reservation.
+/// `info.json` claiming 4 294 967 295 × 4 294 967 295 frames, or `config.json` a network of a
+/// billion channels: training, prediction and driving end in an error naming the problem, not
+/// in an abort from a wrapped size or a huge reservation.
 #[test]
 fn a_forged_image_size_is_an_error_not_an_abort() {
     let tmp = Dir::new();
@@ -123,6 +124,20 @@ fn a_forged_image_size_is_an_error_not_an_abort() {
     ]);
     assert_eq!(pred.status.code(), Some(1), "{}", text(&pred.stderr));
     assert!(!tmp.path("p.parquet").exists());
+    // A run whose config.json declares a network of 10^9 channels: refused before a weight is
+    // allocated, by the checkpoint's size.
+    let config = run.join("config.json");
+    let mut c: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&config).expect("read")).expect("json");
+    c["options"]["policy"]["convs"][0]["out"] = serde_json::json!(1_000_000_000u64);
+    std::fs::write(&config, serde_json::to_vec(&c).expect("json")).expect("write");
+    let drive = qbc(&[&"drive", &"--model", &run, &"--patterns", &"cw-0"]);
+    assert_eq!(drive.status.code(), Some(1), "{}", text(&drive.stderr));
+    assert!(
+        text(&drive.stderr).contains("declares a network of"),
+        "{}",
+        text(&drive.stderr)
+    );
 }
 
 /// Runs `qbc` with `args` and kills it (SIGKILL) after `delay_ms`, finished or not.

@@ -251,6 +251,43 @@ fn assert_png(path: &std::path::Path, size: (u32, u32)) {
     assert!(ink > 2000, "{}: only {ink} drawn pixels", path.display());
 }
 
+/// A learning rate that blows the weights up ends training with an error naming the step,
+/// before a NaN reaches a checkpoint (serde_json would write it as `null`, and the run could
+/// not be reopened).
+#[test]
+fn a_loss_that_is_not_a_number_ends_training_with_a_clear_error() {
+    let tmp = Dir::new();
+    let ds = tmp.path("bars");
+    bar_dataset(&ds, 2, 8);
+    let run = tmp.path("run");
+    let out = crate::util::qbc(&[
+        &"train",
+        &ds,
+        &"-o",
+        &run,
+        &"--lr",
+        &"1e30",
+        &"--epochs",
+        &"3",
+        &"--batch-size",
+        &"4",
+        &"--json",
+    ]);
+    let stderr = crate::util::text(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("the q-log loss is") && stderr.contains("a smaller --lr"),
+        "{stderr}"
+    );
+    for f in ["state.json", "metrics.csv"] {
+        let text = std::fs::read_to_string(run.join(f)).unwrap_or_default();
+        assert!(
+            !text.contains("null") && !text.contains("NaN"),
+            "{f}: {text}"
+        );
+    }
+}
+
 #[test]
 fn ctrl_c_keeps_the_last_complete_epoch_and_resume_goes_on() {
     let tmp = Dir::new();

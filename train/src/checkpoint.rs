@@ -102,13 +102,27 @@ impl Run {
     /// Opens the run folder `dir`: its configuration and its last checkpoint.
     pub fn open(dir: &Path) -> Result<Run> {
         let config = RunConfig::read(dir)?;
+        // The network is built (every weight allocated) before the checkpoint is loaded into
+        // it: what config.json declares must fit in the checkpoint's f32 bytes first.
+        let model = committed_model(dir)?;
+        let bytes = std::fs::metadata(&model).map_err(Error::io(&model))?.len();
+        let declared = config.options.policy.min_parameters();
+        if declared.is_none_or(|n| n > bytes / 4) {
+            return Err(Error::Run {
+                path: dir.join(CONFIG),
+                message: format!(
+                    "declares a network of {} weights, more than the {bytes} bytes of {} hold",
+                    declared.map_or("over 2^64".into(), |n| n.to_string()),
+                    model.display()
+                ),
+            });
+        }
         let mut vm = VarMap::new();
         let policy = Policy::new(
             &config.options.policy,
             VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu),
         )
         .map_err(in_file(&dir.join(CONFIG)))?;
-        let model = committed_model(dir)?;
         vm.load(&model).map_err(in_file(&model))?;
         Ok(Run {
             dir: dir.into(),

@@ -47,6 +47,23 @@ pub enum Error {
         /// The run folder.
         run: PathBuf,
     },
+    /// The loss stopped being a number (too large a learning rate): the run keeps its last
+    /// complete epoch, whose checkpoint a NaN would have made unreadable.
+    #[error(
+        "{}: the q-log loss is {loss} at step {step} of epoch {epoch}; the run keeps its last \
+         complete epoch (a smaller --lr may train)",
+        run.display()
+    )]
+    Diverged {
+        /// The run folder.
+        run: PathBuf,
+        /// The epoch.
+        epoch: usize,
+        /// The step, counted over the run.
+        step: u64,
+        /// The loss.
+        loss: f64,
+    },
     /// The options do not fit the dataset.
     #[error("{0}")]
     Options(String),

@@ -77,20 +77,39 @@ impl PolicyConfig {
         }
     }
 
+    /// The weights of its convolutions and fully connected layers, biases and norms left out:
+    /// a lower bound of its parameters that a checkpoint must hold. `None` past `u64`.
+    pub fn min_parameters(&self) -> Option<u64> {
+        let (mut input, mut total) = (3u64, 0u64);
+        let kernels = self.convs.iter().map(|c| (c.out as u64, c.kernel as u64));
+        let outputs = (self.action_dim as u64).checked_mul(2)?;
+        let linears = (self.hidden.iter().map(|h| *h as u64))
+            .chain([outputs])
+            .map(|h| (h, 1));
+        for (out, k) in kernels.chain(linears) {
+            let weights = out.checked_mul(input)?.checked_mul(k.checked_mul(k)?)?;
+            total = total.checked_add(weights)?;
+            input = out;
+        }
+        Some(total)
+    }
+
     /// Spatial size after each convolution; an error unless the last one is 1.
     pub fn feature_sizes(&self) -> std::result::Result<Vec<usize>, String> {
         let mut size = self.image_size;
         let mut out = Vec::new();
         for (i, c) in self.convs.iter().enumerate() {
-            let padded = size + 2 * c.padding;
-            if c.kernel == 0 || c.stride == 0 || padded < c.kernel {
+            // A configuration read from a file may hold any number.
+            let padded = c.padding.checked_mul(2).and_then(|p| p.checked_add(size));
+            let Some(padded) = padded.filter(|p| c.kernel != 0 && c.stride != 0 && *p >= c.kernel)
+            else {
                 return Err(format!(
                     "conv{} (kernel {}, stride {}) does not fit a {size}x{size} input",
                     i + 1,
                     c.kernel,
                     c.stride
                 ));
-            }
+            };
             size = (padded - c.kernel) / c.stride + 1;
             out.push(size);
         }

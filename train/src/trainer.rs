@@ -129,12 +129,13 @@ struct Watchers<'a> {
 }
 
 /// One pass over the training frames `order` in batches: an Adam step on `L_q` each, epoch
-/// `n` of the run, after `steps_before` steps. The next batch is assembled on another thread
-/// while the current step runs. `stop` ends the epoch after the current step: `None`.
+/// `n` of the run in `dir`, after `steps_before` steps. The next batch is assembled on another
+/// thread while the current step runs. `stop` ends the epoch after the current step: `None`.
+/// A loss that is not finite ends it with [`Error::Diverged`].
 fn epoch(
     learner: &mut Learner,
     frames: &Frames,
-    (order, n, steps_before): (&[usize], usize, u64),
+    (dir, order, n, steps_before): (&Path, &[usize], usize, u64),
     o: &TrainOptions,
     watch: &Watchers,
     stop: &AtomicBool,
@@ -167,6 +168,14 @@ fn epoch(
                 nll: -total(&logp)? / b as f64,
                 mean_rho: total(&rho(&logp.detach(), o.q)?)? / b as f64,
             };
+            if !(step.loss.is_finite() && step.nll.is_finite()) {
+                return Err(Error::Diverged {
+                    run: dir.into(),
+                    epoch: n,
+                    step: step.step,
+                    loss: step.loss,
+                });
+            }
             sums.loss += step.loss * b as f64;
             sums.nll += step.nll * b as f64;
             sums.rho += step.mean_rho * b as f64;
@@ -247,7 +256,7 @@ pub fn train(
         ));
         progress.start(&format!("epoch {n}"), steps_per_epoch, "steps");
         let steps_before = (n as u64 - 1) * steps_per_epoch;
-        let at = (order.as_slice(), n, steps_before);
+        let at = (dir, order.as_slice(), n, steps_before);
         let Some(sums) = epoch(&mut learner, &frames, at, o, &watch, stop)? else {
             return Err(Error::Interrupted { run: dir.into() });
         };

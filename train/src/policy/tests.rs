@@ -198,6 +198,22 @@ fn a_policy_of_other_than_two_actions_is_refused() {
     }
 }
 
+/// A configuration read from a file may hold any number: sizes that overflow are an error,
+/// and the parameter bound that `Run::open` checks against the checkpoint's bytes is exact
+/// for the weights and saturates to `None`.
+#[test]
+fn configurations_from_a_file_are_sized_without_overflow() {
+    let paper = PolicyConfig::paper();
+    // 16·3·8·8 + 32·16·4·4 + 64·32·4·4 + 128·64·4·4 + 128·128·3·3 + 128·128 + 128·128 + 128·4
+    assert_eq!(paper.min_parameters(), Some(355_840));
+    let mut padded = paper.clone();
+    padded.convs[0].padding = usize::MAX;
+    assert!(padded.feature_sizes().is_err());
+    let mut wide = paper.clone();
+    wide.convs[0].out = usize::MAX;
+    assert_eq!(wide.min_parameters(), None);
+}
+
 #[test]
 fn paper_network_has_the_pytorch_names_and_shapes() {
     let vm = VarMap::new();
