@@ -408,7 +408,8 @@ pub struct ScoreArgs {
     /// The first seconds of every episode are never flagged (setting off from rest).
     #[arg(long, default_value_t = scoring().skip_start_s, value_name = "SECONDS")]
     pub skip_start: f64,
-    /// Surprising frames at most this many seconds apart form one segment.
+    /// Surprising frames with at most this many seconds of other frames between them form one
+    /// segment.
     #[arg(long, default_value_t = scoring().merge_gap_s, value_name = "SECONDS")]
     pub merge_gap: f64,
     /// Shorter segments are not flagged (seconds).

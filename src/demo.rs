@@ -272,8 +272,11 @@ pub fn run(
             };
             let trained = qbc_train::train(&ds, &run_dir, &options, progress, &Silent, stop)?;
             let run = qbc_train::Run::open(&run_dir)?;
-            let scores =
+            let mut scores =
                 qbc_curate::score(&ds, &run, &qbc_curate::ScoreOptions::default(), progress)?;
+            // Judged over the drives trained on, as the table; the report shows the same.
+            let against_truth = agreement(&scores, &ds, &truth, &trained_on)?;
+            scores.summary.truth = Some(against_truth);
             let scores_dir = o.out.join("scores").join(&name);
             qbc_curate::write_scores(&scores_dir, &scores, &ds, Some(&run.policy))?;
             interrupted(&run_dir)?;
@@ -295,7 +298,7 @@ pub fn run(
                 ranking: (scores.summary.ranking.iter().copied())
                     .filter(|e| !held_out.contains(&(*e as u64)))
                     .collect(),
-                agreement: agreement(&scores, &ds, &truth, &trained_on)?,
+                agreement: against_truth,
                 drive,
             });
         }

@@ -236,6 +236,25 @@ fn injected_bad_drives_rank_lowest_and_surprise_the_policy_where_they_go_wrong()
     let again = qbc(&[&"export", &ds, &"--scores", &scores, &"-o", &without]);
     assert_eq!(again.status.code(), Some(1));
     assert!(text(&again.stderr).contains("exists"));
+    // The same drives ingested at another rate are another dataset: the run's trained
+    // episodes are not its episodes, and these scores are not its frames.
+    let other = tmp.path("ds-2fps");
+    let log = tmp.path("drives.mcap");
+    qbc_ok(&[&"ingest", &log, &"-o", &other, &"--fps", &"2"]);
+    let wrong = qbc(&[
+        &"score",
+        &other,
+        &"--model",
+        &run,
+        &"-o",
+        &tmp.path("scores-2fps"),
+    ]);
+    assert_eq!(wrong.status.code(), Some(1));
+    assert!(
+        text(&wrong.stderr).contains("score the dataset the run trained on"),
+        "{}",
+        text(&wrong.stderr)
+    );
 }
 
 /// Renders `html` with headless Chromium into `png` and checks the picture is a page with

@@ -202,6 +202,26 @@ fn score_checks_its_flags_against_the_simulators_truth() {
     ]);
     assert!(!r.status.success());
     assert!(String::from_utf8_lossy(&r.stderr).contains("drive-001.mcap"));
+    // Two folders giving the truth of logs named alike (two simulations): refused, naming
+    // both files, rather than judged against whichever came last.
+    let r = qbc(&[
+        &"score",
+        &ds,
+        &"--model",
+        &run,
+        &"-o",
+        &tmp.path("s3"),
+        &"--truth",
+        &logs,
+        &"--truth",
+        &other,
+    ]);
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success());
+    assert!(
+        stderr.contains("both give the truth of a log named drive-000.mcap"),
+        "{stderr}"
+    );
 }
 
 /// `qbc sweep --truth`: every run is also scored on the clean frames of its held-out episodes,

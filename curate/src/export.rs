@@ -10,10 +10,11 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use qbc_schemas::curation::SampleScore;
 use qbc_schemas::curation::{self, files};
 use qbc_schemas::{
-    Dataset, DatasetSpec, DatasetWriter, FrameImage, PartWriter, SplitReason, decode_png, layout,
-    read_json, write_json,
+    Dataset, DatasetSpec, DatasetWriter, FrameImage, FrameRow, PartWriter, SplitReason, decode_png,
+    layout, read_json, write_json,
 };
 
 use crate::error::{Error, Result};
@@ -125,7 +126,7 @@ pub fn export(ds: &Dataset, scores: &Path, out: &Path, o: &ExportOptions) -> Res
         .ok_or_else(|| qbc_schemas::Error::layout(&ds.root, "no image feature"))?;
     let task = ds.tasks.first().cloned().unwrap_or_default();
     let mut spec = DatasetSpec::new(size, task);
-    spec.data_file_bytes = ds.info.data_files_size_in_mb << 20;
+    spec.data_file_bytes = ds.info.data_files_size_in_mb.saturating_mul(1 << 20);
     spec.weighted = o.weights;
     let writer = DatasetWriter::open(out, spec)?;
     let flagged_episodes: HashSet<i64> = summary.flagged_episodes.iter().copied().collect();
@@ -161,7 +162,13 @@ pub fn export(ds: &Dataset, scores: &Path, out: &Path, o: &ExportOptions) -> Res
             Drop::Nothing => String::new(),
         };
         let rows = ds.frames(e.episode_index)?;
-        if scored.iter().zip(&rows).any(|(s, r)| s.index != r.index) {
+        // Another dataset of as many frames has the same `index` column: its frames are
+        // told apart by their episode, position and log time.
+        let same = |s: &SampleScore, r: &FrameRow| {
+            (s.episode_index, s.frame_index, s.index, s.log_time_ns)
+                == (r.episode_index, r.frame_index, r.index, r.log_time_ns)
+        };
+        if !scored.iter().zip(&rows).all(|(s, r)| same(s, r)) {
             return Err(Error::Options(format!(
                 "{} does not score the frames of episode {} of {}",
                 scores.display(),

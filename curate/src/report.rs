@@ -267,13 +267,14 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
 
     if let Some(t) = &s.truth {
         blocks.push(Block::Heading("Against the ground truth".into()));
-        blocks.push(Block::Paragraph(
+        blocks.push(Block::Paragraph(format!(
             "Precision: of what was flagged, the share that was really wrong; recall: of what \
              was really wrong, the share that was flagged. A bad episode is a drive the truth \
              names zigzag or no-stop; a bad frame one whose recorded action departs from what \
-             the clean driver would have done; a segment counts when it holds a bad frame."
-                .into(),
-        ));
+             the clean driver would have done; a segment counts when it holds a bad frame. \
+             Judged over {} of the {} episodes.",
+            t.judged_episodes, s.episodes
+        )));
         let f = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.2}"));
         let row = |name: &str, c: &crate::truth::Counts| {
             vec![
@@ -362,6 +363,8 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
                     if e.flagged { "yes" } else { "" }.into(),
                     if e.flagged || !s.held_out.contains(&e.episode_index) {
                         e.reason.clone()
+                    } else if s.episodes.saturating_sub(s.held_out.len()) < MIN_EPISODES_FOR_Z {
+                        "not trained on (too few trained episodes to compare it with)".into()
                     } else {
                         format!(
                             "not trained on: {:.1} robust SDs from the trained episodes' \

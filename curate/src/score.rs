@@ -229,9 +229,33 @@ pub fn score(ds: &Dataset, run: &Run, o: &ScoreOptions, progress: &dyn Progress)
     let q = o.q.unwrap_or(run.q());
     qbc_train::check_q(q).map_err(Error::Options)?;
     o.check()?;
+    check_trained_on(ds, run)?;
     let predictions = qbc_train::predict(ds, run, o.batch_size, progress)?;
     let trained = &run.config.train_episodes;
     Ok(score_predictions(ds, &run.dir, &predictions, trained, q, o))
+}
+
+/// The run's trained episodes are numbers into the dataset it trained on: `ds` must be that
+/// dataset, or one it grew into (episodes appended since, which count as held out). Its first
+/// episodes must hold the frames the run recorded, else another dataset's drives would be
+/// judged as trained on.
+fn check_trained_on(ds: &Dataset, run: &Run) -> Result<()> {
+    let c = &run.config;
+    let prefix = (ds.episodes.get(..c.dataset_episodes as usize))
+        .map(|eps| eps.iter().map(|e| e.length).sum::<u64>());
+    if prefix == Some(c.dataset_frames) {
+        return Ok(());
+    }
+    Err(Error::Options(format!(
+        "{} was trained on {} ({} episodes, {} frames), but the first {} episodes of {} are \
+         not those: score the dataset the run trained on",
+        run.dir.display(),
+        c.dataset,
+        c.dataset_episodes,
+        c.dataset_frames,
+        c.dataset_episodes,
+        ds.root.display()
+    )))
 }
 
 /// The statistics of [`score`] from the policy's predictions (in dataset order);
@@ -375,7 +399,9 @@ pub fn score_predictions(
         let beyond = format!("{z_words} (beyond −{})", o.flag_episode_z);
         e.reason = match (segments, far_below) {
             (Some(s), true) => format!("{s}; {beyond}"),
-            (Some(s), false) => format!("{s}; {z_words}"),
+            // Beside too few trained episodes a z says nothing: left out.
+            (Some(s), false) if judge_by_z => format!("{s}; {z_words}"),
+            (Some(s), false) => s,
             (None, true) => beyond,
             (None, false) => String::new(),
         };

@@ -39,7 +39,7 @@ impl DatasetTruth {
     /// The truth of `ds` from truth files or folders of them (`*.truth.json`), each matched to
     /// the source log of the same file name as its `log`.
     pub fn from_files(ds: &Dataset, paths: &[std::path::PathBuf]) -> Result<DatasetTruth> {
-        let mut by_name: HashMap<String, LogTruth> = HashMap::new();
+        let mut by_name: HashMap<String, (std::path::PathBuf, LogTruth)> = HashMap::new();
         for path in paths {
             let files: Vec<std::path::PathBuf> = if path.is_dir() {
                 let entries = std::fs::read_dir(path)
@@ -56,7 +56,18 @@ impl DatasetTruth {
             };
             for file in files {
                 let truth = LogTruth::read(&file)?;
-                by_name.insert(truth.log.clone(), truth);
+                // Two simulations name their logs alike (drive-000.mcap, from the same start
+                // time): which truth is whose cannot be told.
+                if let Some((other, _)) = by_name.get(&truth.log) {
+                    return Err(Error::Options(format!(
+                        "{} and {} both give the truth of a log named {}: pass one folder of \
+                         truth files per dataset",
+                        other.display(),
+                        file.display(),
+                        truth.log
+                    )));
+                }
+                by_name.insert(truth.log.clone(), (file, truth));
             }
         }
         let mut logs = HashMap::new();
@@ -65,7 +76,7 @@ impl DatasetTruth {
                 .file_name()
                 .map(|n| n.to_string_lossy().into_owned())
                 .unwrap_or_default();
-            let truth = by_name.get(&name).ok_or_else(|| {
+            let (_, truth) = by_name.get(&name).ok_or_else(|| {
                 Error::Options(format!("no truth file names the log {name} ({})", s.file))
             })?;
             logs.insert(s.file.clone(), truth.clone());
@@ -181,6 +192,10 @@ pub struct Agreement {
     pub frames: Counts,
     /// Flagged segments holding a departing frame (`wrong`: runs of departing frames).
     pub segments: Counts,
+    /// Episodes judged (of the dataset's; `qbc score` judges every one, the demo only the
+    /// trained ones). Absent from summaries written before it: 0.
+    #[serde(default)]
+    pub judged_episodes: usize,
 }
 
 /// Compares the flags of `scores` (of `ds`) with `truth`, over the episodes `judged` (e.g. the
@@ -257,6 +272,7 @@ pub fn agreement(
         episodes,
         frames,
         segments,
+        judged_episodes: (0..ds.episodes.len() as i64).filter(|e| judged(*e)).count(),
     })
 }
 

@@ -7,6 +7,7 @@ use qbc_curate::truth::{DatasetTruth, agreement};
 use crate::cli::{ExportArgs, ScoreArgs};
 use crate::commands::output::{Bar, Outcome, print_json};
 
+/// `qbc score`: the weights and flags of every frame, with the truth when given.
 pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
     let o = qbc_curate::ScoreOptions {
         q: a.q,
@@ -20,11 +21,14 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
     };
     let ds = qbc_schemas::Dataset::open(&a.dataset)?;
     let run = qbc_train::Run::open(&a.model)?;
+    // Read before the policy runs over every frame: a wrong path fails at once.
+    let truth = (!a.truth.is_empty())
+        .then(|| DatasetTruth::from_files(&ds, &a.truth))
+        .transpose()?;
     let mut scores = qbc_curate::score(&ds, &run, &o, &Bar::new(a.json))?;
-    if !a.truth.is_empty() {
-        let truth = DatasetTruth::from_files(&ds, &a.truth)?;
+    if let Some(truth) = &truth {
         let every: Vec<u64> = (0..ds.episodes.len() as u64).collect();
-        scores.summary.truth = Some(agreement(&scores, &ds, &truth, &every)?);
+        scores.summary.truth = Some(agreement(&scores, &ds, truth, &every)?);
     }
     qbc_curate::write_scores(&a.out, &scores, &ds, Some(&run.policy))?;
     let s = &scores.summary;
@@ -73,6 +77,7 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
     Ok(Outcome::Success)
 }
 
+/// `qbc export`: a new dataset without what the scores flagged.
 pub fn export(a: &ExportArgs) -> anyhow::Result<Outcome> {
     let o = qbc_curate::ExportOptions {
         drop: a.drop.into(),

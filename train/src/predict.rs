@@ -6,7 +6,7 @@ use qbc_schemas::{Dataset, EpisodeMeta, Prediction, Progress};
 
 use crate::checkpoint::Run;
 use crate::data::Frames;
-use crate::error::Result;
+use crate::error::{Error, Result};
 
 /// The policy of `run` on every frame of `ds`: mean, log-std and `log π` of the recorded
 /// action, in dataset order. `progress` counts frames.
@@ -47,7 +47,7 @@ pub fn predict_episodes(
             let mean: Vec<Vec<f32>> = g.mean.to_vec2()?;
             let log_std: Vec<Vec<f32>> = g.log_std.to_vec2()?;
             for (k, &i) in chunk.iter().enumerate() {
-                out.push(Prediction {
+                let p = Prediction {
                     episode_index: e.episode_index as i64,
                     frame_index: i as i64,
                     index: (e.dataset_from_index + i as u64) as i64,
@@ -55,7 +55,20 @@ pub fn predict_episodes(
                     mean: [mean[k][0], mean[k][1]],
                     log_std: [log_std[k][0], log_std[k][1]],
                     logp: logp[k],
-                });
+                };
+                // A NaN would rank its episode anywhere and weigh every frame 1 downstream.
+                let numbers = p.mean.iter().chain(&p.log_std).chain([&p.logp]);
+                if !numbers.into_iter().all(|v| v.is_finite()) {
+                    return Err(Error::Run {
+                        path: run.dir.clone(),
+                        message: format!(
+                            "the policy's output for frame {i} of episode {} is not finite \
+                             (mean {:?}, log std {:?}, logp {}): a diverged checkpoint",
+                            e.episode_index, p.mean, p.log_std, p.logp
+                        ),
+                    });
+                }
+                out.push(p);
             }
         }
         progress.advance(e.length);
