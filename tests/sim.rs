@@ -190,34 +190,20 @@ fn score_checks_its_flags_against_the_simulators_truth() {
         other.join("drive-000.truth.json"),
     )
     .expect("copy");
-    let r = qbc(&[
-        &"score",
-        &ds,
-        &"--model",
-        &run,
-        &"-o",
-        &tmp.path("s2"),
-        &"--truth",
-        &other,
-    ]);
-    assert!(!r.status.success());
-    assert!(String::from_utf8_lossy(&r.stderr).contains("drive-001.mcap"));
+    // Scoring into a fresh folder against the truth folders `truths`: refused, with stderr.
+    let refused = |out: &str, truths: &[&PathBuf]| -> String {
+        let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![&"score", &ds, &"--model", &run];
+        let out = tmp.path(out);
+        args.extend([&"-o" as &dyn AsRef<std::ffi::OsStr>, &out, &"--truth"]);
+        args.extend(truths.iter().map(|t| *t as &dyn AsRef<std::ffi::OsStr>));
+        let r = qbc(&args);
+        assert!(!r.status.success());
+        String::from_utf8_lossy(&r.stderr).into_owned()
+    };
+    assert!(refused("s2", &[&other]).contains("drive-001.mcap"));
     // Two folders giving the truth of logs named alike (two simulations): refused, naming
     // both files, rather than judged against whichever came last.
-    let r = qbc(&[
-        &"score",
-        &ds,
-        &"--model",
-        &run,
-        &"-o",
-        &tmp.path("s3"),
-        &"--truth",
-        &logs,
-        &"--truth",
-        &other,
-    ]);
-    let stderr = String::from_utf8_lossy(&r.stderr);
-    assert!(!r.status.success());
+    let stderr = refused("s3", &[&logs, &other]);
     assert!(
         stderr.contains("both give the truth of a log named drive-000.mcap"),
         "{stderr}"
