@@ -93,6 +93,23 @@ fn a_forged_image_size_is_an_error_not_an_abort() {
         &"--batch-size",
         &"8",
     ]);
+    // Frames that would need more memory than allowed: refused before they are decoded.
+    let out = qbc(&[
+        &"train",
+        &ds,
+        &"-o",
+        &tmp.path("run1"),
+        &"--batch-size",
+        &"8",
+        &"--max-memory-gb",
+        &"0.000001",
+    ]);
+    assert_eq!(out.status.code(), Some(1), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stderr).contains("memory"),
+        "{}",
+        text(&out.stderr)
+    );
     let info = ds.join("meta/info.json");
     let mut meta: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&info).expect("read")).expect("json");
@@ -110,7 +127,7 @@ fn a_forged_image_size_is_an_error_not_an_abort() {
     ]);
     assert_eq!(out.status.code(), Some(1), "{}", text(&out.stderr));
     assert!(
-        text(&out.stderr).contains("memory"),
+        text(&out.stderr).contains("holds frames of 4294967295x4294967295"),
         "{}",
         text(&out.stderr)
     );
@@ -124,6 +141,32 @@ fn a_forged_image_size_is_an_error_not_an_abort() {
     ]);
     assert_eq!(pred.status.code(), Some(1), "{}", text(&pred.stderr));
     assert!(!tmp.path("p.parquet").exists());
+    // Frames of another size than the network takes: named, not a shape mismatch.
+    meta["features"]["observation.image"]["shape"] = serde_json::json!([48, 48, 3]);
+    std::fs::write(&info, serde_json::to_vec(&meta).expect("json")).expect("write");
+    for args in [["train", "-o", "run3"], ["predict", "-o", "p.parquet"]] {
+        let mut cmd = vec![args[0].to_string(), ds.display().to_string()];
+        if args[0] == "predict" {
+            cmd.extend(["--model".into(), run.display().to_string()]);
+        }
+        cmd.extend([args[1].into(), tmp.path(args[2]).display().to_string()]);
+        let refs: Vec<&dyn AsRef<std::ffi::OsStr>> = cmd
+            .iter()
+            .map(|a| a as &dyn AsRef<std::ffi::OsStr>)
+            .collect();
+        let out = qbc(&refs);
+        assert_eq!(
+            out.status.code(),
+            Some(1),
+            "{args:?}: {}",
+            text(&out.stderr)
+        );
+        assert!(
+            text(&out.stderr).contains("holds frames of 48x48, the policy takes 96x96"),
+            "{args:?}: {}",
+            text(&out.stderr)
+        );
+    }
     // A run whose config.json declares a network of 10^9 channels: refused before a weight is
     // allocated, by the checkpoint's size.
     let config = run.join("config.json");

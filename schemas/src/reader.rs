@@ -33,6 +33,11 @@ pub struct DatasetSummary {
     pub action: Option<FeatureStats>,
 }
 
+/// A table's error (which names its column and row) as an error of the file it came from.
+fn in_file(path: &Path) -> impl FnOnce(Error) -> Error + '_ {
+    move |e| Error::layout(path, e.to_string())
+}
+
 /// An opened dataset: its metadata in memory, frames read on demand.
 #[derive(Debug, Clone)]
 pub struct Dataset {
@@ -70,7 +75,7 @@ impl Dataset {
                 break;
             }
             for batch in io::read_parquet(&path, None)? {
-                episodes.extend(tables::episodes_from_batch(&batch)?);
+                episodes.extend(tables::episodes_from_batch(&batch).map_err(in_file(&path))?);
             }
             file = layout::next_chunk_file(file.0, file.1);
         }
@@ -78,15 +83,16 @@ impl Dataset {
         let sources = if sources_path.exists() {
             let mut out = Vec::new();
             for batch in io::read_parquet(&sources_path, None)? {
-                out.extend(tables::sources_from_batch(&batch)?);
+                out.extend(tables::sources_from_batch(&batch).map_err(in_file(&sources_path))?);
             }
             out
         } else {
             Vec::new()
         };
         let mut tasks = Vec::new();
-        for batch in io::read_parquet(&root.join(layout::TASKS), None)? {
-            tasks.extend(tables::tasks_from_batch(&batch)?);
+        let tasks_path = root.join(layout::TASKS);
+        for batch in io::read_parquet(&tasks_path, None)? {
+            tasks.extend(tables::tasks_from_batch(&batch).map_err(in_file(&tasks_path))?);
         }
         let ds = Dataset {
             root: root.into(),
@@ -237,9 +243,7 @@ impl Dataset {
         // Sized by the rows read, not by the length `meta/episodes` claims.
         let mut rows = Vec::with_capacity(batches.iter().map(|b| b.num_rows()).sum());
         for b in &batches {
-            rows.extend(
-                tables::frame_rows(b, true).map_err(|e| Error::layout(&path, e.to_string()))?,
-            );
+            rows.extend(tables::frame_rows(b, true).map_err(in_file(&path))?);
         }
         if rows.len() as u64 != e.length {
             return Err(Error::layout(

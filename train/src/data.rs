@@ -54,33 +54,37 @@ impl Frames {
                 limit: max_bytes,
             });
         }
-        Self::load_episodes(ds, &ds.episodes)
-    }
-
-    /// Decodes the frames of the given episodes, in parallel.
-    pub fn load_episodes(ds: &Dataset, episodes: &[qbc_schemas::EpisodeMeta]) -> Result<Frames> {
         let (h, w) = ds.info.image_size().ok_or_else(|| {
             Error::Dataset(qbc_schemas::Error::layout(&ds.root, "no image feature"))
         })?;
-        let (h, w) = (h as usize, w as usize);
-        let per_episode: Vec<Frames> = episodes
-            .par_iter()
-            .map(|e| Self::from_rows(ds, e, &ds.frames(e.episode_index)?))
-            .collect::<Result<_>>()?;
+        // The frames are held once: a few episodes at a time decode in parallel and move into
+        // one buffer of the size checked above, each episode's own dropped once moved
+        // (decoding every episode first held every frame twice).
         let mut out = Frames {
-            images: Vec::with_capacity(per_episode.iter().map(|f| f.images.len()).sum()),
+            images: Vec::with_capacity(need as usize),
             actions: Vec::new(),
             episodes: Vec::new(),
             log_time_ns: Vec::new(),
-            size: (h, w),
+            size: (h as usize, w as usize),
         };
-        for f in per_episode {
-            out.images.extend(f.images);
-            out.actions.extend(f.actions);
-            out.episodes.extend(f.episodes);
-            out.log_time_ns.extend(f.log_time_ns);
+        let group = 2 * rayon::current_num_threads().max(1);
+        for episodes in ds.episodes.chunks(group) {
+            let decoded: Vec<Frames> = (episodes.par_iter())
+                .map(|e| Self::episode(ds, e))
+                .collect::<Result<_>>()?;
+            for f in decoded {
+                out.images.extend(f.images);
+                out.actions.extend(f.actions);
+                out.episodes.extend(f.episodes);
+                out.log_time_ns.extend(f.log_time_ns);
+            }
         }
         Ok(out)
+    }
+
+    /// Decodes the frames of one episode.
+    pub fn episode(ds: &Dataset, e: &qbc_schemas::EpisodeMeta) -> Result<Frames> {
+        Self::from_rows(ds, e, &ds.frames(e.episode_index)?)
     }
 
     /// Decodes the rows of one episode (as `Dataset::frames` reads them), for a caller that

@@ -94,6 +94,20 @@ impl PolicyConfig {
         Some(total)
     }
 
+    /// Whether `ds` holds frames of the size this network takes: an error naming both, where
+    /// the network would fail on its first batch with a shape mismatch of its own.
+    pub fn check_dataset(&self, ds: &qbc_schemas::Dataset) -> crate::Result<()> {
+        let s = self.image_size as u32;
+        match ds.info.image_size() {
+            Some(size) if size == (s, s) => Ok(()),
+            size => Err(crate::Error::Options(format!(
+                "{} holds frames of {}, the policy takes {s}x{s}",
+                ds.root.display(),
+                size.map_or("no size".into(), |(h, w)| format!("{w}x{h}"))
+            ))),
+        }
+    }
+
     /// Spatial size after each convolution; an error unless the last one is 1.
     pub fn feature_sizes(&self) -> std::result::Result<Vec<usize>, String> {
         let mut size = self.image_size;

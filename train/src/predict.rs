@@ -29,6 +29,7 @@ pub fn predict_episodes(
 ) -> Result<Vec<Prediction>> {
     let dev = Device::Cpu;
     let policy = &run.policy;
+    policy.config().check_dataset(ds)?;
     progress.start(
         "predicting",
         episodes.iter().map(|e| e.length).sum(),
@@ -37,7 +38,7 @@ pub fn predict_episodes(
     // Capacity from the episodes actually read, not from a count in info.json.
     let mut out = Vec::new();
     for e in episodes {
-        let frames = Frames::load_episodes(ds, std::slice::from_ref(e))?;
+        let frames = Frames::episode(ds, e)?;
         out.reserve(frames.len());
         let idx: Vec<usize> = (0..frames.len()).collect();
         for chunk in idx.chunks(batch_size.max(1)) {

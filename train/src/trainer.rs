@@ -202,6 +202,7 @@ pub fn train(
     stop: &AtomicBool,
 ) -> Result<TrainReport> {
     o.validate()?;
+    o.policy.check_dataset(ds)?;
     let (train_eps, test_eps) = split(ds.info.total_episodes, o)?;
     let train_frames: u64 = ds
         .episodes

@@ -430,6 +430,9 @@ pub fn log_dataset(
     sink: &Sink,
     progress: &dyn Progress,
 ) -> Result<VizSummary> {
+    if let Some(run) = run {
+        run.policy.config().check_dataset(ds)?;
+    }
     let model = run
         .map(|run| -> Result<Model> {
             let net = (!o.attention.is_empty())
