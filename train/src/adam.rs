@@ -125,9 +125,24 @@ impl Adam {
                 .cloned()
                 .ok_or_else(|| candle_core::Error::msg(format!("{}: no {k}", path.display())))
         };
-        for (i, (name, _)) in self.vars.iter().enumerate() {
-            self.m[i] = get(&format!("m.{name}"))?;
-            self.v[i] = get(&format!("v.{name}"))?;
+        // Moments of another shape or type would fail the first step, naming no file.
+        let like = |k: &str, var: &Tensor| {
+            let t = get(k)?;
+            match (t.dims() == var.dims(), t.dtype() == var.dtype()) {
+                (true, true) => Ok(t),
+                _ => Err(candle_core::Error::msg(format!(
+                    "{}: {k} is {:?} {:?}, the parameter {:?} {:?}",
+                    path.display(),
+                    t.dtype(),
+                    t.dims(),
+                    var.dtype(),
+                    var.dims()
+                ))),
+            }
+        };
+        for (i, (name, var)) in self.vars.iter().enumerate() {
+            self.m[i] = like(&format!("m.{name}"), var.as_tensor())?;
+            self.v[i] = like(&format!("v.{name}"), var.as_tensor())?;
         }
         self.step = get("step")?
             .to_vec1::<i64>()?
@@ -142,7 +157,7 @@ impl Adam {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
+    use candle_core::{DType, Device};
 
     #[test]
     fn first_steps_match_pytorch() {
@@ -168,5 +183,27 @@ mod tests {
             }
         }
         assert_eq!(adam.steps(), 2);
+    }
+
+    /// Moments saved for one parameter shape restore into the same, and are refused, naming
+    /// the file, for another.
+    #[test]
+    fn moments_of_another_shape_are_refused_on_load() {
+        let adam_of = |n: usize| {
+            let p = Var::zeros(n, DType::F32, &Device::Cpu).expect("p");
+            Adam::new(vec![("p".into(), p)], AdamConfig::with_lr(0.1)).expect("adam")
+        };
+        let tmp = tempfile::tempdir().expect("tmp");
+        let path = tmp.path().join("optimizer.safetensors");
+        adam_of(3).save(&path).expect("save");
+        adam_of(3).load(&path).expect("the same shape");
+        let e = adam_of(4)
+            .load(&path)
+            .expect_err("another shape")
+            .to_string();
+        assert!(
+            e.contains("optimizer.safetensors") && e.contains("m.p"),
+            "{e}"
+        );
     }
 }
