@@ -286,6 +286,43 @@ fn a_loss_that_is_not_a_number_ends_training_with_a_clear_error() {
             "{f}: {text}"
         );
     }
+    // In a sweep a diverged run is a finding: the sweep goes on, names it, and exits 3.
+    let out = crate::util::qbc(&[
+        &"sweep",
+        &ds,
+        &"-o",
+        &tmp.path("sweep"),
+        &"--q",
+        &"1.0,0.8",
+        &"--seeds",
+        &"1",
+        &"--epochs",
+        &"2",
+        &"--batch-size",
+        &"4",
+        &"--lr",
+        &"1e30",
+        &"--json",
+    ]);
+    assert_eq!(
+        out.status.code(),
+        Some(3),
+        "{}",
+        crate::util::text(&out.stderr)
+    );
+    let summary = json(&crate::util::text(&out.stdout));
+    let runs = summary["runs"].as_array().expect("runs");
+    assert_eq!(runs.len(), 2, "{summary}");
+    for r in runs {
+        assert!(
+            r["diverged"]
+                .as_str()
+                .is_some_and(|d| d.contains("smaller --lr")),
+            "{r}"
+        );
+    }
+    let md = std::fs::read_to_string(tmp.path("sweep").join("sweep.md")).expect("sweep.md");
+    assert!(md.contains("q = 0.8 seed 0 diverged"), "{md}");
 }
 
 #[test]

@@ -363,7 +363,7 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
                     if e.flagged { "yes" } else { "" }.into(),
                     if e.flagged || !s.held_out.contains(&e.episode_index) {
                         e.reason.clone()
-                    } else if s.episodes.saturating_sub(s.held_out.len()) < MIN_EPISODES_FOR_Z {
+                    } else if !s.judged_by_z {
                         "not trained on (too few trained episodes to compare it with)".into()
                     } else {
                         format!(

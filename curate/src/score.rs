@@ -137,6 +137,10 @@ pub struct Summary {
     /// training): scored and ranked, flagged by their segments only.
     #[serde(default)]
     pub held_out: Vec<i64>,
+    /// Whether enough trained episodes ([`MIN_EPISODES_FOR_Z`]) had a mean `logp` for the
+    /// robust z to judge episodes (false in summaries of an older qbc).
+    #[serde(default)]
+    pub judged_by_z: bool,
     /// Frames in flagged segments.
     pub flagged_frames: usize,
     /// Flagged segments.
@@ -236,14 +240,10 @@ pub fn score(ds: &Dataset, run: &Run, o: &ScoreOptions, progress: &dyn Progress)
 }
 
 /// The run's trained episodes are numbers into the dataset it trained on: `ds` must be that
-/// dataset, or one it grew into (episodes appended since, which count as held out). Its first
-/// episodes must hold the frames the run recorded, else another dataset's drives would be
-/// judged as trained on.
+/// dataset or one it grew into, else another dataset's drives would be judged as trained on.
 fn check_trained_on(ds: &Dataset, run: &Run) -> Result<()> {
     let c = &run.config;
-    let prefix = (ds.episodes.get(..c.dataset_episodes as usize))
-        .map(|eps| eps.iter().map(|e| e.length).sum::<u64>());
-    if prefix == Some(c.dataset_frames) {
+    if c.trained_on(ds) {
         return Ok(());
     }
     Err(Error::Options(format!(
@@ -425,6 +425,7 @@ pub fn score_predictions(
             .filter(|e| !trained_on(e))
             .map(|e| e.episode_index)
             .collect(),
+        judged_by_z: judge_by_z,
         flagged_frames: samples.iter().filter(|s| s.flagged).count(),
         segments: segments.len(),
         flagged_episodes: ranking

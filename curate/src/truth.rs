@@ -40,6 +40,7 @@ impl DatasetTruth {
     /// the source log of the same file name as its `log`.
     pub fn from_files(ds: &Dataset, paths: &[std::path::PathBuf]) -> Result<DatasetTruth> {
         let mut by_name: HashMap<String, (std::path::PathBuf, LogTruth)> = HashMap::new();
+        let mut seen = std::collections::HashSet::new();
         for path in paths {
             let files: Vec<std::path::PathBuf> = if path.is_dir() {
                 let entries = std::fs::read_dir(path)
@@ -55,6 +56,10 @@ impl DatasetTruth {
                 vec![path.clone()]
             };
             for file in files {
+                // A folder and a file inside it, or a folder given twice: read once.
+                if !seen.insert(std::fs::canonicalize(&file).unwrap_or_else(|_| file.clone())) {
+                    continue;
+                }
                 let truth = LogTruth::read(&file)?;
                 // Two simulations name their logs alike (drive-000.mcap, from the same start
                 // time): which truth is whose cannot be told.

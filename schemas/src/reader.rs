@@ -178,24 +178,24 @@ impl Dataset {
     }
 
     /// Checks every data file against the metadata: row counts, one row group per episode and
-    /// the index columns of every row. Reads all frames (but decodes no image).
+    /// the index columns of every row (those `frames` checks), and every timestamp
+    /// `frame_index / fps`. Reads all frames (but decodes no image).
     pub fn validate(&self) -> Result<()> {
         for e in &self.episodes {
             let rows = self.frames(e.episode_index)?;
-            for (k, r) in rows.iter().enumerate() {
-                let ok = r.episode_index as u64 == e.episode_index
-                    && r.frame_index == k as i64
-                    && r.index as u64 == e.dataset_from_index + k as u64
-                    && (r.timestamp as f64 - k as f64 / self.info.fps as f64).abs() < 1e-3;
-                if !ok {
-                    return Err(Error::layout(
-                        self.data_path(e),
-                        format!(
-                            "episode {} row {k} has wrong index columns",
-                            e.episode_index
-                        ),
-                    ));
-                }
+            let fps = f64::from(self.info.fps);
+            let off = rows
+                .iter()
+                .enumerate()
+                .find(|(k, r)| (r.timestamp as f64 - *k as f64 / fps).abs() >= 1e-3);
+            if let Some((k, r)) = off {
+                return Err(Error::layout(
+                    self.data_path(e),
+                    format!(
+                        "episode {} row {k} has timestamp {}, not frame_index / fps",
+                        e.episode_index, r.timestamp
+                    ),
+                ));
             }
         }
         let mut files: Vec<(u64, u64)> = self
@@ -243,7 +243,10 @@ impl Dataset {
         // Sized by the rows read, not by the length `meta/episodes` claims.
         let mut rows = Vec::with_capacity(batches.iter().map(|b| b.num_rows()).sum());
         for b in &batches {
-            rows.extend(tables::frame_rows(b, true).map_err(in_file(&path))?);
+            rows.extend(
+                tables::frame_rows(b, true)
+                    .map_err(|e| Error::layout(&path, format!("episode {episode_index}: {e}")))?,
+            );
         }
         if rows.len() as u64 != e.length {
             return Err(Error::layout(

@@ -64,14 +64,17 @@ impl FeatureStats {
             quantiles: [q(0)?, q(1)?, q(2)?, q(3)?, q(4)?],
         };
         let dims = stats.mean.len();
-        let all = || {
-            [&stats.min, &stats.max, &stats.mean, &stats.std]
-                .into_iter()
-                .chain(&stats.quantiles)
-        };
-        let sound =
-            dims > 0 && all().all(|v| v.len() == dims) && all().flatten().all(|v| v.is_finite());
+        let sound = dims > 0
+            && stats.vectors().all(|v| v.len() == dims)
+            && stats.vectors().flatten().all(|v| v.is_finite());
         sound.then_some(stats)
+    }
+
+    /// Every statistic's values: min, max, mean, std, then the quantiles.
+    fn vectors(&self) -> impl Iterator<Item = &Vec<f64>> {
+        [&self.min, &self.max, &self.mean, &self.std]
+            .into_iter()
+            .chain(&self.quantiles)
     }
 
     /// Pools per-episode statistics into dataset statistics: exact count-weighted mean, min, max
@@ -84,13 +87,7 @@ impl FeatureStats {
         let parts: Vec<&FeatureStats> = parts.into_iter().filter(|p| p.count > 0).collect();
         let first = parts.first()?;
         let dims = first.mean.len();
-        let same_dims = |p: &&&FeatureStats| {
-            [&p.min, &p.max, &p.mean, &p.std]
-                .into_iter()
-                .chain(&p.quantiles)
-                .all(|v| v.len() == dims)
-        };
-        if !parts.iter().all(|p| same_dims(&p)) {
+        if !parts.iter().all(|p| p.vectors().all(|v| v.len() == dims)) {
             return None;
         }
         let total = parts.iter().try_fold(0u64, |t, p| t.checked_add(p.count))?;

@@ -212,6 +212,9 @@ pub fn frame_rows(batch: &RecordBatch, with_png: bool) -> Result<Vec<FrameRow>> 
     let image = column(batch, col::IMAGE)?
         .as_struct_opt()
         .ok_or_else(|| bad_column(col::IMAGE))?;
+    if image.null_count() > 0 {
+        return Err(Error::layout(col::IMAGE, "column holds nulls"));
+    }
     let png = image
         .column_by_name("bytes")
         .and_then(|c| c.as_binary_opt::<i32>())
@@ -428,10 +431,12 @@ pub fn episodes_from_batch(batch: &RecordBatch) -> Result<Vec<EpisodeMeta>> {
     stat_features.sort();
     // Negative or null, a position would read as 0: refused.
     let u = |name: &str, a: &Int64Array, r: usize| -> Result<u64> {
-        (a.is_valid(r)
-            .then(|| u64::try_from(a.value(r)).ok())
-            .flatten())
-        .ok_or_else(|| Error::layout(name, format!("row {r}: {} is not 0 or more", a.value(r))))
+        match a.is_valid(r) {
+            false => Err(Error::layout(name, format!("row {r} is null"))),
+            true => u64::try_from(a.value(r)).map_err(|_| {
+                Error::layout(name, format!("row {r}: {} is not 0 or more", a.value(r)))
+            }),
+        }
     };
     let mut out = Vec::with_capacity(batch.num_rows());
     for r in 0..batch.num_rows() {
@@ -453,30 +458,38 @@ pub fn episodes_from_batch(batch: &RecordBatch) -> Result<Vec<EpisodeMeta>> {
                 )
             };
             let count_column = meta::stats_column(feature, "count");
-            let count = batch
-                .column_by_name(&count_column)
+            // A count in another writer's shape leaves the statistics out; a list of counts
+            // that is not one value of 0 or more is an error.
+            let counts = (batch.column_by_name(&count_column))
                 .and_then(|c| c.as_list_opt::<i32>())
-                .filter(|c| c.is_valid(r))
-                .and_then(|c| {
-                    let v = c.value(r);
-                    let v = v.as_primitive_opt::<Int64Type>()?;
-                    (v.len() == 1 && v.is_valid(0)).then(|| u64::try_from(v.value(0)).ok())?
+                .filter(|c| c.value_type() == DataType::Int64);
+            let count = match counts {
+                None => 0,
+                Some(c) => c
+                    .is_valid(r)
+                    .then(|| c.value(r))
+                    .and_then(|v| {
+                        let v = v.as_primitive_opt::<Int64Type>()?;
+                        (v.len() == 1 && v.is_valid(0)).then(|| u64::try_from(v.value(0)).ok())?
+                    })
+                    .ok_or_else(|| {
+                        Error::layout(
+                            &count_column,
+                            format!("row {r}: not one count of 0 or more"),
+                        )
+                    })?,
+            };
+            // Statistics of an older writer may lack some (the quantiles) or hold them in
+            // another shape (nested lists), and a feature without statistics is written with a
+            // count of 0: all left out. Flat lists of unequal lengths or not finite numbers
+            // would break the pooled statistics.
+            let flat = |stat: &str| {
+                let c = batch.column_by_name(&meta::stats_column(feature, stat));
+                c.is_some_and(|c| {
+                    matches!(c.data_type(), DataType::List(f) if f.data_type() == &DataType::Float64)
                 })
-                .ok_or_else(|| {
-                    Error::layout(
-                        &count_column,
-                        format!("row {r}: not one count of 0 or more"),
-                    )
-                })?;
-            // Statistics of an older writer may lack some (the quantiles), and a feature
-            // without statistics is written with a count of 0: both left out. Present but of
-            // unequal lengths or not finite, they would break the pooled statistics.
-            let present = count > 0
-                && FeatureStats::names().all(|stat| {
-                    batch
-                        .column_by_name(&meta::stats_column(feature, stat))
-                        .is_some()
-                });
+            };
+            let present = count > 0 && FeatureStats::names().all(flat);
             match FeatureStats::from_named(count, get) {
                 Some(s) => {
                     stats.insert(feature.clone(), s);
@@ -841,11 +854,11 @@ mod tests {
         let back = episodes_from_batch(&older).expect("older episodes");
         assert!(!back[0].stats.contains_key(col::ACTION));
 
-        // A count column of the wrong type reads as no count: an error, not a count of 0.
+        // An empty list of counts: an error, not a panic on its first value.
         let count = meta::stats_column(col::ACTION, "count");
         let i = good.schema().index_of(&count).expect("count column");
         let mut columns = good.columns().to_vec();
-        columns[i] = Arc::new(list_f64(std::iter::once(vec![])));
+        columns[i] = Arc::new(list_i64(std::iter::once(vec![])));
         let mut fields: Vec<Field> = (good.schema().fields().iter())
             .map(|f| f.as_ref().clone())
             .collect();

@@ -101,8 +101,12 @@ pub fn sweep(a: &SweepArgs) -> anyhow::Result<Outcome> {
                 "best q: {q} (lowest median test NLL over the seeds); table in {}",
                 a.out.join("sweep.md").display()
             )?,
-            None => writeln!(w, "no run had held-out episodes: no best q")?,
+            None => writeln!(w, "no run has a held-out NLL: no best q")?,
         }
     }
-    Ok(Outcome::Success)
+    // Some runs diverged while the others trained: exit 3, as for logs that failed alone.
+    match summary.runs.iter().any(|r| r.diverged.is_some()) {
+        true => Ok(Outcome::Partial),
+        false => Ok(Outcome::Success),
+    }
 }

@@ -49,6 +49,9 @@ pub struct RunConfig {
     pub dataset_frames: u64,
     /// Episodes of the dataset.
     pub dataset_episodes: u64,
+    /// Frames of each of those episodes, in order (empty in runs written before 2026-12-20).
+    #[serde(default)]
+    pub dataset_lengths: Vec<u64>,
     /// Names of the action components.
     pub action_names: Vec<String>,
     /// Episodes trained on.
@@ -68,6 +71,7 @@ impl RunConfig {
             dataset: ds.root.display().to_string(),
             dataset_frames: ds.info.total_frames,
             dataset_episodes: ds.info.total_episodes,
+            dataset_lengths: ds.episodes.iter().map(|e| e.length).collect(),
             action_names: qbc_schemas::layout::col::ACTION_NAMES
                 .iter()
                 .map(|s| s.to_string())
@@ -75,6 +79,20 @@ impl RunConfig {
             train_episodes: train.to_vec(),
             test_episodes: test.to_vec(),
             provenance: o.provenance.clone(),
+        }
+    }
+
+    /// Whether `ds` is the dataset the run trained on, or one it grew into (episodes appended
+    /// since): its first episodes are as long as the run recorded (for a run of before
+    /// 2026-12-20, only their total is known). Episode numbers mean the same in both then.
+    pub fn trained_on(&self, ds: &Dataset) -> bool {
+        let Some(first) = ds.episodes.get(..self.dataset_episodes as usize) else {
+            return false;
+        };
+        let lengths = first.iter().map(|e| e.length);
+        match self.dataset_lengths.is_empty() {
+            true => lengths.sum::<u64>() == self.dataset_frames,
+            false => lengths.eq(self.dataset_lengths.iter().copied()),
         }
     }
 
@@ -218,7 +236,12 @@ pub(crate) fn resume(
     adam: &mut Adam,
 ) -> Result<Vec<EpochMetrics>> {
     let saved = RunConfig::read(dir)?;
-    if !config.options.same_run(&saved.options) || saved.dataset_frames != config.dataset_frames {
+    let same_lengths =
+        saved.dataset_lengths.is_empty() || saved.dataset_lengths == config.dataset_lengths;
+    if !config.options.same_run(&saved.options)
+        || saved.dataset_frames != config.dataset_frames
+        || !same_lengths
+    {
         return Err(Error::Run {
             path: dir.join(CONFIG),
             message: "the run was started with other options or another dataset; resume needs \

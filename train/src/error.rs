@@ -47,22 +47,14 @@ pub enum Error {
         /// The run folder.
         run: PathBuf,
     },
-    /// The loss stopped being a number (too large a learning rate): the run keeps its last
-    /// complete epoch, whose checkpoint a NaN would have made unreadable.
-    #[error(
-        "{}: the q-log loss is {loss} at step {step} of epoch {epoch}; the run keeps its last \
-         complete epoch (a smaller --lr may train)",
-        run.display()
-    )]
+    /// Training stopped being a number (too large a learning rate): the run keeps its last
+    /// complete epoch, if any, whose checkpoint a NaN would have made unreadable.
+    #[error("{}: {message}", run.display())]
     Diverged {
         /// The run folder.
         run: PathBuf,
-        /// The epoch.
-        epoch: usize,
-        /// The step, counted over the run.
-        step: u64,
-        /// The loss.
-        loss: f64,
+        /// What went non-finite, where, and what the run keeps.
+        message: String,
     },
     /// The options do not fit the dataset.
     #[error("{0}")]

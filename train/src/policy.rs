@@ -97,9 +97,9 @@ impl PolicyConfig {
     /// Whether `ds` holds frames of the size this network takes: an error naming both, where
     /// the network would fail on its first batch with a shape mismatch of its own.
     pub fn check_dataset(&self, ds: &qbc_schemas::Dataset) -> crate::Result<()> {
-        let s = self.image_size as u32;
+        let s = self.image_size;
         match ds.info.image_size() {
-            Some(size) if size == (s, s) => Ok(()),
+            Some((h, w)) if (h as usize, w as usize) == (s, s) => Ok(()),
             size => Err(crate::Error::Options(format!(
                 "{} holds frames of {}, the policy takes {s}x{s}",
                 ds.root.display(),

@@ -61,6 +61,10 @@ pub struct SweepRun {
     pub clean_test_nll: Option<f64>,
     /// Its run folder.
     pub run: String,
+    /// Why it stopped early when its training diverged ([`Error::Diverged`]); it then has no
+    /// test NLL and its q is scored by the other seeds.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub diverged: Option<String>,
 }
 
 /// Test NLL statistics of one q.
@@ -126,6 +130,10 @@ impl SweepSummary {
                 md.push_str(&format!(" {c} |"));
             }
             md.push('\n');
+        }
+        for r in self.runs.iter().filter(|r| r.diverged.is_some()) {
+            let why = r.diverged.as_deref().unwrap_or_default();
+            md.push_str(&format!("\nq = {} seed {} diverged: {why}\n", r.q, r.seed));
         }
         md
     }
@@ -225,7 +233,22 @@ pub fn sweep(
                 seed,
                 ..o.base.clone()
             };
-            let report = train(ds, &run, &opts, progress, &Silent, stop)?;
+            // A q small enough to diverge (the paper's q = 0.6 collapses) is a finding of
+            // the sweep, not the end of it.
+            let report = match train(ds, &run, &opts, progress, &Silent, stop) {
+                Err(e @ Error::Diverged { .. }) => {
+                    runs.push(SweepRun {
+                        q,
+                        seed,
+                        test_nll: None,
+                        clean_test_nll: None,
+                        run: run.display().to_string(),
+                        diverged: Some(e.to_string()),
+                    });
+                    continue;
+                }
+                report => report?,
+            };
             let clean_test_nll = match &o.clean_rows {
                 Some(clean) => clean_test_nll(ds, &run, clean, o.base.batch_size)?,
                 None => None,
@@ -236,6 +259,7 @@ pub fn sweep(
                 test_nll: report.metrics.last().and_then(|m| m.test_nll),
                 clean_test_nll,
                 run: run.display().to_string(),
+                diverged: None,
             });
         }
     }

@@ -169,12 +169,8 @@ fn epoch(
                 mean_rho: total(&rho(&logp.detach(), o.q)?)? / b as f64,
             };
             if !(step.loss.is_finite() && step.nll.is_finite()) {
-                return Err(Error::Diverged {
-                    run: dir.into(),
-                    epoch: n,
-                    step: step.step,
-                    loss: step.loss,
-                });
+                let what = format!("the q-log loss is {} at step {}", step.loss, step.step);
+                return Err(diverged(dir, n, &what));
             }
             sums.loss += step.loss * b as f64;
             sums.nll += step.nll * b as f64;
@@ -186,6 +182,18 @@ fn epoch(
         Ok(Some(()))
     })
     .map(|done| done.map(|()| sums))
+}
+
+/// [`Error::Diverged`] in epoch `n` of the run in `dir`: `what` went non-finite.
+fn diverged(dir: &Path, n: usize, what: &str) -> Error {
+    let kept = match n {
+        1 => "no epoch is complete".to_string(),
+        _ => format!("the run keeps epoch {}", n - 1),
+    };
+    Error::Diverged {
+        run: dir.into(),
+        message: format!("{what} in epoch {n}; {kept} (train anew with a smaller --lr)"),
+    }
 }
 
 /// Trains a policy on `ds` into the run folder `dir`: a fresh run, or with
@@ -270,6 +278,20 @@ pub fn train(
             mean_rho: per_frame(sums.rho),
             seconds: start.elapsed().as_secs_f64(),
         };
+        // The last step's update is not in any loss seen: weights it made non-finite, or a
+        // held-out NLL that overflowed, would be saved as this epoch.
+        for v in learner.vm.all_vars() {
+            if !total(v.as_tensor())?.is_finite() {
+                return Err(diverged(dir, n, "the weights are not finite at the end"));
+            }
+        }
+        if m.test_nll.is_some_and(|t| !t.is_finite()) {
+            return Err(diverged(
+                dir,
+                n,
+                "the held-out NLL is not finite at the end",
+            ));
+        }
         metrics.push(m);
         checkpoint::save_epoch(dir, &learner.vm, &learner.adam, &metrics, o.q)?;
         curves.epoch(&m);
