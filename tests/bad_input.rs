@@ -48,6 +48,25 @@ fn write_log_with(
     w.finish().expect("finish");
 }
 
+/// A log of one frame has no camera rate: it fails alone (exit 3, with advice), instead of
+/// being given 1 Hz and failing the whole batch as a camera at another rate.
+#[test]
+fn a_log_of_one_frame_fails_alone() {
+    let tmp = Dir::new();
+    let logs = tmp.path("logs");
+    std::fs::create_dir_all(&logs).expect("mkdir");
+    write_log(&logs.join("a.mcap"), None, None, true);
+    write_log_with(&logs.join("b.mcap"), None, None, true, 2, 5000);
+    let out = qbc(&[&"ingest", &logs, &"-o", &tmp.path("ds")]);
+    assert_eq!(out.status.code(), Some(3), "{}", text(&out.stderr));
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("b.mcap") && err.contains("no camera rate to measure"),
+        "{err}"
+    );
+    assert_eq!(Dataset::open(&tmp.path("ds")).expect("open").info.fps, 10);
+}
+
 /// A camera slower than 1 Hz (LeRobot's fps is a whole number): the error's advice, `--fps 1`,
 /// works, stores one frame per row and says so.
 #[test]
@@ -339,6 +358,18 @@ fn bad_parameters_are_refused_naming_the_flag_or_the_file() {
         (s(&["sweep", &ds, "-o", &out, "--q", "0.8,1.2"]), "--q"),
         (s(&["ingest", &log, "-o", &out, "--fps", "0"]), "--fps"),
         (s(&["ingest", &log, "-o", &out, "--size", "0x0"]), "--size"),
+        (s(&["ingest", &log, "-o", &out, "--still=-1,0"]), "--still"),
+        (
+            s(&[
+                "ingest",
+                &log,
+                "-o",
+                &out,
+                "--data-file-mb",
+                "17592186044416",
+            ]),
+            "--data-file-mb",
+        ),
         (
             s(&["train", "no-such-dataset", "-o", &out]),
             "no-such-dataset",

@@ -261,7 +261,8 @@ pub fn convert(
     actions.sort_by_key(|a| a.time_ns);
     images.sort_by_key(|i| i.time_ns);
     let image_messages = seq as u64;
-    let rate_hz = episode::median_interval(&images).map_or(1.0, |dt| 1e9 / dt as f64);
+    // `None` with fewer than two frames at distinct times: no rate to measure.
+    let measured_hz = episode::median_interval(&images).map(|dt| 1e9 / dt as f64);
     let protocol = Protocol {
         still: o.still,
         split_on_stop_s: o.split_on_stop_s,
@@ -272,7 +273,7 @@ pub fn convert(
     let (planned, drops) = episode::plan(&images, &actions, &protocol);
     if planned.is_empty() {
         let message = format!(
-            "{} image and {} action messages, but no frame is inside a drive (dropped: {drops:?})",
+            "{} image and {} action messages, but no frame is inside a drive (frames dropped: {drops})",
             image_messages,
             actions.len()
         );
@@ -288,7 +289,22 @@ pub fn convert(
     for f in planned.iter().flat_map(|e| &e.frames) {
         needed[f.image.seq] = true;
     }
-    let rate_hz = o.fps.map_or(rate_hz, |f| rate_hz.min(f as f64));
+    // A log without a rate of its own takes the one asked for; without one it cannot be told
+    // apart from a camera at another rate than the other logs', which would fail them all.
+    let rate_hz = match (measured_hz, o.fps) {
+        (Some(r), Some(f)) => r.min(f as f64),
+        (Some(r), None) => r,
+        (None, Some(f)) => f as f64,
+        (None, None) => {
+            return Err(Error::NoFrames {
+                path: log.path.clone(),
+                message: format!(
+                    "{image_messages} image message(s) at no more than one time: no camera \
+                     rate to measure (give one with --fps)"
+                ),
+            });
+        }
+    };
     let file = log.path.display().to_string();
     let options_json = o.to_json();
     // Provenance names the log from anywhere; the report keeps the path as the user gave it.

@@ -61,6 +61,26 @@ pub struct Drops {
     pub subsampled: u64,
 }
 
+impl std::fmt::Display for Drops {
+    /// The counts that are not 0, in words: "12 without an action, 40 standing still".
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let parts: Vec<String> = [
+            (self.no_action, "without an action"),
+            (self.stale_action, "with an action older than --max-age"),
+            (self.idle, "standing still"),
+            (self.subsampled, "subsampled to --fps"),
+        ]
+        .iter()
+        .filter(|(n, _)| *n > 0)
+        .map(|(n, what)| format!("{n} {what}"))
+        .collect();
+        match parts.is_empty() {
+            true => write!(f, "none"),
+            false => write!(f, "{}", parts.join(", ")),
+        }
+    }
+}
+
 /// The parameters of planning (a subset of the ingest options).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Protocol {
@@ -95,7 +115,7 @@ pub fn motion_intervals(
             (Some(_), false) => still_since = None,
             (Some(s), true) => {
                 let since = *still_since.get_or_insert(a.time_ns);
-                if a.time_ns - since >= split_ns {
+                if a.time_ns.saturating_sub(since) >= split_ns {
                     out.push((s, a.time_ns, SplitReason::Stop));
                     (start, still_since) = (None, None);
                 }
@@ -112,7 +132,7 @@ pub fn motion_intervals(
 pub fn median_interval(images: &[ImageStamp]) -> Option<i64> {
     let mut dts: Vec<i64> = images
         .windows(2)
-        .map(|w| w[1].time_ns - w[0].time_ns)
+        .map(|w| w[1].time_ns.saturating_sub(w[0].time_ns))
         .filter(|d| *d > 0)
         .collect();
     if dts.is_empty() {
@@ -165,8 +185,9 @@ pub fn plan(
     let mut previous_frame: Option<i64> = None;
     let mut lost = false;
     for im in kept {
-        let gap = previous_frame
-            .is_some_and(|prev| p.split && (im.time_ns - prev) as f64 > 2.5 * expected as f64);
+        let gap = previous_frame.is_some_and(|prev| {
+            p.split && im.time_ns.saturating_sub(prev) as f64 > 2.5 * expected as f64
+        });
         previous_frame = Some(im.time_ns);
         let i = actions.partition_point(|a| a.time_ns <= im.time_ns);
         let Some(a) = i.checked_sub(1).map(|i| actions[i]) else {
@@ -174,7 +195,8 @@ pub fn plan(
             lost = true;
             continue;
         };
-        if im.time_ns - a.time_ns > max_age {
+        // Times are any i64 in a .db3: a difference past i64 saturates, and so is stale.
+        if im.time_ns.saturating_sub(a.time_ns) > max_age {
             drops.stale_action += 1;
             lost = true;
             continue;

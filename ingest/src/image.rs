@@ -33,6 +33,13 @@ pub fn raw_to_rgb(msg: &ImageMsg<'_>) -> Result<Rgb, String> {
     if w == 0 || h == 0 {
         return Err(format!("empty image {w}x{h}"));
     }
+    // As for JPEG and PNG: a frame past these sides would cost its resize plan ~50 bytes a
+    // column and its RGB copy 3 a pixel, from a message that need not hold them all.
+    if msg.width > MAX_SIDE || msg.height > MAX_SIDE {
+        return Err(format!(
+            "image of {w}x{h} pixels: each side must be 1 to {MAX_SIDE}"
+        ));
+    }
     if step < w * bpp {
         return Err(format!("step {step} is less than width {w} x {bpp} bytes"));
     }
@@ -829,8 +836,18 @@ mod tests {
         assert!(raw_to_rgb(&short).is_err());
         let odd = ImageMsg {
             encoding: "yuv422",
-            ..msg
+            ..msg.clone()
         };
         assert!(raw_to_rgb(&odd).expect_err("yuv").contains("yuv422"));
+        // A row of 2^26 pixels: refused by its side before anything is allocated for it.
+        let row = vec![0u8; 1 << 26];
+        let wide = ImageMsg {
+            width: 1 << 26,
+            step: 1 << 26,
+            encoding: "mono8",
+            data: &row,
+            ..msg
+        };
+        assert!(raw_to_rgb(&wide).expect_err("wide").contains("each side"));
     }
 }

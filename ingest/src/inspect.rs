@@ -56,7 +56,7 @@ pub fn inspect(path: &Path, o: &IngestOptions) -> Result<Inspection> {
         .topics
         .values()
         .map(|(t, c)| {
-            let span = (c.last_ns - c.first_ns) as f64 / 1e9;
+            let span = c.last_ns.saturating_sub(c.first_ns) as f64 / 1e9;
             TopicInfo {
                 name: t.name.clone(),
                 msg_type: t.msg_type.clone(),

@@ -139,8 +139,21 @@ impl IngestOptions {
                 self.size.0, self.size.1
             ));
         }
-        if self.data_file_mb == 0 {
-            return Err("--data-file-mb must be at least 1".into());
+        // Past 2^44 MB the size in bytes (`<< 20`) would wrap.
+        if self.data_file_mb == 0 || self.data_file_mb.checked_mul(1 << 20).is_none() {
+            return Err(format!(
+                "--data-file-mb must be 1 to {}, got {}",
+                u64::MAX >> 20,
+                self.data_file_mb
+            ));
+        }
+        // Still means both sticks within these (1 or more: that axis never counts as moving);
+        // a negative or NaN bound would call no command still, and nothing would split.
+        if !self.still.iter().all(|v| v.is_finite() && *v >= 0.0) {
+            return Err(format!(
+                "--still takes two values of 0 or more, got {},{}",
+                self.still[0], self.still[1]
+            ));
         }
         if self.fps == Some(0) {
             return Err("--fps must be at least 1".into());

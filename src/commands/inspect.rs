@@ -39,7 +39,7 @@ pub fn run(a: &InspectArgs) -> anyhow::Result<Outcome> {
                     "  time      {} .. {} s ({:.2} s)",
                     secs(a),
                     secs(b),
-                    (b - a) as f64 / 1e9
+                    b.saturating_sub(a) as f64 / 1e9
                 )?;
             }
             for t in &r.topics {
