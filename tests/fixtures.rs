@@ -453,6 +453,25 @@ fn rosbag2_file_and_message_compression_read_like_the_plain_bag() {
         rows(&message_mode, "message") == want,
         "MESSAGE mode differs from the plain bag"
     );
+    // A storage file that inflates to no database: the error names it, not its temporary
+    // inflated copy (gone when the error is read).
+    let broken = tmp.path().join("broken");
+    std::fs::create_dir(&broken).expect("mkdir");
+    let garbage = b"not an SQLite database ".repeat(200);
+    let packed = zstd::bulk::compress(&garbage, 3).expect("compress");
+    std::fs::write(broken.join("ros2_rgb8_twist.db3.zstd"), packed).expect("write");
+    std::fs::write(
+        broken.join("metadata.yaml"),
+        declare("FILE", "ros2_rgb8_twist.db3.zstd"),
+    )
+    .expect("write");
+    let out = qbc(&[&"ingest", &broken, &"-o", &tmp.path().join("b")]);
+    let err = text(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("ros2_rgb8_twist.db3.zstd") && !err.contains("qbc-inflated"),
+        "{err}"
+    );
 }
 
 #[test]

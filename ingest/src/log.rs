@@ -134,13 +134,15 @@ pub fn scan(log: &LogFile, wanted: &dyn Fn(&Topic) -> bool, visit: &mut Visit<'_
         Compression::Message => &mut inflating,
         Compression::None | Compression::File => visit,
     };
-    for (path, format) in &log.parts {
-        let local = Local::of(path, log.compression)?;
+    for (original, format) in &log.parts {
+        let local = Local::of(original, log.compression)?;
         let path = local.path();
         match format {
-            Format::Db3 => db3::scan(path, &mut scan, wanted, visit)?,
-            _ => scan_mapped(&map_log(path, *format)?, *format, &mut scan, wanted, visit)?,
+            Format::Db3 => db3::scan(path, &mut scan, wanted, visit),
+            _ => map_log(path, *format)
+                .and_then(|data| scan_mapped(&data, *format, &mut scan, wanted, visit)),
         }
+        .map_err(local.blame(original))?;
     }
     scan.faults.append(&mut lost);
     Ok(scan)
@@ -149,27 +151,26 @@ pub fn scan(log: &LogFile, wanted: &dyn Fn(&Topic) -> bool, visit: &mut Visit<'_
 /// The topics of `log`, from its index where it has one (else by a scan that decodes nothing).
 pub fn topics(log: &LogFile) -> Result<Vec<Topic>> {
     let mut out: BTreeMap<String, Topic> = BTreeMap::new();
-    for (path, format) in &log.parts {
-        let local = Local::of(path, log.compression)?;
+    for (original, format) in &log.parts {
+        let local = Local::of(original, log.compression)?;
         let path = local.path();
-        let found = match format {
-            Format::Db3 => db3::topics(path)?,
-            _ => {
-                let data = map_log(path, *format)?;
-                let indexed = match format {
-                    Format::Bag => bag::indexed_topics(&data),
-                    _ => mcap::indexed_topics(&data),
-                };
-                match indexed {
-                    Some(topics) => topics,
-                    None => {
-                        let mut s = Scan::default();
-                        scan_mapped(&data, *format, &mut s, &|_| false, &mut |_, _, _| Ok(()))?;
-                        s.topics.into_values().map(|(t, _)| t).collect()
-                    }
-                }
+        let found = (|| -> Result<Vec<Topic>> {
+            if *format == Format::Db3 {
+                return db3::topics(path);
             }
-        };
+            let data = map_log(path, *format)?;
+            let indexed = match format {
+                Format::Bag => bag::indexed_topics(&data),
+                _ => mcap::indexed_topics(&data),
+            };
+            if let Some(topics) = indexed {
+                return Ok(topics);
+            }
+            let mut s = Scan::default();
+            scan_mapped(&data, *format, &mut s, &|_| false, &mut |_, _, _| Ok(()))?;
+            Ok(s.topics.into_values().map(|(t, _)| t).collect())
+        })()
+        .map_err(local.blame(original))?;
         for t in found {
             out.entry(t.name.clone()).or_insert(t);
         }
@@ -245,18 +246,41 @@ impl Local {
         if compression != Compression::File {
             return Ok(Local::Plain(path.into()));
         }
+        let compressed = std::fs::metadata(path).map_err(Error::io(path))?.len();
+        let limit = compressed
+            .saturating_mul(MAX_INFLATION)
+            .max(MIN_INFLATED_LIMIT);
+        Self::inflated(path, limit)
+    }
+
+    /// `path`'s zstd stream inflated into a temporary file, refused past `limit` bytes.
+    fn inflated(path: &Path, limit: u64) -> Result<Local> {
         let zstd_error = |e: std::io::Error| Error::Container {
             path: path.into(),
             offset: 0,
             message: format!("zstd: {e}"),
         };
         let file = std::fs::File::open(path).map_err(Error::io(path))?;
-        let mut decoder = zstd::stream::read::Decoder::new(file).map_err(zstd_error)?;
+        let decoder = zstd::stream::read::Decoder::new(file).map_err(zstd_error)?;
         let mut tmp = tempfile::Builder::new()
             .prefix("qbc-inflated-")
             .tempfile()
             .map_err(Error::io(std::env::temp_dir()))?;
-        std::io::copy(&mut decoder, tmp.as_file_mut()).map_err(zstd_error)?;
+        let inflated = std::io::copy(
+            &mut std::io::Read::take(decoder, limit + 1),
+            tmp.as_file_mut(),
+        )
+        .map_err(zstd_error)?;
+        if inflated > limit {
+            return Err(Error::Container {
+                path: path.into(),
+                offset: 0,
+                message: format!(
+                    "zstd: inflates to more than {limit} bytes (at most {MAX_INFLATION} times \
+                     its size, or {MIN_INFLATED_LIMIT}): not read"
+                ),
+            });
+        }
         Ok(Local::Inflated(tmp))
     }
 
@@ -266,7 +290,32 @@ impl Local {
             Local::Inflated(t) => t.path(),
         }
     }
+
+    /// An error naming this file as an error of `original`, the file the user named: the
+    /// inflated copy is a temporary file gone by the time the error is read. Others (from the
+    /// visitor) pass unchanged.
+    fn blame(&self, original: &Path) -> impl FnOnce(Error) -> Error + '_ {
+        let original = original.to_path_buf();
+        move |e| match self {
+            Local::Inflated(t) if e.to_string().contains(&t.path().display().to_string()) => {
+                Error::Container {
+                    path: original,
+                    offset: 0,
+                    message: e
+                        .to_string()
+                        .replace(&t.path().display().to_string(), "its zstd-inflated content"),
+                }
+            }
+            _ => e,
+        }
+    }
 }
+
+/// How many times its size a FILE-compressed storage file may inflate to (images barely
+/// compress; a zstd bomb of RLE blocks would fill the temporary folder).
+const MAX_INFLATION: u64 = 64;
+/// Below this an inflated file is never refused, whatever its compressed size.
+const MIN_INFLATED_LIMIT: u64 = 1 << 30;
 
 fn map_checked(path: &Path, magic: &[u8], what: &str) -> Result<memmap2::Mmap> {
     let data = map(path)?;
@@ -300,4 +349,30 @@ fn map(path: &Path) -> Result<memmap2::Mmap> {
     // SAFETY: the map is read-only; a log rewritten while qbc reads it can yield garbage bytes,
     // which every decoder treats as untrusted input anyway.
     unsafe { memmap2::Mmap::map(&file) }.map_err(Error::io(path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A zstd stream inflating past its limit is refused, naming the file, without writing
+    /// more than the limit; one within it reads back whole.
+    #[test]
+    fn a_file_inflating_past_its_limit_is_refused() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let path = tmp.path().join("x_0.db3.zstd");
+        std::fs::write(
+            &path,
+            zstd::bulk::compress(&[0u8; 10_000], 3).expect("zstd"),
+        )
+        .expect("write");
+        let e = Local::inflated(&path, 1000).err().map(|e| e.to_string());
+        assert!(
+            e.as_deref()
+                .is_some_and(|e| e.contains("x_0.db3.zstd") && e.contains("more than 1000")),
+            "{e:?}"
+        );
+        let whole = Local::inflated(&path, 10_000).expect("within the limit");
+        assert_eq!(std::fs::read(whole.path()).expect("read").len(), 10_000);
+    }
 }
