@@ -319,6 +319,8 @@ pub fn run(
         &qbc_viz::timeline::Sink::Save(rrd.clone()),
         progress,
     )?;
+    // A Ctrl-C during the recording: it is complete, the table is not written.
+    interrupted(&rrd)?;
     let table = table(&results, &plan);
     qbc_schemas::write_atomic(&o.out.join("demo.md"), table.as_bytes())?;
     Ok(DemoReport {
