@@ -474,6 +474,45 @@ fn rosbag2_file_and_message_compression_read_like_the_plain_bag() {
     );
 }
 
+/// A `.db3` row whose payload is text, not a blob, is one lost message (a `bad_record` fault), as a bad
+/// record of MCAP or a bag, not the loss of the whole log.
+#[test]
+fn a_db3_row_whose_payload_is_not_a_blob_is_one_lost_message() {
+    let Some(dir) = fixtures() else { return };
+    let plain = dir.join("ros2_rgb8_twist");
+    let tmp = tempfile::tempdir().expect("tmp");
+    let bag = tmp.path().join("bag");
+    std::fs::create_dir(&bag).expect("mkdir");
+    for f in ["metadata.yaml", "ros2_rgb8_twist.db3"] {
+        std::fs::copy(plain.join(f), bag.join(f)).expect("copy");
+        std::fs::set_permissions(bag.join(f), std::fs::Permissions::from_mode(0o644))
+            .expect("chmod");
+    }
+    let db = rusqlite::Connection::open(bag.join("ros2_rgb8_twist.db3")).expect("sqlite");
+    db.execute(
+        "UPDATE messages SET data = 'not a blob' WHERE id = (SELECT MIN(id) FROM messages)",
+        [],
+    )
+    .expect("update");
+    drop(db);
+    let ds = tmp.path().join("ds");
+    let report = json(&qbc_ok(&[
+        &"ingest",
+        &bag,
+        &"-o",
+        &ds,
+        &"--max-linear",
+        &"0.8",
+        &"--json",
+    ]));
+    let faults = &report["logs"][0]["fault_counts"];
+    assert_eq!(faults["bad_record"].as_u64(), Some(1), "{report}");
+    assert!(
+        report["dataset"]["total_frames"].as_u64() > Some(0),
+        "{report}"
+    );
+}
+
 #[test]
 fn ros1_bag_bgr8_lz4_matches_truth() {
     let Some(dir) = fixtures() else { return };

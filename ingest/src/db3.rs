@@ -7,7 +7,7 @@ use std::path::Path;
 use rusqlite::{Connection, OpenFlags};
 
 use crate::container::{Scan, Topic, TopicCount, Visit};
-use crate::error::{Error, Result};
+use crate::error::{Error, Fault, FaultKind, Result};
 use crate::msg::Wire;
 
 /// What a path in an SQLite URI carries escaped: all but the unreserved characters and `/`.
@@ -126,14 +126,23 @@ pub fn scan(
     let mut rows = stmt.query([]).map_err(sql)?;
     while let Some(row) = rows.next().map_err(sql)? {
         let id: i64 = row.get(0).map_err(sql)?;
-        let time: i64 = row.get(1).map_err(sql)?;
-        let data = row
-            .get_ref(2)
-            .map_err(sql)?
-            .as_blob()
-            .map_err(|e| sql(e.into()))?;
-        if let Some((_, t)) = topics.iter().find(|(tid, _)| *tid == id) {
-            scan.message(t, time, data, wanted, visit)?;
+        // A row whose time or payload is NULL or text is a lost message, as a bad record in
+        // MCAP or a bag: the rest of the log is read.
+        let time = row.get::<_, i64>(1).ok();
+        let data = row.get_ref(2).ok().and_then(|v| v.as_blob().ok());
+        let topic = topics.iter().find(|(tid, _)| *tid == id).map(|(_, t)| t);
+        match (topic, time, data) {
+            (Some(t), Some(time), Some(data)) => scan.message(t, time, data, wanted, visit)?,
+            (Some(t), ..) => scan.faults.push(
+                Fault::new(
+                    FaultKind::BadRecord,
+                    "a messages row whose timestamp is not an integer or data not a blob",
+                )
+                .topic(&t.name)
+                .lost(1),
+            ),
+            // The query asks for the wanted topics' ids only.
+            (None, ..) => {}
         }
     }
     Ok(())

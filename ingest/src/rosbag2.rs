@@ -17,6 +17,9 @@ struct MetadataFile {
 
 #[derive(Deserialize)]
 struct BagInfo {
+    /// The metadata version; absent read as a current one.
+    #[serde(default = "current_version")]
+    version: u32,
     #[serde(default)]
     relative_file_paths: Vec<String>,
     #[serde(default)]
@@ -25,13 +28,37 @@ struct BagInfo {
     compression_format: String,
 }
 
+fn current_version() -> u32 {
+    FOLDER_RELATIVE_SINCE
+}
+
+/// The metadata version from which `relative_file_paths` are relative to the bag folder;
+/// before it (Dashing, Eloquent) they start with the folder's own name, relative to its
+/// parent, as rosbag2's reader resolves them.
+const FOLDER_RELATIVE_SINCE: u32 = 4;
+
+/// The storage files a `metadata.yaml` of `version` in `dir` names, each once.
+fn storage_paths(dir: &Path, version: u32, names: &[String]) -> Vec<PathBuf> {
+    let base = match version < FOLDER_RELATIVE_SINCE {
+        true => dir.parent().unwrap_or(dir),
+        false => dir,
+    };
+    let mut out: Vec<PathBuf> = Vec::new();
+    for p in names.iter().map(|n| base.join(n)) {
+        if !out.contains(&p) {
+            out.push(p);
+        }
+    }
+    out
+}
+
 /// Opens a rosbag2 folder. Without `metadata.yaml`, the folder's files are taken by magic.
 pub fn open(dir: &Path) -> Result<LogFile> {
     let meta_path = dir.join(METADATA);
     let (files, compression): (Vec<PathBuf>, Compression) = if meta_path.is_file() {
         let text = std::fs::read_to_string(&meta_path).map_err(Error::io(&meta_path))?;
-        let (names, compression) = metadata(&meta_path, &text)?;
-        (names.iter().map(|p| dir.join(p)).collect(), compression)
+        let (version, names, compression) = metadata(&meta_path, &text)?;
+        (storage_paths(dir, version, &names), compression)
     } else {
         let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
             .map_err(Error::io(dir))?
@@ -70,16 +97,16 @@ pub fn open(dir: &Path) -> Result<LogFile> {
     })
 }
 
-/// The storage files (relative to the folder) and the compression that the text of a
+/// The metadata version, the storage files and the compression that the text of a
 /// `metadata.yaml` at `meta_path` declares.
-pub(crate) fn metadata(meta_path: &Path, text: &str) -> Result<(Vec<String>, Compression)> {
+pub(crate) fn metadata(meta_path: &Path, text: &str) -> Result<(u32, Vec<String>, Compression)> {
     let meta: MetadataFile = serde_norway::from_str(text).map_err(|e| Error::Metadata {
         path: meta_path.into(),
         message: e.to_string(),
     })?;
     let info = meta.rosbag2_bagfile_information;
     let compression = compression(meta_path, &info)?;
-    Ok((info.relative_file_paths, compression))
+    Ok((info.version, info.relative_file_paths, compression))
 }
 
 /// The compression `metadata.yaml` declares; zstd is the only format rosbag2 ships.
@@ -125,5 +152,35 @@ fn compressed_format(p: &Path) -> Result<Format> {
             message: "a FILE-compressed storage file should be named *.db3.zstd or *.mcap.zstd"
                 .into(),
         }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Version 4 on names files from the bag folder, older versions from its parent (their
+    /// paths start with the folder's name); a file listed twice is read once.
+    #[test]
+    fn storage_paths_follow_the_metadata_version() {
+        let dir = Path::new("/logs/bag");
+        let names = |n: &[&str]| n.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        assert_eq!(
+            storage_paths(dir, 5, &names(&["bag_0.db3", "bag_1.db3", "bag_0.db3"])),
+            [
+                PathBuf::from("/logs/bag/bag_0.db3"),
+                PathBuf::from("/logs/bag/bag_1.db3")
+            ]
+        );
+        assert_eq!(
+            storage_paths(dir, 3, &names(&["bag/bag_0.db3"])),
+            [PathBuf::from("/logs/bag/bag_0.db3")]
+        );
+        let text = "rosbag2_bagfile_information:\n  relative_file_paths: [bag_0.db3]\n";
+        let (version, _, _) = metadata(Path::new("metadata.yaml"), text).expect("metadata");
+        assert_eq!(
+            version, FOLDER_RELATIVE_SINCE,
+            "no version: read as a current one"
+        );
     }
 }
