@@ -148,31 +148,33 @@ pub fn scan(
     visit: &mut Visit<'_>,
 ) -> Result<()> {
     let mut conns = Connections::default();
-    let mut message =
-        |rec: &BagRecord<'_>, conns: &Connections, scan: &mut Scan, base: u64| -> Result<()> {
-            let (Some(id), Some(t)) = (rec.u32("conn"), time_of(rec)) else {
-                scan.faults.push(
-                    Fault::new(FaultKind::BadRecord, "message without conn or time")
-                        .at(base + rec.offset)
-                        .lost(1),
-                );
-                return Ok(());
-            };
-            match conns.0.get(&id) {
-                Some(topic) => scan.message(topic, t, rec.data, wanted, visit),
-                None => {
-                    scan.faults.push(
-                        Fault::new(
-                            FaultKind::UnknownChannel,
-                            format!("message on undeclared connection {id}"),
-                        )
-                        .at(base + rec.offset)
-                        .lost(1),
-                    );
-                    Ok(())
-                }
-            }
+    // A record inside a chunk is placed by the chunk's offset in the file and its own offset in
+    // the inflated bytes: their sum would point nowhere in the file.
+    let mut message = |rec: &BagRecord<'_>,
+                       conns: &Connections,
+                       scan: &mut Scan,
+                       chunk: Option<u64>|
+     -> Result<()> {
+        let (at, inside) = match chunk {
+            None => (rec.offset, String::new()),
+            Some(c) => (c, format!(" (at +{} inside the chunk)", rec.offset)),
         };
+        let (Some(id), Some(t)) = (rec.u32("conn"), time_of(rec)) else {
+            let m = format!("message without conn or time{inside}");
+            scan.faults
+                .push(Fault::new(FaultKind::BadRecord, m).at(at).lost(1));
+            return Ok(());
+        };
+        match conns.0.get(&id) {
+            Some(topic) => scan.message(topic, t, rec.data, wanted, visit),
+            None => {
+                let m = format!("message on undeclared connection {id}{inside}");
+                scan.faults
+                    .push(Fault::new(FaultKind::UnknownChannel, m).at(at).lost(1));
+                Ok(())
+            }
+        }
+    };
     for rec in records(data, MAGIC.len()) {
         let rec = match rec {
             Ok(r) => r,
@@ -187,14 +189,14 @@ pub fn scan(
         };
         match rec.op() {
             Some(OP_CONNECTION) => conns.learn(&rec),
-            Some(OP_MSG_DATA) => message(&rec, &conns, scan, 0)?,
+            Some(OP_MSG_DATA) => message(&rec, &conns, scan, None)?,
             Some(OP_CHUNK) => match decompress(&rec) {
                 Ok(inner) => {
                     for inner_rec in records(&inner, 0) {
                         match inner_rec {
                             Ok(r) if r.op() == Some(OP_CONNECTION) => conns.learn(&r),
                             Ok(r) if r.op() == Some(OP_MSG_DATA) => {
-                                message(&r, &conns, scan, rec.offset)?
+                                message(&r, &conns, scan, Some(rec.offset))?
                             }
                             Ok(_) => {}
                             Err(at) => {

@@ -347,6 +347,27 @@ mod tests {
         assert_eq!(eps.len(), 1);
     }
 
+    /// A `.db3`'s timestamps are any i64: an action centuries before the frames is stale, not
+    /// a difference that wraps round to "fresh".
+    #[test]
+    fn an_action_centuries_before_the_frames_is_stale() {
+        let late = 1_700_000_000_000_000_000;
+        let images: Vec<ImageStamp> = (camera(500, 100).into_iter())
+            .map(|i| ImageStamp {
+                time_ns: i.time_ns + late,
+                ..i
+            })
+            .collect();
+        let a = vec![ActionSample {
+            time_ns: -9_000_000_000_000_000_000,
+            action: [0.5, 0.0],
+            raw: [0.5, 0.0],
+        }];
+        let (eps, drops) = plan(&images, &a, &Protocol { split: false, ..P });
+        assert!(eps.is_empty(), "{eps:?}");
+        assert_eq!(drops.stale_action, 5);
+    }
+
     #[test]
     fn camera_gap_and_subsampling() {
         let a = actions(&[(10_000, [0.5, 0.0])]);
