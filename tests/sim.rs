@@ -181,7 +181,7 @@ fn score_checks_its_flags_against_the_simulators_truth() {
     assert_eq!(written["truth"], s["truth"]);
     let md = std::fs::read_to_string(scores.join("report.md")).expect("report");
     assert!(md.contains("Against the ground truth"), "{md}");
-    assert!(md.contains("Episodes [3] were not trained on"), "{md}");
+    assert!(md.contains("Episodes \\[3\\] were not trained on"), "{md}");
     // A truth that names no log of the dataset is refused, naming the log it misses.
     let other = tmp.path("other");
     std::fs::create_dir_all(&other).expect("mkdir");

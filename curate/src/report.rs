@@ -74,14 +74,15 @@ impl Report {
         })
     }
 
-    /// The report as Markdown; pictures are linked by their file names.
+    /// The report as Markdown; pictures are linked by their file names. Every text is plain
+    /// (a source log's path may hold any character): escaped as such.
     pub fn markdown(&self) -> String {
-        let cell = |s: &str| s.replace('|', "\\|");
-        let mut md = format!("# {}\n\n", self.title);
+        let cell = md_escape;
+        let mut md = format!("# {}\n\n", md_escape(&self.title));
         for b in &self.blocks {
             match b {
-                Block::Heading(h) => md.push_str(&format!("## {h}\n\n")),
-                Block::Paragraph(p) => md.push_str(&format!("{p}\n\n")),
+                Block::Heading(h) => md.push_str(&format!("## {}\n\n", md_escape(h))),
+                Block::Paragraph(p) => md.push_str(&format!("{}\n\n", md_escape(p))),
                 Block::Table { header, rows } => {
                     let line = |cells: &[String]| {
                         let cells: Vec<String> = cells.iter().map(|c| cell(c)).collect();
@@ -165,6 +166,23 @@ figure img{max-width:100%}figcaption{font-size:12px;color:#555;max-width:300px}\
 img.thumb{width:192px;image-rendering:pixelated}";
 
 const THUMBNAILS: &str = "thumbnails/";
+
+/// Plain text as Markdown: a backslash before every character Markdown (or the HTML it may
+/// hold) would read as markup, and line breaks as spaces, so a table row stays one row.
+fn md_escape(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    for c in s.chars() {
+        match c {
+            '\\' | '`' | '*' | '_' | '[' | ']' | '<' | '>' | '#' | '|' | '!' => {
+                out.push('\\');
+                out.push(c);
+            }
+            '\n' | '\r' => out.push(' '),
+            c => out.push(c),
+        }
+    }
+    out
+}
 
 fn escape(s: &str) -> String {
     s.replace('&', "&amp;")
@@ -656,5 +674,9 @@ mod tests {
         assert!(html.contains("data:image/png;base64,AQID"));
         let md = r.markdown();
         assert!(md.contains("| x\\|y |") && md.contains("![cap](plots/p.png)"));
+        assert!(md.contains("| \\<1\\> |"), "{md}");
+        // A source path with a line break and markup stays one cell of plain text.
+        let cell = md_escape("/logs/a\n# <script>x_y</script>.mcap");
+        assert_eq!(cell, "/logs/a \\# \\<script\\>x\\_y\\</script\\>.mcap");
     }
 }

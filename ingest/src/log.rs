@@ -346,8 +346,12 @@ fn release(map: &memmap2::Mmap) {
 /// Memory-maps a log file read-only.
 fn map(path: &Path) -> Result<memmap2::Mmap> {
     let file = std::fs::File::open(path).map_err(Error::io(path))?;
-    // SAFETY: the map is read-only; a log rewritten while qbc reads it can yield garbage bytes,
-    // which every decoder treats as untrusted input anyway.
+    // SAFETY: the map is read-only, and every decoder treats its bytes as untrusted and
+    // checks each index against the slice. A log changed in place while qbc reads it breaks
+    // Rust's promise that the slice does not change (in practice it yields garbage bytes), and
+    // one truncated meanwhile ends qbc with SIGBUS at the next page touched; README says not
+    // to change logs while they are ingested (a recorder writes a new file, then renames).
+    // Reading instead of mapping would copy every log through memory once more.
     unsafe { memmap2::Mmap::map(&file) }.map_err(Error::io(path))
 }
 

@@ -191,11 +191,16 @@ pub(crate) fn correlate(
     if offsets.is_empty() {
         return;
     }
-    let far = offsets.iter().max().copied().unwrap_or(0) + taps.iter().max().copied().unwrap_or(0);
-    assert!(
-        taps.is_empty() || far < src.len(),
-        "a patch reaches past the input"
-    );
+    // No taps (no input channel): every sum is 0, and no pixel pointer is formed, so the
+    // bound below holds for every pointer the kernels make.
+    if taps.is_empty() {
+        out.fill(0.0);
+        return;
+    }
+    let far = (offsets.iter().max().copied().unwrap_or(0))
+        .checked_add(taps.iter().max().copied().unwrap_or(0))
+        .expect("patch offsets overflow");
+    assert!(far < src.len(), "a patch reaches past the input");
     match (p, v) {
         // SAFETY: AVX-512F is present (asserted); every input read is at
         // offsets[i] + taps[t] ≤ far < src.len(), kernel reads at t·n + j < m.len(), and
