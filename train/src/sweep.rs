@@ -234,32 +234,26 @@ pub fn sweep(
                 ..o.base.clone()
             };
             // A q small enough to diverge (the paper's q = 0.6 collapses) is a finding of
-            // the sweep, not the end of it.
-            let report = match train(ds, &run, &opts, progress, &Silent, stop) {
-                Err(e @ Error::Diverged { .. }) => {
-                    runs.push(SweepRun {
-                        q,
-                        seed,
-                        test_nll: None,
-                        clean_test_nll: None,
-                        run: run.display().to_string(),
-                        diverged: Some(e.to_string()),
-                    });
-                    continue;
-                }
-                report => report?,
-            };
-            let clean_test_nll = match &o.clean_rows {
-                Some(clean) => clean_test_nll(ds, &run, clean, o.base.batch_size)?,
-                None => None,
-            };
+            // the sweep, not the end of it: the run is kept without a test NLL.
+            let (test_nll, clean_test_nll, diverged) =
+                match train(ds, &run, &opts, progress, &Silent, stop) {
+                    Err(e @ Error::Diverged { .. }) => (None, None, Some(e.to_string())),
+                    report => {
+                        let test_nll = report?.metrics.last().and_then(|m| m.test_nll);
+                        let clean = match &o.clean_rows {
+                            Some(clean) => clean_test_nll(ds, &run, clean, o.base.batch_size)?,
+                            None => None,
+                        };
+                        (test_nll, clean, None)
+                    }
+                };
             runs.push(SweepRun {
                 q,
                 seed,
-                test_nll: report.metrics.last().and_then(|m| m.test_nll),
+                test_nll,
                 clean_test_nll,
                 run: run.display().to_string(),
-                diverged: None,
+                diverged,
             });
         }
     }
