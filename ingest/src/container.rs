@@ -156,6 +156,16 @@ pub struct LogFile {
     pub compression: Compression,
 }
 
+impl LogFile {
+    /// The file or folder name, for progress lines.
+    pub fn name(&self) -> std::borrow::Cow<'_, str> {
+        self.path
+            .file_name()
+            .unwrap_or(self.path.as_os_str())
+            .to_string_lossy()
+    }
+}
+
 /// rosbag2's compression modes (with `compression_format: zstd`, the only format it ships).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
 #[serde(rename_all = "snake_case")]

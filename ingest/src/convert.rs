@@ -175,7 +175,9 @@ pub fn convert(
     writer: &DatasetWriter,
     progress: &dyn Progress,
 ) -> Result<LogReport> {
-    let topics = log::topics(log)?;
+    progress.status(&format!("reading {}", log.name()));
+    let mut reader = log::Reader::new(log);
+    let topics = reader.topics()?;
     let img = select::image(&log.path, &topics, o.image_topic.as_deref())?;
     let act = select::action(&log.path, &topics, o.action_topic.as_deref())?;
     if o.stamp == Stamp::Header && act.kind == MsgKind::Twist {
@@ -195,7 +197,7 @@ pub fn convert(
     let wanted = |t: &Topic| t.name == img.topic.name || t.name == act.topic.name;
 
     // Pass 1: every action, and the time of every image.
-    let scan = log::scan(log, &wanted, &mut |t, log_time, data| {
+    let scan = reader.scan(&wanted, &mut |t, log_time, data| {
         if t.name == act.topic.name {
             match msg::action(data, act_wire, act.kind) {
                 Ok(m) => match to_action(&m, o, scale, &mut clamped) {
@@ -395,8 +397,9 @@ pub fn convert(
             ),
         })
     };
+    progress.status(&format!("decoding {}", log.name()));
     let mut k = 0usize;
-    log::scan(log, &|t| t.name == img.topic.name, &mut |_, _, data| {
+    reader.scan(&|t| t.name == img.topic.name, &mut |_, _, data| {
         if needed.get(k).copied().unwrap_or(false) {
             batch.push((k, data.to_vec()));
             if batch.len() == BATCH {

@@ -181,6 +181,7 @@ pub fn run(
             let file = path.display().to_string();
             let outcome = (|| -> Result<(String, LogOutcome)> {
                 let log = open(path)?;
+                progress.status(&format!("hashing {}", log.name()));
                 let key = log_key(&log, o)?;
                 if writer.contains(&key) {
                     return Ok((key, LogOutcome::AlreadyPresent { file: file.clone() }));
@@ -219,4 +220,51 @@ pub fn run(
         dataset,
         skipped,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Before its frames are planned a long log moves no unit of the bar, so the bar says what
+    /// it is busy with: hashing the log, reading it (topics and pass 1), decoding its frames.
+    #[test]
+    fn progress_names_each_phase_of_a_log() {
+        #[derive(Default)]
+        struct Statuses(std::sync::Mutex<Vec<String>>);
+        impl Progress for Statuses {
+            fn status(&self, doing: &str) {
+                self.0.lock().expect("lock").push(doing.into());
+            }
+        }
+        let tmp = tempfile::tempdir().expect("tmp");
+        let mcap = tmp.path().join("drive_0.mcap");
+        let mut w = write::Ros2McapWriter::create(&mcap).expect("create");
+        for i in 0..100i64 {
+            let t = i * 20_000_000;
+            w.joy("/joy", t, t, &[0.1, 0.5]).expect("joy");
+            if i % 5 == 0 {
+                let rgb = vec![(i % 251) as u8; 16 * 12 * 3];
+                w.rgb8_image("/image", t, t, 16, 12, &rgb).expect("image");
+            }
+        }
+        w.finish().expect("finish");
+        let statuses = Statuses::default();
+        let report = run(
+            &[mcap],
+            &tmp.path().join("ds"),
+            &IngestOptions::default(),
+            &statuses,
+        )
+        .expect("ingest");
+        assert_eq!(report.failed(), 0, "{:?}", report.logs);
+        assert_eq!(
+            statuses.0.into_inner().expect("lock"),
+            [
+                "hashing drive_0.mcap",
+                "reading drive_0.mcap",
+                "decoding drive_0.mcap"
+            ]
+        );
+    }
 }

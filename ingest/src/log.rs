@@ -116,66 +116,99 @@ fn has_log_extension(p: &Path) -> bool {
 
 /// Reads every storage file of `log`, passing the wanted messages to `visit` in file order.
 pub fn scan(log: &LogFile, wanted: &dyn Fn(&Topic) -> bool, visit: &mut Visit<'_>) -> Result<Scan> {
-    let mut scan = Scan::default();
-    // rosbag2's MESSAGE compression: each payload is inflated before it is decoded; one that
-    // does not inflate is a lost message, not a lost log.
-    let mut lost = Vec::new();
-    let mut payload = Vec::new();
-    let mut inflating =
-        |t: &Topic, time: i64, data: &[u8]| match inflate_message(data, &mut payload) {
-            Ok(()) => visit(t, time, &payload),
-            Err(e) => {
-                let m = format!("message at log time {time} does not inflate: {e}");
-                lost.push(Fault::new(FaultKind::Decode, m).topic(&t.name).lost(1));
-                Ok(())
-            }
-        };
-    let visit: &mut Visit<'_> = match log.compression {
-        Compression::Message => &mut inflating,
-        Compression::None | Compression::File => visit,
-    };
-    for (original, format) in &log.parts {
-        let local = Local::of(original, log.compression)?;
-        let path = local.path();
-        match format {
-            Format::Db3 => db3::scan(path, &mut scan, wanted, visit),
-            _ => map_log(path, *format)
-                .and_then(|data| scan_mapped(&data, *format, &mut scan, wanted, visit)),
-        }
-        .map_err(local.blame(original))?;
-    }
-    scan.faults.append(&mut lost);
-    Ok(scan)
+    Reader::new(log).scan(wanted, visit)
 }
 
-/// The topics of `log`, from its index where it has one (else by a scan that decodes nothing).
-pub fn topics(log: &LogFile) -> Result<Vec<Topic>> {
-    let mut out: BTreeMap<String, Topic> = BTreeMap::new();
-    for (original, format) in &log.parts {
-        let local = Local::of(original, log.compression)?;
-        let path = local.path();
-        let found = (|| -> Result<Vec<Topic>> {
-            if *format == Format::Db3 {
-                return db3::topics(path);
-            }
-            let data = map_log(path, *format)?;
-            let indexed = match format {
-                Format::Bag => bag::indexed_topics(&data),
-                _ => mcap::indexed_topics(&data),
-            };
-            if let Some(topics) = indexed {
-                return Ok(topics);
-            }
-            let mut s = Scan::default();
-            scan_mapped(&data, *format, &mut s, &|_| false, &mut |_, _, _| Ok(()))?;
-            Ok(s.topics.into_values().map(|(t, _)| t).collect())
-        })()
-        .map_err(local.blame(original))?;
-        for t in found {
-            out.entry(t.name.clone()).or_insert(t);
-        }
+/// A log read more than once (its topics, then two passes): the storage file inflated last
+/// for rosbag2's FILE compression is kept for the next read. A log of one storage file, as
+/// rosbag2 writes unless told to split, is so inflated once instead of three times; one of
+/// several files is inflated once per read, but the temporary folder never holds more than one.
+pub struct Reader<'a> {
+    log: &'a LogFile,
+    /// The last inflated file and its index in `log.parts`.
+    kept: Option<(usize, Local)>,
+}
+
+impl<'a> Reader<'a> {
+    /// A reader of `log` that has inflated nothing yet.
+    pub fn new(log: &'a LogFile) -> Reader<'a> {
+        Reader { log, kept: None }
     }
-    Ok(out.into_values().collect())
+
+    /// Runs `read` on each storage file in order (its path on disk and its format), naming
+    /// the user's file in errors.
+    fn each_part(&mut self, mut read: impl FnMut(&Path, Format) -> Result<()>) -> Result<()> {
+        for (i, (original, format)) in self.log.parts.iter().enumerate() {
+            let local = match self.kept.take() {
+                Some((k, local)) if k == i => local,
+                _ => Local::of(original, self.log.compression)?,
+            };
+            read(local.path(), *format).map_err(local.blame(original))?;
+            if matches!(local, Local::Inflated(_)) {
+                self.kept = Some((i, local));
+            }
+        }
+        Ok(())
+    }
+
+    /// Reads every storage file, passing the wanted messages to `visit` in file order.
+    pub fn scan(&mut self, wanted: &dyn Fn(&Topic) -> bool, visit: &mut Visit<'_>) -> Result<Scan> {
+        let mut scan = Scan::default();
+        // rosbag2's MESSAGE compression: each payload is inflated before it is decoded; one
+        // that does not inflate is a lost message, not a lost log.
+        let mut lost = Vec::new();
+        let mut payload = Vec::new();
+        let mut inflating =
+            |t: &Topic, time: i64, data: &[u8]| match inflate_message(data, &mut payload) {
+                Ok(()) => visit(t, time, &payload),
+                Err(e) => {
+                    let m = format!("message at log time {time} does not inflate: {e}");
+                    lost.push(Fault::new(FaultKind::Decode, m).topic(&t.name).lost(1));
+                    Ok(())
+                }
+            };
+        let visit: &mut Visit<'_> = match self.log.compression {
+            Compression::Message => &mut inflating,
+            Compression::None | Compression::File => visit,
+        };
+        self.each_part(|path, format| match format {
+            Format::Db3 => db3::scan(path, &mut scan, wanted, visit),
+            _ => map_log(path, format)
+                .and_then(|data| scan_mapped(&data, format, &mut scan, wanted, visit)),
+        })?;
+        scan.faults.append(&mut lost);
+        Ok(scan)
+    }
+
+    /// The topics of the log, from its index where it has one (else by a scan that decodes
+    /// nothing).
+    pub fn topics(&mut self) -> Result<Vec<Topic>> {
+        let mut out: BTreeMap<String, Topic> = BTreeMap::new();
+        self.each_part(|path, format| {
+            let found = if format == Format::Db3 {
+                db3::topics(path)?
+            } else {
+                let data = map_log(path, format)?;
+                let indexed = match format {
+                    Format::Bag => bag::indexed_topics(&data),
+                    _ => mcap::indexed_topics(&data),
+                };
+                match indexed {
+                    Some(topics) => topics,
+                    None => {
+                        let mut s = Scan::default();
+                        scan_mapped(&data, format, &mut s, &|_| false, &mut |_, _, _| Ok(()))?;
+                        s.topics.into_values().map(|(t, _)| t).collect()
+                    }
+                }
+            };
+            for t in found {
+                out.entry(t.name.clone()).or_insert(t);
+            }
+            Ok(())
+        })?;
+        Ok(out.into_values().collect())
+    }
 }
 
 /// Maps an MCAP or a ROS 1 bag, checking its magic.
@@ -378,5 +411,43 @@ mod tests {
         );
         let whole = Local::inflated(&path, 10_000).expect("within the limit");
         assert_eq!(std::fs::read(whole.path()).expect("read").len(), 10_000);
+    }
+
+    /// A FILE-compressed log of one storage file is inflated once for all of a reader's
+    /// reads: with the compressed file gone after the topics, both passes still read it whole.
+    #[test]
+    fn one_reader_inflates_a_single_file_log_once() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let mcap = tmp.path().join("drive_0.mcap");
+        let mut w = crate::write::Ros2McapWriter::create(&mcap).expect("create");
+        for i in 0..5 {
+            w.joy("/joy", i * 20_000_000, i * 20_000_000, &[0.5, 0.1])
+                .expect("joy");
+        }
+        w.finish().expect("finish");
+        let packed = tmp.path().join("drive_0.mcap.zstd");
+        let plain = std::fs::File::open(&mcap).expect("open");
+        let out = std::fs::File::create(&packed).expect("create");
+        zstd::stream::copy_encode(plain, out, 3).expect("compress");
+        let log = LogFile {
+            path: tmp.path().into(),
+            parts: vec![(packed.clone(), Format::Mcap)],
+            compression: Compression::File,
+        };
+        let mut reader = Reader::new(&log);
+        assert_eq!(reader.topics().expect("topics").len(), 1);
+        std::fs::remove_file(&packed).expect("rm");
+        for _ in 0..2 {
+            let mut seen = 0;
+            reader
+                .scan(&|_| true, &mut |_, _, _| {
+                    seen += 1;
+                    Ok(())
+                })
+                .expect("scan");
+            assert_eq!(seen, 5);
+        }
+        // A new reader inflates again, and finds the file gone.
+        assert!(Reader::new(&log).topics().is_err());
     }
 }

@@ -11,6 +11,9 @@ pub trait Progress: Sync {
     fn grow(&self, _n: u64) {}
     /// `n` more units are done.
     fn advance(&self, _n: u64) {}
+    /// What the piece is busy with while no unit moves (hashing a log, reading it before its
+    /// frames are planned); pieces run in parallel may take turns.
+    fn status(&self, _doing: &str) {}
     /// The piece is done; `outcome` is a line worth showing the user, or empty.
     fn finish(&self, _outcome: &str) {}
 }

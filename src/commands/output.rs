@@ -24,7 +24,13 @@ pub fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
 
 /// The stages' progress as a bar on stderr (hidden with `quiet`, e.g. under `--json`); the
 /// outcome line of a finished piece (an epoch's metrics) is printed above it.
-pub struct Bar(ProgressBar);
+pub struct Bar {
+    bar: ProgressBar,
+    /// The running piece's name, which a [`Progress::status`] line follows.
+    ///
+    /// [`Progress::status`]: qbc_schemas::Progress::status
+    what: std::sync::Mutex<String>,
+}
 
 impl Bar {
     /// A bar, hidden when `quiet`.
@@ -35,7 +41,10 @@ impl Bar {
         };
         // Elapsed time moves on while a long piece (one big log) has not advanced.
         bar.enable_steady_tick(std::time::Duration::from_millis(200));
-        Bar(bar)
+        Bar {
+            bar,
+            what: Default::default(),
+        }
     }
 }
 
@@ -45,31 +54,40 @@ impl qbc_schemas::Progress for Bar {
             "{{spinner}} {{msg}} [{{bar:30}}] {{pos}}/{{len}} {unit} {{elapsed_precise}} (eta {{eta}})"
         );
         if let Ok(style) = ProgressStyle::with_template(&template) {
-            self.0.set_style(style);
+            self.bar.set_style(style);
         }
-        self.0.reset();
-        self.0.set_length(total);
-        self.0.set_message(what.to_string());
+        self.bar.reset();
+        self.bar.set_length(total);
+        self.bar.set_message(what.to_string());
+        if let Ok(mut w) = self.what.lock() {
+            *w = what.to_string();
+        }
     }
 
     fn grow(&self, n: u64) {
-        self.0.inc_length(n);
+        self.bar.inc_length(n);
     }
 
     fn advance(&self, n: u64) {
-        self.0.inc(n);
+        self.bar.inc(n);
+    }
+
+    fn status(&self, doing: &str) {
+        if let Ok(what) = self.what.lock() {
+            self.bar.set_message(format!("{what}: {doing}"));
+        }
     }
 
     fn finish(&self, outcome: &str) {
         if !outcome.is_empty() {
-            self.0.println(outcome);
+            self.bar.println(outcome);
         }
     }
 }
 
 impl Drop for Bar {
     fn drop(&mut self) {
-        self.0.finish_and_clear();
+        self.bar.finish_and_clear();
     }
 }
 
