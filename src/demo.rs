@@ -224,7 +224,7 @@ pub fn run(
         ..SimOptions::default()
     };
     let logs_dir = o.out.join("logs");
-    let logs = write_logs(&logs_dir, &sim, progress)?;
+    let logs = write_logs(&logs_dir, &sim, progress, stop)?;
     let dataset = o.out.join("dataset");
     let ingest = qbc_ingest::run(
         std::slice::from_ref(&logs_dir),
@@ -318,8 +318,10 @@ pub fn run(
         &qbc_viz::timeline::VizOptions::default(),
         &qbc_viz::timeline::Sink::Save(rrd.clone()),
         progress,
+        stop,
     )?;
-    // A Ctrl-C during the recording: it is complete, the table is not written.
+    // A Ctrl-C during the last episode's recording: the recording is complete, the table is
+    // not written.
     interrupted(&rrd)?;
     let table = table(&results, &plan);
     qbc_schemas::write_atomic(&o.out.join("demo.md"), table.as_bytes())?;

@@ -35,8 +35,8 @@ fn main() -> ExitCode {
     }
 }
 
-/// Whether training or closed-loop driving was stopped by Ctrl-C (exit 130, as shells report
-/// SIGINT).
+/// Whether training, simulating, closed-loop driving or logging to Rerun was stopped by
+/// Ctrl-C (exit 130, as shells report SIGINT).
 fn is_interrupt(e: &anyhow::Error) -> bool {
     e.chain().any(|c| {
         matches!(
@@ -44,7 +44,10 @@ fn is_interrupt(e: &anyhow::Error) -> bool {
             Some(qbc_train::Error::Interrupted { .. })
         ) || matches!(
             c.downcast_ref::<qbc_sim::Error>(),
-            Some(qbc_sim::Error::Interrupted)
+            Some(qbc_sim::Error::Interrupted(_))
+        ) || matches!(
+            c.downcast_ref::<qbc_viz::Error>(),
+            Some(qbc_viz::Error::Interrupted(_))
         )
     })
 }

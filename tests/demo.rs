@@ -96,7 +96,8 @@ fn quick_demo_compares_both_q_and_ranks_a_bad_drive_lowest() {
             .filter(|(i, _)| !line[..*i].ends_with('\\'));
         assert_eq!(bars.count(), 4, "{line}");
     }
-    // One of its policies driven again, into a recording on the dataset's layout.
+    // One of its policies driven again, into a recording on the dataset's layout (with its
+    // attention overlays, though the attention on the sign is not measured).
     let rrd = tmp.path("drive.rrd");
     let driven = json(&qbc_ok(&[
         &"drive",
@@ -106,9 +107,15 @@ fn quick_demo_compares_both_q_and_ranks_a_bad_drive_lowest() {
         &"cw-2",
         &"--save",
         &rrd,
+        &"--no-attention",
         &"--json",
     ]));
     assert_eq!(driven["trials"].as_array().map(Vec::len), Some(1));
+    assert!(driven["attention_on_sign"].is_null(), "{driven}");
+    assert!(
+        driven["trials"][0]["attention_on_sign"].is_null(),
+        "{driven}"
+    );
     let (recordings, _) = crate::viz::read_rrd(&rrd);
     assert_eq!(recordings.len(), 1, "one recording per trial");
     let rows = &recordings[0].0;

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use qbc_schemas::Dataset;
 use qbc_schemas::truth::{DriveKind, LogTruth, truth_path};
 
-use crate::util::{Dir, json, qbc, qbc_ok};
+use crate::util::{Dir, interrupt_when, json, qbc, qbc_ok};
 
 /// Four simulated drives (one zigzag, one no-stop) in `tmp/logs`, ingested into `tmp/ds`;
 /// with what `qbc sim --json` said of them.
@@ -300,4 +300,45 @@ fn a_sweep_with_truth_scores_the_clean_held_out_frames() {
         csv.starts_with("q,seed,test_nll,clean_test_nll,run"),
         "{csv}"
     );
+}
+
+/// A simulation stopped by Ctrl-C ends with exit 130 and leaves no folder (neither the one
+/// asked for nor its hidden staging folder), so the same command can simply run again.
+#[test]
+fn ctrl_c_during_sim_leaves_no_folder_behind() {
+    let tmp = Dir::new();
+    let out = tmp.path("logs");
+    // Interrupted once the first drive is being written.
+    let drive_started = || {
+        std::fs::read_dir(tmp.path("."))
+            .expect("list")
+            .flatten()
+            .any(|e| {
+                e.file_name().to_string_lossy().starts_with(".qbc-sim-")
+                    && std::fs::read_dir(e.path()).is_ok_and(|mut d| d.next().is_some())
+            })
+    };
+    let done = interrupt_when(
+        &[
+            &"sim",
+            &"--drives",
+            &"200",
+            &"--bad",
+            &"no-stop:0",
+            &"-o",
+            &out,
+        ],
+        drive_started,
+    );
+    let stderr = crate::util::text(&done.stderr);
+    assert_eq!(done.status.code(), Some(130), "{stderr}");
+    assert!(
+        stderr.contains("interrupted (Ctrl-C) while simulating"),
+        "{stderr}"
+    );
+    let left: Vec<_> = std::fs::read_dir(tmp.path("."))
+        .expect("list")
+        .flatten()
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
 }

@@ -331,38 +331,24 @@ fn ctrl_c_keeps_the_last_complete_epoch_and_resume_goes_on() {
     let ds = tmp.path("bars");
     bar_dataset(&ds, 4, 8);
     let run = tmp.path("run");
-    let child = std::process::Command::new(env!("CARGO_BIN_EXE_qbc"))
-        .args([
-            "train",
-            "--epochs",
-            "1000",
-            "--batch-size",
-            "8",
-            "--lr",
-            "1e-3",
-            "--json",
-            "-o",
-        ])
-        .arg(&run)
-        .arg(&ds)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("spawn qbc train");
-    // Wait (bounded) for the first complete epoch, then interrupt as a terminal would.
+    // Interrupted once the first epoch is complete.
     let metrics = run.join("metrics.csv");
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
-    while !metrics.exists() && std::time::Instant::now() < deadline {
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    }
-    assert!(metrics.exists(), "no epoch finished in time");
-    let kill = std::process::Command::new("kill")
-        .arg("-INT")
-        .arg(child.id().to_string())
-        .status()
-        .expect("kill");
-    assert!(kill.success());
-    let out = child.wait_with_output().expect("wait");
+    let out = crate::util::interrupt_when(
+        &[
+            &"train",
+            &"--epochs",
+            &"1000",
+            &"--batch-size",
+            &"8",
+            &"--lr",
+            &"1e-3",
+            &"--json",
+            &"-o",
+            &run,
+            &ds,
+        ],
+        || metrics.exists(),
+    );
     assert_eq!(
         out.status.code(),
         Some(130),

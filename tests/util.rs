@@ -39,6 +39,31 @@ pub fn qbc_ok(args: &[&dyn AsRef<std::ffi::OsStr>]) -> String {
     text(&out.stdout)
 }
 
+/// Starts `qbc` with `args` (stderr kept), waits (at most two minutes) until `ready`, then
+/// interrupts it as a terminal's Ctrl-C would (SIGINT) and returns how it ended.
+pub fn interrupt_when(args: &[&dyn AsRef<std::ffi::OsStr>], ready: impl Fn() -> bool) -> Output {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_qbc"));
+    for a in args {
+        cmd.arg(a);
+    }
+    let child = (cmd.stdout(std::process::Stdio::null()))
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn qbc");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while !ready() && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert!(ready(), "not ready in time");
+    let kill = Command::new("kill")
+        .arg("-INT")
+        .arg(child.id().to_string())
+        .status()
+        .expect("kill");
+    assert!(kill.success());
+    child.wait_with_output().expect("wait")
+}
+
 pub fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }

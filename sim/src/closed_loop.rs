@@ -83,7 +83,10 @@ pub const VARIANTS: [Variant; 2] = [Variant::Original, Variant::Modified];
 /// A trained policy's mean action as a controller, recomputed on each new frame.
 pub struct PolicyController<'a> {
     policy: &'a Policy,
+    /// The backprojection, for the measurement or the recording.
     attention: Option<Backprojection>,
+    /// Whether the attention on the sign is measured (a recording alone does not ask for it).
+    measure: bool,
     last: [f64; 2],
     jpeg_decode: JpegDecode,
     /// Attention on the sign for each frame it was in view (when asked for).
@@ -106,6 +109,7 @@ impl<'a> PolicyController<'a> {
             attention: (attention || record)
                 .then(|| Backprojection::of(&run.policy))
                 .transpose()?,
+            measure: attention,
             last: [0.0; 2],
             jpeg_decode,
             on_sign: Vec::new(),
@@ -158,14 +162,15 @@ impl Controller for PolicyController<'_> {
                 f64::from(b[3]) * sy,
             ]
         });
-        let wanted = self.recording.is_some() || sign.is_some();
+        let measured = sign.filter(|_| self.measure);
+        let wanted = self.recording.is_some() || measured.is_some();
         let maps = match (&self.attention, wanted) {
             (Some(net), true) => attention_maps(self.policy, net, &x, &VARIANTS)?
                 .pop()
                 .unwrap_or_default(),
             _ => Vec::new(),
         };
-        if let (Some(b), [original, modified]) = (sign, maps.as_slice()) {
+        if let (Some(b), [original, modified]) = (measured, maps.as_slice()) {
             let pixels = (
                 b[0].floor() as usize,
                 b[1].floor() as usize,
@@ -369,7 +374,7 @@ impl<C: Controller> Controller for Watched<'_, C> {
     fn act(&mut self, obs: &Observation) -> Result<[f64; 2]> {
         if obs.image.is_some() {
             if self.stop.load(Ordering::Relaxed) {
-                return Err(Error::Interrupted);
+                return Err(Error::Interrupted("while driving in closed loop".into()));
             }
             self.frames += 1;
             self.progress.advance(1);
@@ -706,7 +711,7 @@ mod tests {
         assert!(c.frames < max_frames(&course.route(p)));
         stop.store(true, Ordering::Relaxed);
         let e = run_trial(&course, &Camera::default(), &Chair::default(), p, &mut c);
-        assert!(matches!(e, Err(Error::Interrupted)), "{:?}", e.err());
+        assert!(matches!(e, Err(Error::Interrupted(_))), "{:?}", e.err());
     }
 
     #[test]

@@ -31,9 +31,10 @@ pub enum Error {
     /// The options do not fit.
     #[error("{0}")]
     Options(String),
-    /// Closed-loop driving was stopped (Ctrl-C) before its trials ended.
-    #[error("interrupted (Ctrl-C) while driving in closed loop")]
-    Interrupted,
+    /// Simulating or closed-loop driving was stopped (Ctrl-C) before it ended; the text says
+    /// what was being done and what was kept.
+    #[error("interrupted (Ctrl-C) {0}")]
+    Interrupted(String),
     /// The driver gave a command that cannot be driven.
     #[error("{0}")]
     Command(String),

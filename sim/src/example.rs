@@ -11,7 +11,7 @@ use std::path::Path;
 
 use qbc_ingest::Ros2McapWriter;
 
-use crate::Result;
+use crate::{Error, Result};
 
 /// The kind of one drive.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -128,12 +128,24 @@ pub fn write_example(path: &Path, drives: &[Drive]) -> Result<ExampleLog> {
     write_example_with(path, drives, ExampleOptions::default())
 }
 
-/// [`write_example`] with a chosen camera size and seed.
+/// Camera sides [`write_example_with`] draws: the stripe keeps 4 pixels from either edge, and
+/// a frame stays within a JPEG's and a test's means.
+pub const EXAMPLE_SIDES: std::ops::RangeInclusive<u32> = 8..=8192;
+
+/// [`write_example`] with a chosen camera size (each side in [`EXAMPLE_SIDES`]) and seed.
 pub fn write_example_with(
     path: &Path,
     drives: &[Drive],
     opts: ExampleOptions,
 ) -> Result<ExampleLog> {
+    let (w, h) = opts.size;
+    if !EXAMPLE_SIDES.contains(&w) || !EXAMPLE_SIDES.contains(&h) {
+        return Err(Error::Options(format!(
+            "an example camera of {w}x{h}: each side must be {} to {} pixels",
+            EXAMPLE_SIDES.start(),
+            EXAMPLE_SIDES.end()
+        )));
+    }
     let mut out = Ros2McapWriter::create(path)?;
     let tick = 1_000_000_000 / ACTION_HZ;
     let mut k: i64 = 0;
@@ -267,8 +279,9 @@ pub fn write_example_with(
 mod tests {
     use super::*;
 
-    /// A camera of any size: the floor's shade once overflowed from 334 rows on (a panic in
-    /// debug builds, wrapped colours in release); it now turns white towards the bottom.
+    /// A camera of any size it allows: the floor's shade once overflowed from 334 rows on (a
+    /// panic in debug builds, wrapped colours in release); it now turns white towards the
+    /// bottom. A side under 8 pixels (the stripe's margins once panicked there) is refused.
     #[test]
     fn frames_render_at_any_camera_size() {
         let s = State {
@@ -276,10 +289,22 @@ mod tests {
             h: 0.0,
             d: 3.0,
         };
-        for size in [(160, 120), (320, 240), (640, 480), (64, 1000)] {
+        for size in [(160, 120), (320, 240), (640, 480), (64, 1000), (8, 8)] {
             let jpeg = render(&s, size).expect("render");
             let header = turbojpeg::read_header(&jpeg).expect("a JPEG");
             assert_eq!((header.width as u32, header.height as u32), size);
+        }
+        let tmp = tempfile::tempdir().expect("tmp");
+        for size in [(7, 120), (160, 0), (9000, 8)] {
+            let path = tmp.path().join("x.mcap");
+            let o = ExampleOptions { size, seed: 0 };
+            let e = write_example_with(&path, &[Drive::Clean], o).err();
+            assert!(
+                e.as_ref()
+                    .is_some_and(|e| e.to_string().contains("example camera")),
+                "{e:?}"
+            );
+            assert!(!path.exists());
         }
     }
 }

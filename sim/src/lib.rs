@@ -17,7 +17,8 @@
 //!
 //! ```no_run
 //! use qbc_sim::record::{SimOptions, write_logs};
-//! let logs = write_logs("logs".as_ref(), &SimOptions::default(), &qbc_schemas::Silent)?;
+//! let stop = std::sync::atomic::AtomicBool::new(false);
+//! let logs = write_logs("logs".as_ref(), &SimOptions::default(), &qbc_schemas::Silent, &stop)?;
 //! println!("{} drives", logs.len());
 //! # Ok::<(), qbc_sim::Error>(())
 //! ```

@@ -4,6 +4,7 @@
 //! beside it (`drive-007.truth.json`, [`qbc_schemas::truth`]).
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
@@ -341,37 +342,69 @@ fn write_drive(
 }
 
 /// Simulates `o.drives` drives on the course of `o.seed` (the patterns in turn) and
-/// writes each as a log with its truth into `dir`, in parallel. `progress` counts drives.
-pub fn write_logs(dir: &Path, o: &SimOptions, progress: &dyn Progress) -> Result<Vec<SimLog>> {
+/// writes each as a log with its truth into `dir`, in parallel. `progress` counts drives;
+/// `stop` (Ctrl-C) ends it with [`Error::Interrupted`] before the next drive, and `dir` is
+/// then not made.
+pub fn write_logs(
+    dir: &Path,
+    o: &SimOptions,
+    progress: &dyn Progress,
+    stop: &AtomicBool,
+) -> Result<Vec<SimLog>> {
     let kinds = o.kinds()?;
     if o.patterns.is_empty() {
         return Err(Error::Options("no start pattern to drive from".into()));
     }
-    let io = |source| Error::Io {
-        path: dir.into(),
-        source,
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| Error::Io { path, source }
     };
     // Never overwrite logs, nor leave an earlier run's drives beside this run's.
-    if dir.exists() && std::fs::read_dir(dir).map_err(io)?.next().is_some() {
+    if dir.exists() && std::fs::read_dir(dir).map_err(io(dir))?.next().is_some() {
         return Err(Error::Options(format!(
             "{} is not empty: simulated logs go into a new or empty folder",
             dir.display()
         )));
     }
-    std::fs::create_dir_all(dir).map_err(io)?;
+    // The drives go into a hidden folder beside `dir`, renamed into place when all are
+    // written: an error or a Ctrl-C leaves no part of a set behind (a rerun would find the
+    // folder not empty).
+    let parent = match dir.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    std::fs::create_dir_all(parent).map_err(io(parent))?;
+    let staging = tempfile::Builder::new()
+        .prefix(".qbc-sim-")
+        .tempdir_in(parent)
+        .map_err(io(parent))?;
     let course = Course::new(o.seed);
     progress.start("simulating", o.drives as u64, "drives");
     let logs = (0..o.drives)
         .into_par_iter()
         .map(|i| {
+            if stop.load(Ordering::Relaxed) {
+                return Err(Error::Interrupted(format!(
+                    "while simulating: {} not written",
+                    dir.display()
+                )));
+            }
             let seed = o.seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
             let pattern = o.patterns[i % o.patterns.len()];
             let drive = simulate(&course, pattern, kinds[i], o, seed);
-            let log = write_drive(dir, i, &course, &drive, o);
+            let log = write_drive(staging.path(), i, &course, &drive, o)?;
             progress.advance(1);
-            log
+            let moved = |p: &Path| dir.join(p.file_name().unwrap_or_default());
+            Ok(SimLog {
+                path: moved(&log.path),
+                truth: moved(&log.truth),
+                ..log
+            })
         })
         .collect::<Result<Vec<_>>>()?;
+    // Over an empty `dir` too: rename(2) replaces an empty directory.
+    std::fs::rename(staging.path(), dir).map_err(io(dir))?;
+    let _ = staging.keep();
     progress.finish(&format!("{} drives in {}", logs.len(), dir.display()));
     Ok(logs)
 }
@@ -382,6 +415,30 @@ mod tests {
 
     /// Gaps up to the window are closed whole; a longer gap stays open everywhere, its middle
     /// too; the ends of a departure are not widened.
+    /// The drives appear in their folder all at once: a set stopped by Ctrl-C leaves neither
+    /// the folder nor its hidden staging folder, so the same command can run again; a finished
+    /// set is where its logs say.
+    #[test]
+    fn a_stopped_simulation_leaves_nothing_and_a_finished_one_everything() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let dir = tmp.path().join("logs");
+        let o = SimOptions {
+            drives: 2,
+            bad: Vec::new(),
+            ..SimOptions::default()
+        };
+        let stop = AtomicBool::new(true);
+        let e = write_logs(&dir, &o, &qbc_schemas::Silent, &stop);
+        assert!(matches!(e, Err(Error::Interrupted(_))), "{:?}", e.err());
+        let entries = || std::fs::read_dir(tmp.path()).expect("list").count();
+        assert_eq!(entries(), 0);
+        stop.store(false, Ordering::Relaxed);
+        let logs = write_logs(&dir, &o, &qbc_schemas::Silent, &stop).expect("simulate");
+        assert_eq!(entries(), 1, "only the folder itself");
+        assert_eq!(std::fs::read_dir(&dir).expect("list").count(), 4);
+        assert!(logs.iter().all(|l| l.path.is_file() && l.truth.is_file()));
+    }
+
     #[test]
     fn gaps_shorter_than_the_window_are_closed_and_longer_ones_left_open() {
         let marks = |at: &[usize], n: usize, window: usize| {

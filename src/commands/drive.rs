@@ -36,7 +36,8 @@ pub fn run(a: &DriveArgs) -> anyhow::Result<Outcome> {
         },
         ..DriveOptions::default()
     };
-    let s = drive_policy(&run, &o, &Bar::new(a.json), stop_on_ctrl_c()?)?;
+    let stop = stop_on_ctrl_c()?;
+    let s = drive_policy(&run, &o, &Bar::new(a.json), stop)?;
     let saved = match &a.save {
         Some(path) => {
             qbc_viz::drive::log_trials(
@@ -44,6 +45,7 @@ pub fn run(a: &DriveArgs) -> anyhow::Result<Outcome> {
                 &VARIANTS,
                 f64::from(CAMERA_HZ),
                 &qbc_viz::timeline::Sink::Save(path.clone()),
+                stop,
             )?
             .saved
         }

@@ -5,7 +5,7 @@ use std::io::Write;
 use qbc_sim::record::{SimOptions, write_logs};
 
 use crate::cli::SimArgs;
-use crate::commands::output::{Bar, Outcome, print_json};
+use crate::commands::output::{Bar, Outcome, print_json, stop_on_ctrl_c};
 
 pub fn run(a: &SimArgs) -> anyhow::Result<Outcome> {
     let o = SimOptions {
@@ -14,7 +14,7 @@ pub fn run(a: &SimArgs) -> anyhow::Result<Outcome> {
         seed: a.seed,
         ..SimOptions::default()
     };
-    let logs = write_logs(&a.out, &o, &Bar::new(a.json))?;
+    let logs = write_logs(&a.out, &o, &Bar::new(a.json), stop_on_ctrl_c()?)?;
     if a.json {
         print_json(&logs)?;
         return Ok(Outcome::Success);

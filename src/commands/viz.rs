@@ -6,7 +6,7 @@ use qbc_viz::attention::Variant;
 use qbc_viz::timeline::{Curation, VizOptions, log_dataset};
 
 use crate::cli::{AttentionArg, VizArgs};
-use crate::commands::output::{Bar, Outcome, print_json};
+use crate::commands::output::{Bar, Outcome, print_json, stop_on_ctrl_c};
 
 pub fn run(a: &VizArgs) -> anyhow::Result<Outcome> {
     let ds = qbc_schemas::Dataset::open(&a.dataset)?;
@@ -37,6 +37,7 @@ pub fn run(a: &VizArgs) -> anyhow::Result<Outcome> {
         &o,
         &sink,
         &Bar::new(a.json),
+        stop_on_ctrl_c()?,
     )?;
     if a.json {
         print_json(&s)?;

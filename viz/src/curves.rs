@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::sync::Mutex;
 
-use qbc_schemas::{create_parent, temporary};
+use qbc_schemas::{TempFile, create_parent, temporary};
 use qbc_train::{Curves, EpochMetrics, StepMetrics};
 
 use crate::error::{Error, Result};
@@ -32,8 +32,9 @@ pub mod entity {
 /// A training run's curves on their way to a viewer or an `.rrd` file.
 pub struct LiveCurves {
     rec: rerun::RecordingStream,
-    /// For [`Sink::Save`]: the temporary file being written and the name it gets.
-    saving: Option<(PathBuf, PathBuf)>,
+    /// For [`Sink::Save`]: the temporary file being written (removed unless renamed: an
+    /// error, a panic) and the name it gets.
+    saving: Option<(TempFile, PathBuf)>,
     /// The first logging error (the [`Curves`] calls cannot return one).
     failed: Mutex<Option<Error>>,
 }
@@ -47,8 +48,8 @@ impl LiveCurves {
         let (rec, saving) = match sink {
             Sink::Save(path) => {
                 create_parent(path)?;
-                let tmp = temporary(path);
-                (builder.save(&tmp)?, Some((tmp, path.clone())))
+                let tmp = TempFile::new(temporary(path));
+                (builder.save(tmp.path())?, Some((tmp, path.clone())))
             }
             Sink::Connect(url) => (builder.connect_grpc_opts(url.clone())?, None),
             Sink::Spawn => (builder.spawn()?, None),
@@ -111,19 +112,17 @@ impl LiveCurves {
         // Dropping the stream closes the file sink.
         drop(rec);
         let failed = failed.into_inner().unwrap_or_else(|p| p.into_inner());
-        // A failed flush or logging call leaves no temporary file behind.
+        // A failed flush or logging call leaves no temporary file behind (`saving` dropped).
         if let Some(e) = flushed.err().map(Into::into).or(failed) {
-            if let Some((tmp, _)) = &saving {
-                let _ = std::fs::remove_file(tmp);
-            }
             return Err(e);
         }
         let Some((tmp, path)) = saving else {
             return Ok(None);
         };
-        let io = || qbc_schemas::Error::io(&path);
-        std::fs::rename(&tmp, &path).map_err(io())?;
-        let bytes = std::fs::metadata(&path).map_err(io())?.len();
+        tmp.persist(&path)?;
+        let bytes = (std::fs::metadata(&path))
+            .map_err(qbc_schemas::Error::io(&path))?
+            .len();
         Ok(Some((path.display().to_string(), bytes)))
     }
 }

@@ -3,6 +3,8 @@
 //! policy saw with its attention overlays and the sign's box, the action it drove with, and
 //! how far the chair was from the stop line and the centre line.
 
+use std::sync::atomic::AtomicBool;
+
 use serde::Serialize;
 
 use crate::attention::{Map, Variant};
@@ -66,16 +68,22 @@ pub struct DriveLogSummary {
 }
 
 /// Logs each `(name, frames)` trial, its frames `1 / fps` s apart, with the attention maps of
-/// `variants` (in the order of [`DriveFrame::maps`]), to `sink`.
+/// `variants` (in the order of [`DriveFrame::maps`]), to `sink`. `stop` (Ctrl-C) ends it
+/// before the next trial with [`Error::Interrupted`], and a file being saved is then not
+/// written.
+///
+/// [`Error::Interrupted`]: crate::Error::Interrupted
 pub fn log_trials(
     trials: &[(String, Vec<DriveFrame>)],
     variants: &[Variant],
     fps: f64,
     sink: &Sink,
+    stop: &AtomicBool,
 ) -> Result<DriveLogSummary> {
     let mut recordings = Recordings::new(sink);
     let mut frames = 0;
     for (name, trial) in trials {
+        recordings.check(stop)?;
         let rec = recordings.open(&format!("drive {name}"), variants, &LAYOUT)?;
         for (k, f) in trial.iter().enumerate() {
             rec.set_time_sequence("frame_index", k as i64);

@@ -18,6 +18,9 @@ pub enum Error {
     /// The options do not fit the dataset.
     #[error("{0}")]
     Options(String),
+    /// Logging was stopped (Ctrl-C); the text says what was not written.
+    #[error("interrupted (Ctrl-C) while logging: {0}")]
+    Interrupted(String),
 }
 
 impl From<rerun::RecordingStreamError> for Error {

@@ -8,6 +8,7 @@
 //! writes every recording of the run into one `.rrd` (the viewer lists them side by side).
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use candle_core::{DType, Device};
 use serde::Serialize;
@@ -421,7 +422,9 @@ fn log_episode(
 }
 
 /// Logs the episodes of `ds` (with the policy's outputs and attention maps when `run` is given,
-/// and the q-weights and flags when `curation` is) to `sink`. `progress` counts frames.
+/// and the q-weights and flags when `curation` is) to `sink`. `progress` counts frames;
+/// `stop` (Ctrl-C) ends it before the next episode with [`Error::Interrupted`], and a file
+/// being saved is then not written.
 pub fn log_dataset(
     ds: &Dataset,
     run: Option<&Run>,
@@ -429,6 +432,7 @@ pub fn log_dataset(
     o: &VizOptions,
     sink: &Sink,
     progress: &dyn Progress,
+    stop: &AtomicBool,
 ) -> Result<VizSummary> {
     if let Some(run) = run {
         run.policy.config().check_dataset(ds)?;
@@ -472,6 +476,7 @@ pub fn log_dataset(
         saved: None,
     };
     for e in &episodes {
+        recordings.check(stop)?;
         let rec = recordings.open(
             &format!("episode {}", e.episode_index),
             &o.attention,
@@ -508,6 +513,17 @@ impl<'a> Recordings<'a> {
             current: None,
             file: None,
         }
+    }
+
+    /// [`Error::Interrupted`] once `stop` is set (Ctrl-C), saying what is not written.
+    pub(crate) fn check(&self, stop: &AtomicBool) -> Result<()> {
+        if !stop.load(Ordering::Relaxed) {
+            return Ok(());
+        }
+        Err(Error::Interrupted(match self.sink {
+            Sink::Save(path) => format!("{} not written", path.display()),
+            Sink::Connect(_) | Sink::Spawn => "the viewer keeps what was sent".into(),
+        }))
     }
 
     /// A new recording named `name`, with the blueprint of `layout` and the series styles sent.
