@@ -495,6 +495,55 @@ mod tests {
         );
     }
 
+    /// The four variants by hand, on three convolutions over a 2×2 input (1×1, 1×1, then 2×2
+    /// to the two neurons) and one output layer (two action means and a third output whose
+    /// kept weight must be ignored). Channel means: conv1 `M1 = [1, 2, 2, 3]`, conv2
+    /// `M2 = [2, 4, 4, 2]`; neurons `[0.5, 1]`.
+    /// - (a) `0.75 · M2 · M1 = [1.5, 6, 6, 4.5]`, normalised `[0, 1, 1, 2/3]`;
+    /// - (b) `norm(M2) · norm(M1) = [0, 1, 1, 0] · [0, ½, ½, 1]`, normalised `[0, 1, 1, 0]`;
+    /// - (c) the means back through the output layer `[2, 1]`, times the neurons `[1, 1]`,
+    ///   back through conv3's kept weights `[1, 1, 0, 1]`, times conv2 `[2, 4, 0, 2]`, times
+    ///   `M1` `[2, 8, 0, 6]`, normalised `[¼, 1, 0, ¾]`;
+    /// - (d) `[2, 1] · norm(neurons) = [0, 1]`, back `[0, 1, 0, 1]`, times `norm(M2)` and
+    ///   `norm(M1)` `[0, ½, 0, 0]`, normalised `[0, 1, 0, 0]`.
+    #[test]
+    fn each_variant_matches_its_hand_computed_map() {
+        let a1 = [1.0, 2.0, 3.0, 4.0, 1.0, 2.0, 1.0, 2.0];
+        let a2 = [2.0, 4.0, 4.0, 2.0];
+        let maps = [(a1.as_slice(), 2, 2, 2), (a2.as_slice(), 1, 2, 2)];
+        let net = Backprojection {
+            input: (2, 2),
+            convs: vec![spec(1, 1, 0), spec(1, 1, 0), spec(2, 1, 0)],
+            last_conv: Sparse {
+                outputs: 2,
+                inputs: 4,
+                keep: vec![true, false, false, false, false, true, false, true],
+            },
+            fcs: vec![Sparse {
+                outputs: 3,
+                inputs: 2,
+                keep: vec![true, false, true, true, false, true],
+            }],
+            means: 2,
+        };
+        let frame = FrameActivations {
+            maps: &maps,
+            neurons: &[0.5, 1.0],
+            hidden: &[],
+        };
+        for (v, want) in [
+            (Variant::Original, [0.0, 1.0, 1.0, 2.0 / 3.0]),
+            (Variant::Normalised, [0.0, 1.0, 1.0, 0.0]),
+            (Variant::FullyConnected, [0.25, 1.0, 0.0, 0.75]),
+            (Variant::Modified, [0.0, 1.0, 0.0, 0.0]),
+        ] {
+            let m = visual_back_prop(&net, &frame, v);
+            assert_eq!((m.height, m.width), (2, 2), "{v:?}");
+            let close = m.values.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-6);
+            assert!(close, "{v:?}: {:?}, not {want:?}", m.values);
+        }
+    }
+
     /// A hand-built network on an odd input (21×21, strides 2 and 3): activations that are
     /// non-zero only above one image region, and fully connected layers whose kept weights all
     /// lead there. Every variant's map has the input's size, lies in [0, 1] and peaks in that
