@@ -87,8 +87,8 @@ impl Frames {
         Self::from_rows(ds, e, &ds.frames(e.episode_index)?)
     }
 
-    /// Decodes the rows of one episode (as `Dataset::frames` reads them), for a caller that
-    /// also needs the rows themselves (their PNG bytes) and so reads them once.
+    /// Decodes rows of one episode (as `Dataset::frames` reads them, or a run of them), for a
+    /// caller that also needs the rows themselves (their PNG bytes) and so reads them once.
     pub fn from_rows(
         ds: &Dataset,
         e: &qbc_schemas::EpisodeMeta,
@@ -101,11 +101,14 @@ impl Frames {
         // buffer is bounded by the frames really stored, not by `info.json`.
         let mut images: Vec<u8> = Vec::new();
         let mut actions = Vec::with_capacity(rows.len() * 2);
-        for (k, row) in rows.iter().enumerate() {
+        for row in rows {
             let rgb = decode_frame(&row.png, (h, w)).map_err(|err| {
                 Error::Dataset(qbc_schemas::Error::layout(
                     ds.data_path(e),
-                    format!("frame {k} of episode {}: {err}", e.episode_index),
+                    format!(
+                        "frame {} of episode {}: {err}",
+                        row.frame_index, e.episode_index
+                    ),
                 ))
             })?;
             let at = images.len();

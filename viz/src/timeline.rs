@@ -245,7 +245,7 @@ fn start(rec: &rerun::RecordingStream, attention: &[Variant], layout: &Layout) -
     Ok(())
 }
 
-/// The policy's outputs and attention maps for the frames of one episode.
+/// The policy's outputs and attention maps for a batch of frames.
 struct PolicyFrames {
     mean: Vec<[f32; 2]>,
     std: Vec<[f32; 2]>,
@@ -260,6 +260,7 @@ struct Model<'a> {
     net: Option<Backprojection>,
 }
 
+/// The policy on `rows`, a batch of episode `e`'s frames.
 fn run_policy(
     ds: &Dataset,
     e: &EpisodeMeta,
@@ -270,24 +271,19 @@ fn run_policy(
     let run = model.run;
     let frames = Frames::from_rows(ds, e, rows)?;
     let idx: Vec<usize> = (0..frames.len()).collect();
-    let mut out = PolicyFrames {
-        mean: Vec::new(),
-        std: Vec::new(),
-        maps: Vec::new(),
+    let (x, _) = frames.batch(&idx, &Device::Cpu)?;
+    let g = run.policy.forward(&x)?;
+    let mean: Vec<Vec<f32>> = g.mean.to_dtype(DType::F32)?.to_vec2()?;
+    let std: Vec<Vec<f32>> = g.log_std.exp()?.to_vec2()?;
+    let maps = match &model.net {
+        Some(net) => crate::attention_maps(&run.policy, net, &x, &o.attention)?,
+        None => Vec::new(),
     };
-    for chunk in idx.chunks(o.batch_size.max(1)) {
-        let (x, _) = frames.batch(chunk, &Device::Cpu)?;
-        let g = run.policy.forward(&x)?;
-        let mean: Vec<Vec<f32>> = g.mean.to_dtype(DType::F32)?.to_vec2()?;
-        let std: Vec<Vec<f32>> = g.log_std.exp()?.to_vec2()?;
-        out.mean.extend(mean.iter().map(|m| [m[0], m[1]]));
-        out.std.extend(std.iter().map(|s| [s[0], s[1]]));
-        if let Some(net) = &model.net {
-            out.maps
-                .extend(crate::attention_maps(&run.policy, net, &x, &o.attention)?);
-        }
-    }
-    Ok(out)
+    Ok(PolicyFrames {
+        mean: mean.iter().map(|m| [m[0], m[1]]).collect(),
+        std: std.iter().map(|s| [s[0], s[1]]).collect(),
+        maps,
+    })
 }
 
 /// Logs a frame (PNG) and its attention overlays at the stream's current time; returns the
@@ -317,7 +313,11 @@ pub(crate) fn log_frame<'m>(
     Ok(n)
 }
 
-/// Logs one episode into `rec`; returns the frames and attention maps logged.
+/// Logs one episode into `rec`, a batch of `o.batch_size` frames at a time (the policy's
+/// outputs and maps are held for one batch); `progress` advances by each batch, and
+/// `between` runs before each (Ctrl-C, and a file's recording written out so far). Returns
+/// the frames and attention maps logged.
+#[allow(clippy::too_many_arguments)]
 fn log_episode(
     rec: &rerun::RecordingStream,
     ds: &Dataset,
@@ -325,9 +325,10 @@ fn log_episode(
     model: Option<&Model>,
     curation: Option<&Curation>,
     o: &VizOptions,
+    progress: &dyn Progress,
+    between: &mut dyn FnMut() -> Result<()>,
 ) -> Result<(u64, u64)> {
     let rows = ds.frames(e.episode_index)?;
-    let policy = model.map(|m| run_policy(ds, e, &rows, m, o)).transpose()?;
     let scores = curation.map(|c| {
         let range = e.dataset_from_index as usize..e.dataset_to_index as usize;
         c.samples.get(range).unwrap_or_default()
@@ -343,38 +344,44 @@ fn log_episode(
         )));
     }
     let mut maps = 0;
-    for (k, row) in rows.iter().enumerate() {
-        rec.set_time_sequence("frame_index", row.frame_index);
-        rec.set_duration_secs("timestamp", row.timestamp as f64);
-        rec.set_timestamp_nanos_since_epoch("log_time", row.log_time_ns);
-        let overlays = policy.as_ref().and_then(|p| p.maps.get(k));
-        maps += log_frame(
-            rec,
-            &row.png,
-            overlays.into_iter().flatten().zip(&o.attention),
-        )?;
-        rec.log(
-            entity::ACTION,
-            &rerun::Scalars::new(row.action.map(f64::from)),
-        )?;
-        if let Some(p) = &policy {
-            rec.log(
-                entity::POLICY_MEAN,
-                &rerun::Scalars::new(p.mean[k].map(f64::from)),
+    let batch = o.batch_size.max(1);
+    for (b, chunk) in rows.chunks(batch).enumerate() {
+        between()?;
+        let policy = model.map(|m| run_policy(ds, e, chunk, m, o)).transpose()?;
+        for (i, row) in chunk.iter().enumerate() {
+            rec.set_time_sequence("frame_index", row.frame_index);
+            rec.set_duration_secs("timestamp", row.timestamp as f64);
+            rec.set_timestamp_nanos_since_epoch("log_time", row.log_time_ns);
+            let overlays = policy.as_ref().and_then(|p| p.maps.get(i));
+            maps += log_frame(
+                rec,
+                &row.png,
+                overlays.into_iter().flatten().zip(&o.attention),
             )?;
             rec.log(
-                entity::POLICY_STD,
-                &rerun::Scalars::new(p.std[k].map(f64::from)),
+                entity::ACTION,
+                &rerun::Scalars::new(row.action.map(f64::from)),
             )?;
+            if let Some(p) = &policy {
+                rec.log(
+                    entity::POLICY_MEAN,
+                    &rerun::Scalars::new(p.mean[i].map(f64::from)),
+                )?;
+                rec.log(
+                    entity::POLICY_STD,
+                    &rerun::Scalars::new(p.std[i].map(f64::from)),
+                )?;
+            }
+            if let Some(s) = scores.and_then(|s| s.get(b * batch + i)) {
+                rec.log(entity::RHO, &rerun::Scalars::single(s.rho as f64))?;
+                rec.log(entity::WEIGHT, &rerun::Scalars::single(s.weight as f64))?;
+                rec.log(
+                    entity::FLAGGED,
+                    &rerun::Scalars::single(f64::from(u8::from(s.flagged))),
+                )?;
+            }
         }
-        if let Some(s) = scores.and_then(|s| s.get(k)) {
-            rec.log(entity::RHO, &rerun::Scalars::single(s.rho as f64))?;
-            rec.log(entity::WEIGHT, &rerun::Scalars::single(s.weight as f64))?;
-            rec.log(
-                entity::FLAGGED,
-                &rerun::Scalars::single(f64::from(u8::from(s.flagged))),
-            )?;
-        }
+        progress.advance(chunk.len() as u64);
     }
     // A flagged episode says why at its first frame: one flagged by its mean logp alone has
     // no segment to show it.
@@ -482,22 +489,35 @@ pub fn log_dataset(
             &o.attention,
             &DATASET,
         )?;
-        let (frames, maps) = log_episode(&rec, ds, e, model.as_ref(), curation, &o)?;
+        let mut between = || {
+            recordings.check(stop)?;
+            recordings.spill()
+        };
+        let (frames, maps) = log_episode(
+            &rec,
+            ds,
+            e,
+            model.as_ref(),
+            curation,
+            &o,
+            progress,
+            &mut between,
+        )?;
         rec.flush_blocking()?;
         summary.frames += frames;
         summary.attention_maps += maps;
-        progress.advance(frames);
     }
     summary.saved = recordings.finish()?;
     progress.finish("");
     Ok(summary)
 }
 
-/// Several recordings on their way to one sink. For a file, each recording is held in memory
-/// only while it is logged: opening the next (or [`Recordings::finish`]) appends it to the
-/// `.rrd` under its temporary name, as one more stream (Rerun's decoder reads concatenated
-/// streams), so a save of any length holds one episode at a time. Dropped unfinished (an
-/// error, Ctrl-C), it removes the temporary file.
+/// Several recordings on their way to one sink. For a file, a recording is held in memory
+/// only until it is appended to the `.rrd` under its temporary name, as one more stream
+/// (Rerun's decoder reads concatenated streams and merges those of one recording): at each
+/// [`Recordings::spill`] (every batch of an episode), when the next opens, and at
+/// [`Recordings::finish`]. So a save of any length holds one batch (a trial of `qbc drive`)
+/// at a time. Dropped unfinished (an error, Ctrl-C), it removes the temporary file.
 pub(crate) struct Recordings<'a> {
     sink: &'a Sink,
     /// The recording being logged to a file.
@@ -548,10 +568,27 @@ impl<'a> Recordings<'a> {
         Ok(rec)
     }
 
-    /// Appends the recording being logged (if any) to the temporary `.rrd` of `path`.
+    /// Appends what the recording being logged to a file holds so far to the temporary `.rrd`,
+    /// as one more stream, and goes on logging it: a long episode is held a batch at a time.
+    pub(crate) fn spill(&mut self) -> Result<()> {
+        match self.sink {
+            Sink::Save(path) => self.write_current(path),
+            Sink::Connect(_) | Sink::Spawn => Ok(()),
+        }
+    }
+
+    /// Appends the recording being logged (if any) to the temporary `.rrd` of `path`, and
+    /// ends it.
     fn append_current(&mut self, path: &Path) -> Result<()> {
+        self.write_current(path)?;
+        self.current = None;
+        Ok(())
+    }
+
+    /// Drains the recording being logged (if any) into the temporary `.rrd` of `path`.
+    fn write_current(&mut self, path: &Path) -> Result<()> {
         use std::io::Write;
-        let Some(storage) = self.current.take() else {
+        let Some(storage) = &self.current else {
             return Ok(());
         };
         let bytes = (storage.drain_as_bytes())
