@@ -550,7 +550,7 @@ pub struct VizArgs {
     /// Where the recordings go.
     #[command(flatten)]
     pub sink: SinkArgs,
-    /// Frames per forward pass of the policy.
+    /// Frames per forward pass of the policy, and per piece of the recording written out.
     #[arg(long, default_value_t = qbc_viz::timeline::VizOptions::default().batch_size)]
     pub batch_size: usize,
     /// Print a machine-readable summary.
