@@ -198,8 +198,14 @@ fn prepare(out: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Runs the demo into `o.out`. `stop` (Ctrl-C) ends it between stages, during training or
-/// during a closed-loop drive.
+/// The demo was stopped by Ctrl-C at the stage named; run again, it starts over.
+#[derive(Debug, thiserror::Error)]
+#[error("interrupted (Ctrl-C) {0}; run again, the demo starts over")]
+pub struct Interrupted(String);
+
+/// Runs the demo into `o.out`. `stop` (Ctrl-C) ends it between stages with [`Interrupted`],
+/// or inside one (training, a closed-loop drive, the simulation, the recording) with that
+/// stage's interrupt error.
 pub fn run(
     o: &DemoOptions,
     progress: &dyn Progress,
@@ -208,9 +214,9 @@ pub fn run(
     let started = std::time::Instant::now();
     let plan = Plan::of(o.scale);
     prepare(&o.out)?;
-    let interrupted = |what: &Path| -> anyhow::Result<()> {
+    let interrupted = |before: &str| -> anyhow::Result<()> {
         match stop.load(Ordering::Relaxed) {
-            true => Err(qbc_train::Error::Interrupted { run: what.into() }.into()),
+            true => Err(Interrupted(format!("before {before}")).into()),
             false => Ok(()),
         }
     };
@@ -258,7 +264,7 @@ pub fn run(
         for &seed in &plan.seeds {
             let name = format!("q{q:.1}-seed{seed}");
             let run_dir = o.out.join("runs").join(&name);
-            interrupted(&run_dir)?;
+            interrupted(&format!("training {name}"))?;
             let options = qbc_train::TrainOptions {
                 q,
                 lr: plan.lr,
@@ -270,7 +276,14 @@ pub fn run(
                 provenance: crate::provenance(),
                 ..qbc_train::TrainOptions::default()
             };
-            let trained = qbc_train::train(&ds, &run_dir, &options, progress, &Silent, stop)?;
+            let trained = qbc_train::train(&ds, &run_dir, &options, progress, &Silent, stop)
+                .map_err(|e| match e {
+                    // The demo starts over: the run's `--resume` is no advice here.
+                    qbc_train::Error::Interrupted { .. } => {
+                        Interrupted(format!("while training {name}")).into()
+                    }
+                    e => anyhow::Error::from(e),
+                })?;
             let run = qbc_train::Run::open(&run_dir)?;
             let mut scores =
                 qbc_curate::score(&ds, &run, &qbc_curate::ScoreOptions::default(), progress)?;
@@ -279,7 +292,7 @@ pub fn run(
             scores.summary.truth = Some(against_truth);
             let scores_dir = o.out.join("scores").join(&name);
             qbc_curate::write_scores(&scores_dir, &scores, &ds, Some(&run.policy))?;
-            interrupted(&run_dir)?;
+            interrupted(&format!("driving {name}"))?;
             let drive = drive_policy(
                 &run,
                 &DriveOptions {
@@ -306,7 +319,7 @@ pub fn run(
     }
     let rrd = o.out.join("demo.rrd");
     // A Ctrl-C during the last drive ends the demo here, not after the whole recording.
-    interrupted(&rrd)?;
+    interrupted("the recording")?;
     let first =
         (results.last().and_then(|r| r.seeds.first())).context("the plan trained no q-BC run")?;
     let run = qbc_train::Run::open(Path::new(&first.run))?;
@@ -320,9 +333,9 @@ pub fn run(
         progress,
         stop,
     )?;
-    // A Ctrl-C during the last episode's recording: the recording is complete, the table is
-    // not written.
-    interrupted(&rrd)?;
+    // A Ctrl-C after the recording's last batch: the recording is complete, the table is not
+    // written.
+    interrupted("the table (demo.rrd is complete)")?;
     let table = table(&results, &plan);
     qbc_schemas::write_atomic(&o.out.join("demo.md"), table.as_bytes())?;
     Ok(DemoReport {

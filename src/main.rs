@@ -1,7 +1,7 @@
 //! `qbc`: the command-line front of the qbc stages. It only parses arguments, calls a stage
 //! and prints; exit codes: 0 success, 1 error, 3 some inputs failed while the rest succeeded,
-//! 130 stopped by Ctrl-C (training keeps its last complete epoch; closed-loop driving
-//! writes nothing).
+//! 130 stopped by Ctrl-C (training keeps its last complete epoch; closed-loop driving,
+//! simulating and recordings being saved write nothing).
 
 #![forbid(unsafe_code)]
 
@@ -48,6 +48,6 @@ fn is_interrupt(e: &anyhow::Error) -> bool {
         ) || matches!(
             c.downcast_ref::<qbc_viz::Error>(),
             Some(qbc_viz::Error::Interrupted(_))
-        )
+        ) || c.downcast_ref::<qbc::demo::Interrupted>().is_some()
     })
 }

@@ -303,15 +303,17 @@ fn a_sweep_with_truth_scores_the_clean_held_out_frames() {
 }
 
 /// A simulation stopped by Ctrl-C ends with exit 130 and leaves no folder (neither the one
-/// asked for nor its hidden staging folder), so the same command can simply run again.
+/// asked for nor the hidden staging folder inside it), so the same command can simply run
+/// again.
 #[test]
 fn ctrl_c_during_sim_leaves_no_folder_behind() {
     let tmp = Dir::new();
     let out = tmp.path("logs");
-    // Interrupted once the first drive is being written.
+    // Interrupted once the first drive is being written (into the hidden staging folder).
     let drive_started = || {
-        std::fs::read_dir(tmp.path("."))
-            .expect("list")
+        std::fs::read_dir(&out)
+            .into_iter()
+            .flatten()
             .flatten()
             .any(|e| {
                 e.file_name().to_string_lossy().starts_with(".qbc-sim-")

@@ -46,7 +46,7 @@ pub fn interrupt_when(args: &[&dyn AsRef<std::ffi::OsStr>], ready: impl Fn() -> 
     for a in args {
         cmd.arg(a);
     }
-    let child = (cmd.stdout(std::process::Stdio::null()))
+    let mut child = (cmd.stdout(std::process::Stdio::null()))
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("spawn qbc");
@@ -54,7 +54,11 @@ pub fn interrupt_when(args: &[&dyn AsRef<std::ffi::OsStr>], ready: impl Fn() -> 
     while !ready() && std::time::Instant::now() < deadline {
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
-    assert!(ready(), "not ready in time");
+    if !ready() {
+        let _ = child.kill();
+        let out = child.wait_with_output().expect("wait");
+        panic!("not ready in time: {}", text(&out.stderr));
+    }
     let kill = Command::new("kill")
         .arg("-INT")
         .arg(child.id().to_string())

@@ -3,7 +3,7 @@
 
 use std::collections::BTreeMap;
 
-use crate::util::{Dir, json, qbc, qbc_ok};
+use crate::util::{Dir, interrupt_when, json, qbc, qbc_ok};
 
 /// One recording of an `.rrd`: rows per entity (temporal data only) and its timelines.
 type Recording = (BTreeMap<String, usize>, Vec<String>);
@@ -124,6 +124,35 @@ fn saved_recordings_hold_every_entity_on_the_three_timelines() {
     let mut want = vec![lengths[0], lengths[1]];
     want.sort();
     assert_eq!(seen, want);
+
+    // Stopped by Ctrl-C once the file is being written: exit 130, and neither the `.rrd` nor
+    // its temporary file is left.
+    let stopped = tmp.path("stopped.rrd");
+    let writing = || {
+        std::fs::read_dir(tmp.path("."))
+            .expect("list")
+            .flatten()
+            .any(|e| {
+                e.file_name()
+                    .to_string_lossy()
+                    .starts_with("stopped.rrd.tmp")
+            })
+    };
+    let out = interrupt_when(
+        &[
+            &"viz",
+            &demo.join("dataset"),
+            &"--model",
+            &demo.join("runs/q0.8-seed0"),
+            &"--save",
+            &stopped,
+        ],
+        writing,
+    );
+    let stderr = crate::util::text(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("stopped.rrd not written"), "{stderr}");
+    assert!(!stopped.exists() && !writing());
 }
 
 #[test]

@@ -360,39 +360,83 @@ pub fn write_logs(
         move |source| Error::Io { path, source }
     };
     // Never overwrite logs, nor leave an earlier run's drives beside this run's.
-    if dir.exists() && std::fs::read_dir(dir).map_err(io(dir))?.next().is_some() {
-        return Err(Error::Options(format!(
-            "{} is not empty: simulated logs go into a new or empty folder",
-            dir.display()
-        )));
+    let existed = dir.exists();
+    if existed {
+        let entries: Vec<String> = (std::fs::read_dir(dir).map_err(io(dir))?)
+            .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+            .collect();
+        if !entries.is_empty() {
+            let why = match entries.iter().all(|e| e.starts_with(STAGING)) {
+                true => format!(
+                    "holds only {}, the drives of a qbc sim that was killed: remove it",
+                    entries.join(", ")
+                ),
+                false => "is not empty".into(),
+            };
+            return Err(Error::Options(format!(
+                "{} {why}: simulated logs go into a new or empty folder",
+                dir.display()
+            )));
+        }
     }
-    // The drives go into a hidden folder beside `dir`, renamed into place when all are
-    // written: an error or a Ctrl-C leaves no part of a set behind (a rerun would find the
-    // folder not empty).
-    let parent = match dir.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    std::fs::create_dir_all(parent).map_err(io(parent))?;
+    // The drives go into a hidden folder inside `dir` (the same file system, whatever `dir`
+    // is: a mount point, a link, `.`) and are moved up when all are written: an error or a
+    // Ctrl-C leaves `dir` as it was (a rerun would find it not empty).
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
     let staging = tempfile::Builder::new()
-        .prefix(".qbc-sim-")
-        .tempdir_in(parent)
-        .map_err(io(parent))?;
+        .prefix(STAGING)
+        .tempdir_in(dir)
+        .map_err(io(dir));
+    let unmade = || {
+        if !existed {
+            let _ = std::fs::remove_dir(dir);
+        }
+    };
+    let staging = staging.inspect_err(|_| unmade())?;
+    let written = simulate_into(dir, staging.path(), o, &kinds, progress, stop);
+    let logs = written.and_then(|logs| {
+        for log in &logs {
+            for path in [&log.path, &log.truth] {
+                let from = staging.path().join(path.file_name().unwrap_or_default());
+                std::fs::rename(&from, path).map_err(io(path))?;
+            }
+        }
+        Ok(logs)
+    });
+    drop(staging);
+    let logs = logs.inspect_err(|_| unmade())?;
+    progress.finish(&format!("{} drives in {}", logs.len(), dir.display()));
+    Ok(logs)
+}
+
+/// Name prefix of the hidden folder a simulation writes its drives into.
+const STAGING: &str = ".qbc-sim-";
+
+/// Simulates the drives of `o` (of `kinds`) into `staging`; the logs returned name their
+/// place in `dir`.
+fn simulate_into(
+    dir: &Path,
+    staging: &Path,
+    o: &SimOptions,
+    kinds: &[DriveKind],
+    progress: &dyn Progress,
+    stop: &AtomicBool,
+) -> Result<Vec<SimLog>> {
     let course = Course::new(o.seed);
     progress.start("simulating", o.drives as u64, "drives");
-    let logs = (0..o.drives)
+    (0..o.drives)
         .into_par_iter()
         .map(|i| {
             if stop.load(Ordering::Relaxed) {
                 return Err(Error::Interrupted(format!(
-                    "while simulating: {} not written",
+                    "while simulating: nothing written to {}",
                     dir.display()
                 )));
             }
             let seed = o.seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
             let pattern = o.patterns[i % o.patterns.len()];
             let drive = simulate(&course, pattern, kinds[i], o, seed);
-            let log = write_drive(staging.path(), i, &course, &drive, o)?;
+            let log = write_drive(staging, i, &course, &drive, o)?;
             progress.advance(1);
             let moved = |p: &Path| dir.join(p.file_name().unwrap_or_default());
             Ok(SimLog {
@@ -401,23 +445,16 @@ pub fn write_logs(
                 ..log
             })
         })
-        .collect::<Result<Vec<_>>>()?;
-    // Over an empty `dir` too: rename(2) replaces an empty directory.
-    std::fs::rename(staging.path(), dir).map_err(io(dir))?;
-    let _ = staging.keep();
-    progress.finish(&format!("{} drives in {}", logs.len(), dir.display()));
-    Ok(logs)
+        .collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// Gaps up to the window are closed whole; a longer gap stays open everywhere, its middle
-    /// too; the ends of a departure are not widened.
-    /// The drives appear in their folder all at once: a set stopped by Ctrl-C leaves neither
-    /// the folder nor its hidden staging folder, so the same command can run again; a finished
-    /// set is where its logs say.
+    /// The drives appear in their folder when all are written: a set stopped by Ctrl-C leaves
+    /// the folder as it was (absent, or empty) without its hidden staging folder, so the same
+    /// command can run again; a finished set is where its logs say.
     #[test]
     fn a_stopped_simulation_leaves_nothing_and_a_finished_one_everything() {
         let tmp = tempfile::tempdir().expect("tmp");
@@ -432,6 +469,20 @@ mod tests {
         assert!(matches!(e, Err(Error::Interrupted(_))), "{:?}", e.err());
         let entries = || std::fs::read_dir(tmp.path()).expect("list").count();
         assert_eq!(entries(), 0);
+        // A folder that was there (empty) stays, empty.
+        std::fs::create_dir(&dir).expect("mkdir");
+        let e = write_logs(&dir, &o, &qbc_schemas::Silent, &stop);
+        assert!(matches!(e, Err(Error::Interrupted(_))), "{:?}", e.err());
+        assert_eq!(std::fs::read_dir(&dir).expect("list").count(), 0);
+        // What a killed run leaves is named as such.
+        std::fs::create_dir(dir.join(".qbc-sim-x")).expect("mkdir");
+        let e = write_logs(&dir, &o, &qbc_schemas::Silent, &stop).err();
+        assert!(
+            e.as_ref()
+                .is_some_and(|e| e.to_string().contains("a qbc sim that was killed")),
+            "{e:?}"
+        );
+        std::fs::remove_dir(dir.join(".qbc-sim-x")).expect("rm");
         stop.store(false, Ordering::Relaxed);
         let logs = write_logs(&dir, &o, &qbc_schemas::Silent, &stop).expect("simulate");
         assert_eq!(entries(), 1, "only the folder itself");
@@ -439,6 +490,8 @@ mod tests {
         assert!(logs.iter().all(|l| l.path.is_file() && l.truth.is_file()));
     }
 
+    /// Gaps up to the window are closed whole; a longer gap stays open everywhere, its middle
+    /// too; the ends of a departure are not widened.
     #[test]
     fn gaps_shorter_than_the_window_are_closed_and_longer_ones_left_open() {
         let marks = |at: &[usize], n: usize, window: usize| {

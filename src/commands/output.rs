@@ -92,11 +92,13 @@ impl Drop for Bar {
 }
 
 /// Set by Ctrl-C: training stops after the current step and keeps its last complete epoch;
-/// closed-loop driving stops at its next camera frame.
+/// closed-loop driving stops at its next camera frame, `qbc sim` before its next drive, a
+/// Rerun recording before its next batch or trial (nothing of theirs is written).
 static STOP: AtomicBool = AtomicBool::new(false);
 
-/// Installs the Ctrl-C handler; a second Ctrl-C exits at once (the checkpoint files are
-/// replaced atomically, so even that loses no complete epoch).
+/// Installs the Ctrl-C handler; a second Ctrl-C exits at once. Checkpoints are replaced
+/// atomically, so even that loses no complete epoch; but the temporary files and folders being
+/// written (`*.rrd.tmp-*`, `.qbc-sim-*`) stay.
 pub fn stop_on_ctrl_c() -> anyhow::Result<&'static AtomicBool> {
     ctrlc::set_handler(|| {
         if STOP.swap(true, Ordering::SeqCst) {

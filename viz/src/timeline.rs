@@ -430,7 +430,7 @@ fn log_episode(
 
 /// Logs the episodes of `ds` (with the policy's outputs and attention maps when `run` is given,
 /// and the q-weights and flags when `curation` is) to `sink`. `progress` counts frames;
-/// `stop` (Ctrl-C) ends it before the next episode with [`Error::Interrupted`], and a file
+/// `stop` (Ctrl-C) ends it before the next batch with [`Error::Interrupted`], and a file
 /// being saved is then not written.
 pub fn log_dataset(
     ds: &Dataset,
