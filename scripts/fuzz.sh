@@ -28,6 +28,10 @@ if [ ${#targets[@]} -eq 0 ]; then
 fi
 mkdir -p logs
 ulimit -s 8192
+# AddressSanitizer keeps 256 MB of freed memory in quarantine (to catch use after free); with
+# the dataset target's corpus that alone passed the 512 MB RSS limit while the live heap was
+# 35 MB (a false out-of-memory, 2026-12-20). 64 MB keeps the RSS limit meaningful.
+export ASAN_OPTIONS="${ASAN_OPTIONS:-quarantine_size_mb=64}"
 for t in "${targets[@]}"; do
   [ "$t" = seeds ] && continue
   echo "== $t"

@@ -135,9 +135,10 @@ impl Map {
     }
 }
 
-/// The activations of one frame, as VisualBackProp reads them.
+/// The activations of one frame, as VisualBackProp reads them (of the shapes its
+/// [`Backprojection`] was made for: [`attention_maps`] checks them).
 #[derive(Debug, Clone, Copy)]
-pub struct FrameActivations<'a> {
+pub(crate) struct FrameActivations<'a> {
     /// Each convolution but the last after its norm and ReLU: `(values [c][h][w], c, h, w)`.
     pub maps: &'a [(&'a [f32], usize, usize, usize)],
     /// The last convolution's 1×1 output after LayerNorm and ReLU (the 128 neurons).
@@ -190,19 +191,20 @@ impl Sparse {
 }
 
 /// The fixed parts of the network VisualBackProp reads: the convolutions' geometry and the
-/// sparse connections of the last convolution and the fully connected layers.
+/// sparse connections of the last convolution and the fully connected layers. Made only by
+/// [`Backprojection::of`], so its parts agree with each other and with a policy.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Backprojection {
     /// Input height and width.
-    pub input: (usize, usize),
+    input: (usize, usize),
     /// Every convolution, first to last (the last gives 1×1).
-    pub convs: Vec<ConvSpec>,
+    convs: Vec<ConvSpec>,
     /// The last convolution as a fully connected layer, `out × (c·k·k)`.
-    pub last_conv: Sparse,
+    last_conv: Sparse,
     /// The fully connected layers, first to last (the output layer last).
-    pub fcs: Vec<Sparse>,
+    fcs: Vec<Sparse>,
     /// Outputs of the output layer that are the action means (the first ones).
-    pub means: usize,
+    means: usize,
 }
 
 /// Min-max normalisation to [0, 1]; a constant becomes 1 where positive, else 0 (see the
@@ -241,7 +243,7 @@ fn channel_mean(values: &[f32], c: usize, h: usize, w: usize) -> Map {
 /// The transposed convolution of `m` with an all-ones `k × k` kernel, stride `s` and padding
 /// `p`, cut or zero-extended (output padding) to exactly `height × width`: every output pixel
 /// sums the mask values of the outputs whose patch covers it.
-pub fn deconvolve_ones(m: &Map, spec: &ConvSpec, height: usize, width: usize) -> Map {
+pub(crate) fn deconvolve_ones(m: &Map, spec: &ConvSpec, height: usize, width: usize) -> Map {
     let (k, s, p) = (spec.kernel, spec.stride, spec.padding);
     let mut out = vec![0f32; height * width];
     for i in 0..m.height {
@@ -270,7 +272,11 @@ pub fn deconvolve_ones(m: &Map, spec: &ConvSpec, height: usize, width: usize) ->
 }
 
 /// The attention map of one frame for `variant`, of the input's size, in [0, 1].
-pub fn visual_back_prop(net: &Backprojection, frame: &FrameActivations, variant: Variant) -> Map {
+pub(crate) fn visual_back_prop(
+    net: &Backprojection,
+    frame: &FrameActivations,
+    variant: Variant,
+) -> Map {
     let layers = net.convs.len();
     // The input size of every convolution: the image, then each map's.
     let mut sizes = vec![net.input];

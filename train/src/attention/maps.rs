@@ -59,6 +59,44 @@ impl Backprojection {
     }
 }
 
+impl Backprojection {
+    /// An error unless the activations of `images` (`maps` per convolution but the last, as
+    /// `(values, per frame, [c, h, w])`, then the neurons and each hidden layer per frame) have
+    /// the shapes this backprojection was made for: one of another policy would index past
+    /// them.
+    fn check_fits(
+        &self,
+        images: &Tensor,
+        maps: &[(Vec<f32>, usize, [usize; 3])],
+        neurons: usize,
+        hidden: &[(Vec<f32>, usize)],
+    ) -> Result<()> {
+        let (_, _, h, w) = images.dims4()?;
+        let below: Vec<usize> = std::iter::once(neurons)
+            .chain(hidden.iter().map(|h| h.1))
+            .collect();
+        let last_map = maps.last().map(|(_, _, [c, h, w])| c * h * w);
+        let fits = self.input == (h, w)
+            && maps.len() + 1 == self.convs.len()
+            && self.last_conv.outputs == neurons
+            && last_map.is_none_or(|n| n == self.last_conv.inputs)
+            && self.fcs.len() == below.len()
+            && self.fcs.iter().zip(&below).all(|(fc, n)| fc.inputs == *n)
+            && self.fcs.last().is_some_and(|fc| fc.outputs >= self.means);
+        if fits {
+            return Ok(());
+        }
+        Err(crate::Error::Options(format!(
+            "the attention maps' network ({} convolutions on {}x{}) is not this policy's \
+             ({} convolutions on {h}x{w}): make it with Backprojection::of(policy)",
+            self.convs.len(),
+            self.input.0,
+            self.input.1,
+            maps.len() + 1
+        )))
+    }
+}
+
 /// The attention maps of a batch of frames (`[n, 3, h, w]`, bytes or floats as
 /// [`Policy::forward`] takes them): per frame, one map per variant of `variants`, each of the
 /// input's size in [0, 1]. `net` is `Backprojection::of(policy)`, made once for all batches
@@ -87,6 +125,7 @@ pub fn attention_maps(
         .collect::<Result<_>>()?;
     let neurons = per_frame(&a.neurons)?;
     let hidden: Vec<(Vec<f32>, usize)> = a.hidden.iter().map(per_frame).collect::<Result<_>>()?;
+    net.check_fits(images, &maps, neurons.1, &hidden)?;
     // Frames are independent: one per rayon task.
     use rayon::prelude::*;
     Ok((0..n)
@@ -166,6 +205,38 @@ mod tests {
             let mass = attention_mass(m, &square);
             assert!(mass > 0.5, "{v:?}: {mass:.3} of the mass on the square");
         }
+        Ok(())
+    }
+
+    /// The backprojection of one policy with another's activations (other hidden layers) is
+    /// an error naming both networks, not an index past their end.
+    #[test]
+    fn another_policys_backprojection_is_refused() -> Result<()> {
+        let dev = Device::Cpu;
+        let make = |config: &PolicyConfig| -> Result<Policy> {
+            let vm = VarMap::new();
+            Ok(Policy::new(
+                config,
+                VarBuilder::from_varmap(&vm, DType::F32, &dev),
+            )?)
+        };
+        let paper = make(&PolicyConfig::paper())?;
+        let wider = make(&PolicyConfig {
+            hidden: vec![64],
+            ..PolicyConfig::paper()
+        })?;
+        let frames = Tensor::zeros((1, 3, 96, 96), DType::U8, &dev)?;
+        let net = Backprojection::of(&paper)?;
+        assert_eq!(
+            attention_maps(&paper, &net, &frames, &Variant::ALL)?.len(),
+            1
+        );
+        let e = attention_maps(&wider, &net, &frames, &Variant::ALL).err();
+        assert!(
+            e.as_ref()
+                .is_some_and(|e| e.to_string().contains("is not this policy's")),
+            "{e:?}"
+        );
         Ok(())
     }
 
