@@ -260,12 +260,59 @@ fn check_chunks(path: &Path, md: &ParquetMetaData, file_len: u64) -> Result<()> 
     Ok(())
 }
 
+/// The footer of the Parquet file `path` (open as `file`) with its Arrow schema: the one the
+/// writer embedded (`ARROW:schema`, which keeps types Parquet cannot say, such as fixed-size
+/// lists) once it is known to decode.
+///
+/// arrow-ipc 58 panics on some malformed embedded schemas instead of returning an error
+/// (apache/arrow-rs#10437, fixed in a later arrow than the one rerun 0.36 builds with), so a
+/// damaged footer would end the process: the footer is parsed without it first, then the
+/// embedded schema is decoded once where its panic is caught and turned into an error
+/// naming the file.
+fn footer(path: &Path, file: &File) -> Result<ArrowReaderMetadata> {
+    let plain = ArrowReaderOptions::new().with_skip_arrow_metadata(true);
+    let bare = ArrowReaderMetadata::load(file, plain).map_err(Error::parquet(path))?;
+    let metadata = bare.metadata().clone();
+    let fm = metadata.file_metadata();
+    let embeds = (fm.key_value_metadata().into_iter().flatten())
+        .any(|kv| kv.key == parquet::arrow::ARROW_SCHEMA_META_KEY);
+    if embeds {
+        let decoded = quiet_catch_unwind(|| {
+            parquet::arrow::parquet_to_arrow_schema(fm.schema_descr(), fm.key_value_metadata())
+        });
+        match decoded {
+            Some(Ok(_)) => {}
+            Some(Err(e)) => return Err(Error::parquet(path)(e)),
+            None => {
+                return Err(Error::layout(
+                    path,
+                    "its embedded Arrow schema (ARROW:schema) is damaged",
+                ));
+            }
+        }
+    }
+    ArrowReaderMetadata::try_new(metadata, ArrowReaderOptions::new()).map_err(Error::parquet(path))
+}
+
+/// `f()`, or `None` if it panicked, without the panic's message on stderr (the caller turns
+/// it into an error). The panic hook is process-wide: a lock keeps two such calls from
+/// restoring each other's silent hook.
+fn quiet_catch_unwind<T>(f: impl FnOnce() -> T) -> Option<T> {
+    static HOOK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one_at_a_time = HOOK.lock().unwrap_or_else(|p| p.into_inner());
+    let previous = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|_| {}));
+    let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).ok();
+    std::panic::set_hook(previous);
+    out
+}
+
 /// Reads the whole of `path` (or only `row_groups`) as batches.
 pub fn read_parquet(path: &Path, row_groups: Option<Vec<usize>>) -> Result<Vec<RecordBatch>> {
     let file = File::open(path).map_err(Error::io(path))?;
     let file_len = file.metadata().map_err(Error::io(path))?.len();
-    let mut builder =
-        ParquetRecordBatchReaderBuilder::try_new(file).map_err(Error::parquet(path))?;
+    let metadata = footer(path, &file)?;
+    let mut builder = ParquetRecordBatchReaderBuilder::new_with_metadata(file, metadata);
     check_chunks(path, builder.metadata(), file_len)?;
     if let Some(groups) = row_groups {
         let n = builder.metadata().num_row_groups();
@@ -299,8 +346,7 @@ impl RowGroups {
     pub fn open(path: &Path) -> Result<Self> {
         let file = File::open(path).map_err(Error::io(path))?;
         let file_len = file.metadata().map_err(Error::io(path))?.len();
-        let metadata = ArrowReaderMetadata::load(&file, ArrowReaderOptions::default())
-            .map_err(Error::parquet(path))?;
+        let metadata = footer(path, &file)?;
         check_chunks(path, metadata.metadata(), file_len)?;
         Ok(RowGroups {
             file,
@@ -341,8 +387,8 @@ impl RowGroups {
 /// The value of key-value metadata `key` of a Parquet file, from its footer only.
 pub fn parquet_key_value(path: &Path, key: &str) -> Result<Option<String>> {
     let file = File::open(path).map_err(Error::io(path))?;
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(Error::parquet(path))?;
-    let kv = builder.metadata().file_metadata().key_value_metadata();
+    let footer = footer(path, &file)?;
+    let kv = footer.metadata().file_metadata().key_value_metadata();
     Ok(kv.and_then(|kv| {
         kv.iter()
             .find(|k| k.key == key)
@@ -353,8 +399,8 @@ pub fn parquet_key_value(path: &Path, key: &str) -> Result<Option<String>> {
 /// Row count and row-group count of a Parquet file, from its footer only.
 pub fn parquet_shape(path: &Path) -> Result<(u64, usize)> {
     let file = File::open(path).map_err(Error::io(path))?;
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(Error::parquet(path))?;
-    let md = builder.metadata();
+    let footer = footer(path, &file)?;
+    let md = footer.metadata();
     Ok((
         md.file_metadata().num_rows().max(0) as u64,
         md.num_row_groups(),

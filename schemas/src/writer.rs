@@ -748,6 +748,29 @@ mod tests {
         assert!(ds.validate().is_err());
     }
 
+    /// The `dataset` fuzz target's finding of 2026-12-20: an episode table whose embedded
+    /// Arrow schema (`ARROW:schema`) names a type tag that does not exist made arrow-ipc panic
+    /// ("Type <UNKNOWN 196> not supported"); opening the dataset is an error naming the file.
+    #[test]
+    fn an_episode_table_with_a_damaged_arrow_schema_is_an_error_not_a_panic() {
+        let input = include_bytes!("../testdata/fuzz/dataset-panic-arrow-schema.bin");
+        let tmp = tempfile::tempdir().expect("tmp");
+        let root = tmp.path().join("ds");
+        let w = DatasetWriter::open(&root, DatasetSpec::new((4, 4), "t")).expect("open");
+        w.stage(&staged("a", 3)).expect("stage");
+        w.finish(&["a".into()], None).expect("finish");
+        let episodes = root.join("meta/episodes/chunk-000/file-000.parquet");
+        assert!(episodes.is_file());
+        fs::write(&episodes, &input[1..]).expect("write");
+        let e = Dataset::open(&root).err().map(|e| e.to_string());
+        assert!(
+            e.as_deref().is_some_and(|e| e.contains("file-000.parquet")
+                && e.contains("ARROW:schema")
+                && e.contains("damaged")),
+            "{e:?}"
+        );
+    }
+
     /// Row groups in another order than `meta/episodes` (another writer's file, or one
     /// rewritten) would hand one episode's frames to the other: reading says whose they are.
     #[test]
