@@ -125,6 +125,8 @@ pub struct IngestReport {
     pub dataset: Option<WriteSummary>,
     /// Paths not visited twice (links to files or folders already searched).
     pub skipped: Vec<Skipped>,
+    /// Hidden files and folders inside the searched folders, not searched.
+    pub hidden: Vec<PathBuf>,
 }
 
 impl IngestReport {
@@ -165,7 +167,11 @@ pub fn run(
         path: out.into(),
         message,
     })?;
-    let Discovered { logs, skipped } = discover(inputs)?;
+    let Discovered {
+        logs,
+        skipped,
+        hidden,
+    } = discover(inputs)?;
     progress.start("ingest", 0, "frames");
     let (w, h) = o.size;
     let writer = DatasetWriter::open(
@@ -219,6 +225,7 @@ pub fn run(
         logs: results.into_iter().map(|(_, r)| r).collect(),
         dataset,
         skipped,
+        hidden,
     })
 }
 

@@ -27,7 +27,8 @@ pub fn open(path: &Path) -> Result<LogFile> {
 /// is wrong, so that a damaged recording fails by name instead of vanishing from the batch.
 const LOG_EXTENSIONS: [&str; 3] = ["mcap", "bag", "db3"];
 
-/// The logs [`discover`] found, and the paths it did not take twice.
+/// The logs [`discover`] found, the paths it did not take twice and the hidden ones it did not
+/// search.
 #[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
 pub struct Discovered {
     /// Logs (files and rosbag2 folders), each once, in sorted order.
@@ -35,6 +36,10 @@ pub struct Discovered {
     /// Paths skipped because they lead to a file or folder already visited (a symbolic link,
     /// or an input named twice).
     pub skipped: Vec<Skipped>,
+    /// Files and folders inside a searched folder whose names start with `.`, not searched:
+    /// hidden by convention, and where tools keep what is not finished (`qbc sim`'s staging
+    /// folder left by a kill holds half a set of drives). Named as an input, one is taken.
+    pub hidden: Vec<PathBuf>,
 }
 
 /// A path [`discover`] skipped.
@@ -48,7 +53,8 @@ pub struct Skipped {
 
 /// Finds the logs under `paths`: files are taken as they are (detected by magic when read),
 /// folders are rosbag2 bags if they hold `metadata.yaml`, else searched recursively for files
-/// with a log magic or a log extension (`.mcap`, `.bag`, `.db3`). Every file and folder is
+/// with a log magic or a log extension (`.mcap`, `.bag`, `.db3`), passing over hidden entries
+/// (reported in [`Discovered::hidden`]). Every file and folder is
 /// visited once by its real path, so a link to a folder already searched (even a loop) is
 /// skipped and reported. Sorted, so runs are reproducible.
 pub fn discover(paths: &[PathBuf]) -> Result<Discovered> {
@@ -84,7 +90,11 @@ pub fn discover(paths: &[PathBuf]) -> Result<Discovered> {
                 .collect();
             entries.sort();
             for p in entries {
-                if p.is_dir() {
+                if p.file_name()
+                    .is_some_and(|n| n.as_encoded_bytes().starts_with(b"."))
+                {
+                    self.found.hidden.push(p);
+                } else if p.is_dir() {
                     self.dir(&p)?;
                 } else if (detect(&p).is_ok() || has_log_extension(&p)) && self.first_visit(&p)? {
                     self.found.logs.push(p);
@@ -141,7 +151,12 @@ impl<'a> Reader<'a> {
         for (i, (original, format)) in self.log.parts.iter().enumerate() {
             let local = match self.kept.take() {
                 Some((k, local)) if k == i => local,
-                _ => Local::of(original, self.log.compression)?,
+                other => {
+                    // The other part's inflated file goes before this one is made (a
+                    // temporary of the scrutinee would live until the end of the `let`).
+                    drop(other);
+                    Local::of(original, self.log.compression)?
+                }
             };
             read(local.path(), *format).map_err(local.blame(original))?;
             if matches!(local, Local::Inflated(_)) {
@@ -411,6 +426,28 @@ mod tests {
         );
         let whole = Local::inflated(&path, 10_000).expect("within the limit");
         assert_eq!(std::fs::read(whole.path()).expect("read").len(), 10_000);
+    }
+
+    /// Hidden entries of a searched folder are reported, not searched (a killed `qbc sim`'s
+    /// staging folder is not ingested as drives); named as an input, a hidden folder is.
+    #[test]
+    fn hidden_entries_are_reported_not_searched() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let staging = tmp.path().join(".qbc-sim-1");
+        std::fs::create_dir(&staging).expect("mkdir");
+        for p in [
+            tmp.path().join("a.mcap"),
+            tmp.path().join(".b.mcap"),
+            staging.join("c.mcap"),
+        ] {
+            std::fs::write(p, b"not yet a log").expect("write");
+        }
+        let found = discover(&[tmp.path().into()]).expect("discover");
+        assert_eq!(found.logs, [tmp.path().join("a.mcap")]);
+        assert_eq!(found.hidden, [tmp.path().join(".b.mcap"), staging.clone()]);
+        let named = discover(std::slice::from_ref(&staging)).expect("discover");
+        assert_eq!(named.logs, [staging.join("c.mcap")]);
+        assert!(named.hidden.is_empty());
     }
 
     /// A FILE-compressed log of one storage file is inflated once for all of a reader's

@@ -267,8 +267,9 @@ fn check_chunks(path: &Path, md: &ParquetMetaData, file_len: u64) -> Result<()> 
 /// arrow-ipc 58 panics on some malformed embedded schemas instead of returning an error
 /// (apache/arrow-rs#10437, fixed in a later arrow than the one rerun 0.36 builds with), so a
 /// damaged footer would end the process: the footer is parsed without it first, then the
-/// embedded schema is decoded once where its panic is caught and turned into an error
-/// naming the file.
+/// embedded schema is decoded where its panic is caught and turned into an error naming the
+/// file, and only a schema that decoded there is decoded again by the reader (the same bytes,
+/// the same result).
 fn footer(path: &Path, file: &File) -> Result<ArrowReaderMetadata> {
     let plain = ArrowReaderOptions::new().with_skip_arrow_metadata(true);
     let bare = ArrowReaderMetadata::load(file, plain).map_err(Error::parquet(path))?;
@@ -295,15 +296,28 @@ fn footer(path: &Path, file: &File) -> Result<ArrowReaderMetadata> {
 }
 
 /// `f()`, or `None` if it panicked, without the panic's message on stderr (the caller turns
-/// it into an error). The panic hook is process-wide: a lock keeps two such calls from
-/// restoring each other's silent hook.
+/// it into an error). The panic hook is process-wide: while `f` runs, a panic on another
+/// thread (a rayon worker, a loader) still reaches the hook that was there, and a lock keeps
+/// two such calls from restoring each other's hook.
 fn quiet_catch_unwind<T>(f: impl FnOnce() -> T) -> Option<T> {
+    type Hook = Box<dyn Fn(&std::panic::PanicHookInfo<'_>) + Sync + Send + 'static>;
     static HOOK: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _one_at_a_time = HOOK.lock().unwrap_or_else(|p| p.into_inner());
-    let previous = std::panic::take_hook();
-    std::panic::set_hook(Box::new(|_| {}));
+    let previous: std::sync::Arc<Hook> = std::sync::Arc::new(std::panic::take_hook());
+    let forward = std::sync::Arc::clone(&previous);
+    let quiet = std::thread::current().id();
+    std::panic::set_hook(Box::new(move |info| {
+        if std::thread::current().id() != quiet {
+            forward(info)
+        }
+    }));
     let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).ok();
-    std::panic::set_hook(previous);
+    // Taking the hook waits for any panic still running it, so the copy it held is dropped.
+    drop(std::panic::take_hook());
+    std::panic::set_hook(match std::sync::Arc::try_unwrap(previous) {
+        Ok(hook) => hook,
+        Err(shared) => Box::new(move |info| shared(info)),
+    });
     out
 }
 
@@ -456,4 +470,48 @@ pub fn recover_replaced(root: &Path, marker: &str) -> Result<()> {
         fs::rename(&old, root).map_err(Error::io(&old))?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A quiet call hides its own panic only: one on another thread meanwhile still reaches
+    /// the hook that was installed, and that hook is back afterwards.
+    #[test]
+    fn a_quiet_call_silences_only_its_own_thread() {
+        static HEARD: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
+        let heard = || HEARD.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        let before = std::panic::take_hook();
+        std::panic::set_hook(Box::new(|info| {
+            if let Some(m) = info.payload().downcast_ref::<&str>() {
+                HEARD
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .push(m.to_string());
+            }
+        }));
+        let out: Option<()> = quiet_catch_unwind(|| {
+            let other = std::thread::spawn(|| panic!("another thread's panic")).join();
+            assert!(other.is_err());
+            panic!("the quiet call's panic")
+        });
+        let during = heard();
+        let after = std::thread::spawn(|| panic!("a later panic")).join();
+        std::panic::set_hook(before);
+        assert!(out.is_none() && after.is_err());
+        assert!(
+            during.iter().any(|m| m == "another thread's panic"),
+            "{during:?}"
+        );
+        assert!(
+            !during.iter().any(|m| m == "the quiet call's panic"),
+            "{during:?}"
+        );
+        assert!(
+            heard().iter().any(|m| m == "a later panic"),
+            "{:?}",
+            heard()
+        );
+    }
 }

@@ -360,8 +360,7 @@ pub fn write_logs(
         move |source| Error::Io { path, source }
     };
     // Never overwrite logs, nor leave an earlier run's drives beside this run's.
-    let existed = dir.exists();
-    if existed {
+    if dir.exists() {
         let entries: Vec<String> = (std::fs::read_dir(dir).map_err(io(dir))?)
             .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
             .collect();
@@ -381,30 +380,43 @@ pub fn write_logs(
     }
     // The drives go into a hidden folder inside `dir` (the same file system, whatever `dir`
     // is: a mount point, a link, `.`) and are moved up when all are written: an error or a
-    // Ctrl-C leaves `dir` as it was (a rerun would find it not empty).
+    // Ctrl-C leaves `dir` as it was (a rerun would find it not empty): the folders made for
+    // it (`dir` and its missing parents, innermost first) and the drives already moved up
+    // are removed again.
+    let made: Vec<PathBuf> = (dir.ancestors())
+        .take_while(|a| !a.as_os_str().is_empty() && !a.exists())
+        .map(Path::to_path_buf)
+        .collect();
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let staging = tempfile::Builder::new()
         .prefix(STAGING)
         .tempdir_in(dir)
         .map_err(io(dir));
     let unmade = || {
-        if !existed {
-            let _ = std::fs::remove_dir(dir);
+        for d in &made {
+            let _ = std::fs::remove_dir(d);
         }
     };
     let staging = staging.inspect_err(|_| unmade())?;
     let written = simulate_into(dir, staging.path(), o, &kinds, progress, stop);
+    let mut moved = Vec::new();
     let logs = written.and_then(|logs| {
         for log in &logs {
             for path in [&log.path, &log.truth] {
                 let from = staging.path().join(path.file_name().unwrap_or_default());
                 std::fs::rename(&from, path).map_err(io(path))?;
+                moved.push(path.clone());
             }
         }
         Ok(logs)
     });
     drop(staging);
-    let logs = logs.inspect_err(|_| unmade())?;
+    let logs = logs.inspect_err(|_| {
+        for p in &moved {
+            let _ = std::fs::remove_file(p);
+        }
+        unmade()
+    })?;
     progress.finish(&format!("{} drives in {}", logs.len(), dir.display()));
     Ok(logs)
 }
@@ -453,7 +465,7 @@ mod tests {
     use super::*;
 
     /// The drives appear in their folder when all are written: a set stopped by Ctrl-C leaves
-    /// the folder as it was (absent, or empty) without its hidden staging folder, so the same
+    /// the folder as it was (absent with its parents, or empty) without its hidden staging folder, so the same
     /// command can run again; a finished set is where its logs say.
     #[test]
     fn a_stopped_simulation_leaves_nothing_and_a_finished_one_everything() {
@@ -465,9 +477,14 @@ mod tests {
             ..SimOptions::default()
         };
         let stop = AtomicBool::new(true);
+        let entries = || std::fs::read_dir(tmp.path()).expect("list").count();
+        // The parents it made go too.
+        let nested = tmp.path().join("new").join("logs");
+        let e = write_logs(&nested, &o, &qbc_schemas::Silent, &stop);
+        assert!(matches!(e, Err(Error::Interrupted(_))), "{:?}", e.err());
+        assert_eq!(entries(), 0);
         let e = write_logs(&dir, &o, &qbc_schemas::Silent, &stop);
         assert!(matches!(e, Err(Error::Interrupted(_))), "{:?}", e.err());
-        let entries = || std::fs::read_dir(tmp.path()).expect("list").count();
         assert_eq!(entries(), 0);
         // A folder that was there (empty) stays, empty.
         std::fs::create_dir(&dir).expect("mkdir");

@@ -65,6 +65,13 @@ pub fn print_report(r: &IngestReport, out: &Path) -> anyhow::Result<()> {
             s.target.display()
         )?;
     }
+    for h in &r.hidden {
+        let h = h.display();
+        writeln!(
+            w,
+            "not searched: {h} is hidden (a name starting with '.'); name it to ingest it"
+        )?;
+    }
     for log in &r.logs {
         match log {
             LogOutcome::Converted(c) => {

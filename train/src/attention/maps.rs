@@ -86,13 +86,19 @@ impl Backprojection {
         if fits {
             return Ok(());
         }
+        let widths = |w: &mut dyn Iterator<Item = usize>| {
+            w.map(|n| n.to_string()).collect::<Vec<_>>().join("-")
+        };
         Err(crate::Error::Options(format!(
-            "the attention maps' network ({} convolutions on {}x{}) is not this policy's \
-             ({} convolutions on {h}x{w}): make it with Backprojection::of(policy)",
+            "the attention maps' network ({} convolutions on {}x{}, fully connected inputs {}) \
+             is not this policy's ({} convolutions on {h}x{w}, fully connected inputs {}): \
+             make it with Backprojection::of(policy)",
             self.convs.len(),
             self.input.0,
             self.input.1,
-            maps.len() + 1
+            widths(&mut self.fcs.iter().map(|fc| fc.inputs)),
+            maps.len() + 1,
+            widths(&mut below.iter().copied()),
         )))
     }
 }
@@ -234,7 +240,10 @@ mod tests {
         let e = attention_maps(&wider, &net, &frames, &Variant::ALL).err();
         assert!(
             e.as_ref()
-                .is_some_and(|e| e.to_string().contains("is not this policy's")),
+                .is_some_and(|e| e.to_string().contains("is not this policy's")
+                    && e.to_string().contains("-128-128) is not")
+                    && e.to_string()
+                        .ends_with("-64): make it with Backprojection::of(policy)")),
             "{e:?}"
         );
         Ok(())
