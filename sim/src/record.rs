@@ -465,8 +465,8 @@ mod tests {
     use super::*;
 
     /// The drives appear in their folder when all are written: a set stopped by Ctrl-C leaves
-    /// the folder as it was (absent with its parents, or empty) without its hidden staging folder, so the same
-    /// command can run again; a finished set is where its logs say.
+    /// the folder as it was (absent with its parents, or empty) without its hidden staging
+    /// folder, so the same command can run again; a finished set is where its logs say.
     #[test]
     fn a_stopped_simulation_leaves_nothing_and_a_finished_one_everything() {
         let tmp = tempfile::tempdir().expect("tmp");

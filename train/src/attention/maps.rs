@@ -76,18 +76,21 @@ impl Backprojection {
             .chain(hidden.iter().map(|h| h.1))
             .collect();
         let last_map = maps.last().map(|(_, _, [c, h, w])| c * h * w);
+        let inputs: Vec<usize> = self.fcs.iter().map(|fc| fc.inputs).collect();
         let fits = self.input == (h, w)
             && maps.len() + 1 == self.convs.len()
             && self.last_conv.outputs == neurons
             && last_map.is_none_or(|n| n == self.last_conv.inputs)
-            && self.fcs.len() == below.len()
-            && self.fcs.iter().zip(&below).all(|(fc, n)| fc.inputs == *n)
+            && inputs == below
             && self.fcs.last().is_some_and(|fc| fc.outputs >= self.means);
         if fits {
             return Ok(());
         }
-        let widths = |w: &mut dyn Iterator<Item = usize>| {
-            w.map(|n| n.to_string()).collect::<Vec<_>>().join("-")
+        let widths = |w: &[usize]| {
+            w.iter()
+                .map(|n| n.to_string())
+                .collect::<Vec<_>>()
+                .join("-")
         };
         Err(crate::Error::Options(format!(
             "the attention maps' network ({} convolutions on {}x{}, fully connected inputs {}) \
@@ -96,9 +99,9 @@ impl Backprojection {
             self.convs.len(),
             self.input.0,
             self.input.1,
-            widths(&mut self.fcs.iter().map(|fc| fc.inputs)),
+            widths(&inputs),
             maps.len() + 1,
-            widths(&mut below.iter().copied()),
+            widths(&below),
         )))
     }
 }
