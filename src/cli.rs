@@ -405,6 +405,19 @@ pub struct ScoreArgs {
     /// a policy that fits the frame goes this far out with odds e^−NATS).
     #[arg(long, default_value_t = scoring().flag_surprise, value_name = "NATS")]
     pub flag_surprise: f64,
+    /// Frames of other episodes with the nearest images (24x24 grey thumbnails) each frame's
+    /// action is compared with; 0 compares none.
+    #[arg(long, default_value_t = scoring().neighbours, value_name = "K")]
+    pub neighbours: usize,
+    /// The least spread of the neighbours' actions per dimension (action units): agreeing
+    /// neighbours are trusted no further than the stick's own noise.
+    #[arg(long, default_value_t = scoring().neighbour_floor, value_name = "SPREAD")]
+    pub neighbour_floor: f64,
+    /// A frame is also surprising when ½·Σ((a − m)/s)² of its action against its neighbours'
+    /// mean m and spread s exceeds this (nats): it contradicts the other demonstrations,
+    /// whatever the policy learned.
+    #[arg(long, default_value_t = scoring().flag_contradiction, value_name = "NATS")]
+    pub flag_contradiction: f64,
     /// The first seconds of every episode are never flagged (setting off from rest).
     #[arg(long, default_value_t = scoring().skip_start_s, value_name = "SECONDS")]
     pub skip_start: f64,

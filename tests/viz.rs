@@ -201,6 +201,7 @@ fn viz_needs_a_sink_and_names_a_bad_episode() {
         rho: 0.8,
         weight: 1.0,
         surprise: 0.5,
+        contradiction: 0.0,
         flagged: false,
     };
     let scores = tmp.path("scores");

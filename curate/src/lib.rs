@@ -24,6 +24,7 @@
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
 
+pub mod contradiction;
 mod error;
 mod export;
 pub mod report;

@@ -246,7 +246,7 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
          when the surprise of its recorded action, ½·Σ((a − μ)/σ)² under the policy's mean μ \
          and spread σ, exceeds {fs} nats (--flag-surprise; a policy that fits a frame goes \
          that far out with odds e^−{fs}; the median frame's surprise here is {med:.2}, and \
-         {n} frames after the starts exceed the threshold). A driver's timing alone surprises \
+         {n} frames after the starts exceed it or the next one). {neighbours} A driver's timing alone surprises \
          the policy for a moment: setting off from rest (a still image does not say when), so \
          nothing in the first {skip} s of an episode is flagged (--skip-start), and the last metre of braking, so \
          only runs of at least {min} s (--min-segment), with gaps of at most {gap} s merged \
@@ -275,6 +275,23 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
         },
         q = s.q,
         mean_rho = s.mean_rho,
+        neighbours = if o.neighbours > 0 {
+            format!(
+                "A policy trained long learns a wrong drive by heart and is no longer \
+                 surprised by it, so each frame is also compared with the {k} frames of other \
+                 episodes whose images are nearest (24x24 grey thumbnails; --neighbours): it is \
+                 surprising, too, when ½·Σ((a − m)/s)² of its action against their mean m and \
+                 spread s (at least {floor} per dimension, --neighbour-floor) exceeds {fc} nats \
+                 (--flag-contradiction; {c} frames). Where the drivers themselves differ at an \
+                 image, the spread is wide and nothing is contradicted.",
+                k = o.neighbours,
+                floor = o.neighbour_floor,
+                fc = o.flag_contradiction,
+                c = s.contradicting_frames,
+            )
+        } else {
+            "Frames were not compared with other episodes' (--neighbours 0).".to_string()
+        },
         fs = o.flag_surprise,
         med = s.surprise_median,
         n = s.surprising_frames,
@@ -415,6 +432,7 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
             "seconds in episode",
             "log time (s)",
             "mean surprise",
+            "mean contradiction",
             "mean logp",
             "min logp",
             "mean weight",
@@ -441,6 +459,7 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
                         seconds(g.end_log_time_ns)
                     ),
                     format!("{:.1}", g.mean_surprise),
+                    format!("{:.1}", g.mean_contradiction),
                     format!("{:.3}", g.mean_logp),
                     format!("{:.3}", g.min_logp),
                     weight(g.mean_weight),
@@ -507,7 +526,7 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
                 file: file(""),
                 caption: format!(
                     "episode {} frame {} ({:.1} s; log time {} s): recorded [{:.2}, {:.2}], \
-                     surprise {:.1}, logp {:.2}, weight {}",
+                     surprise {:.1}, contradiction {:.1}, logp {:.2}, weight {}",
                     w.episode_index,
                     w.frame_index,
                     w.frame_index as f64 / fps,
@@ -515,6 +534,7 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
                     row.action[0],
                     row.action[1],
                     w.surprise,
+                    w.contradiction,
                     w.logp,
                     weight(w.weight)
                 ),
@@ -632,6 +652,7 @@ mod tests {
             rho: 1.0,
             weight: 1.0,
             surprise: -logp,
+            contradiction: 0.0,
             flagged: false,
         }
     }

@@ -30,6 +30,7 @@ use qbc_schemas::curation::{EpisodeScore, SampleScore, Segment};
 use qbc_schemas::{Dataset, Prediction, Progress};
 use qbc_train::Run;
 
+use crate::contradiction::contradictions;
 use crate::error::{Error, Result};
 
 /// How frames, segments and episodes are flagged; every threshold is a CLI flag. (Options of
@@ -43,6 +44,14 @@ pub struct ScoreOptions {
     pub batch_size: usize,
     /// A frame is surprising when its surprise `½·Σ((a − μ)/σ)²` exceeds this (nats).
     pub flag_surprise: f64,
+    /// Frames of other episodes each frame is compared with ([`crate::contradiction`]); 0
+    /// compares none.
+    pub neighbours: usize,
+    /// The least spread of the neighbours' actions, per dimension (action units).
+    pub neighbour_floor: f64,
+    /// A frame is also surprising when its action's contradiction of its neighbours
+    /// `½·Σ((a − m)/s)²` exceeds this (nats).
+    pub flag_contradiction: f64,
     /// The first seconds of every episode are never flagged: the chair sets off from rest.
     pub skip_start_s: f64,
     /// Surprising frames with at most this many seconds of other frames between them join
@@ -62,6 +71,7 @@ impl ScoreOptions {
     pub fn check(&self) -> Result<()> {
         for (flag, v) in [
             ("--flag-surprise", self.flag_surprise),
+            ("--flag-contradiction", self.flag_contradiction),
             ("--skip-start", self.skip_start_s),
             ("--merge-gap", self.merge_gap_s),
             ("--min-segment", self.min_segment_s),
@@ -73,6 +83,14 @@ impl ScoreOptions {
                 )));
             }
         }
+        // Neighbours that agree exactly would divide by a spread of 0.
+        if self.neighbours > 0 && !(self.neighbour_floor.is_finite() && self.neighbour_floor > 0.0)
+        {
+            return Err(Error::Options(format!(
+                "--neighbour-floor must be a finite number > 0, not {}",
+                self.neighbour_floor
+            )));
+        }
         Ok(())
     }
 }
@@ -83,6 +101,9 @@ impl Default for ScoreOptions {
             q: None,
             batch_size: 256,
             flag_surprise: 20.0,
+            neighbours: 16,
+            neighbour_floor: 0.05,
+            flag_contradiction: 20.0,
             skip_start_s: 1.0,
             merge_gap_s: 1.0,
             min_segment_s: 2.0,
@@ -125,10 +146,14 @@ pub struct Summary {
     /// Median surprise of the frames (ln 2 ≈ 0.69 for a policy that fits them all).
     #[serde(default)]
     pub surprise_median: f64,
-    /// Frames above `flag_surprise` after every episode's start (`skip_start_s`), before
-    /// segments are formed.
+    /// Frames above `flag_surprise` or `flag_contradiction` after every episode's start
+    /// (`skip_start_s`), before segments are formed.
     #[serde(default)]
     pub surprising_frames: usize,
+    /// Of those, frames whose action contradicts their neighbours' (above
+    /// `flag_contradiction`).
+    #[serde(default)]
+    pub contradicting_frames: usize,
     /// What the episodes are ranked by: [`RANKED_BY`] (summaries of an older qbc may say
     /// `mean_weight`).
     #[serde(default)]
@@ -235,8 +260,21 @@ pub fn score(ds: &Dataset, run: &Run, o: &ScoreOptions, progress: &dyn Progress)
     o.check()?;
     check_trained_on(ds, run)?;
     let predictions = qbc_train::predict(ds, run, o.batch_size, progress)?;
+    let contradiction = if o.neighbours > 0 {
+        contradictions(ds, o.neighbours, o.neighbour_floor, progress)?
+    } else {
+        Vec::new()
+    };
     let trained = &run.config.train_episodes;
-    Ok(score_predictions(ds, &run.dir, &predictions, trained, q, o))
+    Ok(score_predictions(
+        ds,
+        &run.dir,
+        &predictions,
+        &contradiction,
+        trained,
+        q,
+        o,
+    ))
 }
 
 /// The run's trained episodes are numbers into the dataset it trained on: `ds` must be that
@@ -258,12 +296,14 @@ fn check_trained_on(ds: &Dataset, run: &Run) -> Result<()> {
     )))
 }
 
-/// The statistics of [`score`] from the policy's predictions (in dataset order);
-/// `trained` are the episodes the policy trained on.
+/// The statistics of [`score`] from the policy's predictions and each frame's contradiction
+/// of its neighbours (both in dataset order; no contradiction is 0); `trained` are the
+/// episodes the policy trained on.
 pub fn score_predictions(
     ds: &Dataset,
     run: &Path,
     predictions: &[Prediction],
+    contradiction: &[f64],
     trained: &[u64],
     q: f64,
     o: &ScoreOptions,
@@ -275,7 +315,8 @@ pub fn score_predictions(
     let frame_stats = robust_location_scale(&logp);
     let surprise: Vec<f64> = predictions.iter().map(surprise).collect();
     let mut samples: Vec<SampleScore> = (predictions.iter().zip(&rho).zip(&surprise))
-        .map(|((p, &r), &surprise)| SampleScore {
+        .enumerate()
+        .map(|(i, ((p, &r), &surprise))| SampleScore {
             episode_index: p.episode_index,
             frame_index: p.frame_index,
             index: p.index,
@@ -288,6 +329,7 @@ pub fn score_predictions(
                 1.0
             },
             surprise: surprise as f32,
+            contradiction: contradiction.get(i).copied().unwrap_or(0.0) as f32,
             flagged: false,
         })
         .collect();
@@ -301,13 +343,14 @@ pub fn score_predictions(
     let mut segments = Vec::new();
     let mut episodes = Vec::new();
     let frames_of = |seconds: f64| (seconds * f64::from(ds.info.fps.max(1))).round() as usize;
-    let surprising = |s: &SampleScore| s.surprise as f64 > o.flag_surprise;
+    let contradicts = |s: &SampleScore| f64::from(s.contradiction) > o.flag_contradiction;
+    let surprising = |s: &SampleScore| f64::from(s.surprise) > o.flag_surprise || contradicts(s);
     let (skip, gap, min_len) = (
         frames_of(o.skip_start_s),
         frames_of(o.merge_gap_s),
         frames_of(o.min_segment_s),
     );
-    let (mut start, mut surprising_frames) = (0, 0);
+    let (mut start, mut surprising_frames, mut contradicting_frames) = (0, 0, 0);
     for e in &ds.episodes {
         let len = e.length as usize;
         let Some(frames) = samples.get_mut(start..(start + len).min(predictions.len())) else {
@@ -318,6 +361,9 @@ pub fn score_predictions(
             .map(|(i, s)| i >= skip && surprising(s))
             .collect();
         surprising_frames += low.iter().filter(|l| **l).count();
+        contradicting_frames += (frames.iter().skip(skip))
+            .filter(|s| contradicts(s))
+            .count();
         let runs = merge_runs(&low, gap, min_len);
         for r in &runs {
             let part = &mut frames[r.clone()];
@@ -336,6 +382,7 @@ pub fn score_predictions(
                 min_logp: part.iter().map(|s| s.logp).fold(f32::INFINITY, f32::min),
                 mean_weight: mean(|s| s.weight) as f32,
                 mean_surprise: mean(|s| s.surprise) as f32,
+                mean_contradiction: mean(|s| s.contradiction) as f32,
                 source_file: source_file(e.episode_index as i64),
             });
         }
@@ -420,6 +467,7 @@ pub fn score_predictions(
         logp_scale: frame_stats.1,
         surprise_median: robust_location_scale(&surprise).0,
         surprising_frames,
+        contradicting_frames,
         ranked_by: RANKED_BY.into(),
         held_out: (episodes.iter())
             .filter(|e| !trained_on(e))
@@ -537,7 +585,7 @@ mod tests {
         let (ds, predictions) = uniform_episodes(&nats);
         let o = ScoreOptions::default();
         let every: Vec<u64> = (0..6).collect();
-        let scores = score_predictions(&ds, "run".as_ref(), &predictions, &every, 0.8, &o);
+        let scores = score_predictions(&ds, "run".as_ref(), &predictions, &[], &every, 0.8, &o);
         assert_eq!(scores.summary.segments, 0);
         assert_eq!(scores.summary.flagged_episodes, vec![2]);
         let e = &scores.episodes[2];
@@ -548,14 +596,14 @@ mod tests {
         assert_eq!(scores.summary.ranking, vec![2, 1, 4, 5, 0, 3]);
         // Not trained on, the same drive is unfamiliar rather than wrong: ranked, never flagged.
         let trained = [0, 1, 3, 4, 5];
-        let held = score_predictions(&ds, "run".as_ref(), &predictions, &trained, 0.8, &o);
+        let held = score_predictions(&ds, "run".as_ref(), &predictions, &[], &trained, 0.8, &o);
         assert!(held.summary.flagged_episodes.is_empty());
         assert_eq!(held.summary.held_out, vec![2]);
         assert_eq!(held.summary.ranking[0], 2);
         // Fewer than MIN_EPISODES_FOR_Z trained drives say too little about the driver.
         let (few, few_predictions) = uniform_episodes(&nats[..4]);
         let four = [0, 1, 2, 3];
-        let few = score_predictions(&few, "run".as_ref(), &few_predictions, &four, 0.8, &o);
+        let few = score_predictions(&few, "run".as_ref(), &few_predictions, &[], &four, 0.8, &o);
         assert!(few.summary.flagged_episodes.is_empty(), "{:?}", few.summary);
     }
 
@@ -579,7 +627,7 @@ mod tests {
             })
             .collect();
         let (ds, o) = (dataset(&[40, 40]), ScoreOptions::default());
-        let scores = score_predictions(&ds, "run".as_ref(), &predictions, &[0, 1], 0.8, &o);
+        let scores = score_predictions(&ds, "run".as_ref(), &predictions, &[], &[0, 1], 0.8, &o);
         let [a, b] = &scores.episodes[..] else {
             panic!("two episodes")
         };
@@ -614,6 +662,7 @@ mod tests {
             &ds,
             "run".as_ref(),
             &predictions,
+            &[],
             &[0, 1],
             0.8,
             &ScoreOptions::default(),
@@ -636,6 +685,44 @@ mod tests {
             vec![0, 1],
             "worst (lowest mean logp) first"
         );
+    }
+
+    /// A policy that fits every frame (0.5 nats) flags nothing by its surprise; frames 12-35
+    /// of episode 1 contradict their neighbours at 25 nats, above the default 20: one segment,
+    /// carrying that contradiction, and with no comparison (`&[]`) none.
+    #[test]
+    fn frames_that_contradict_their_neighbours_form_a_segment_the_policy_fits() {
+        let (ds, predictions) = uniform_episodes(&[0.5; 6]);
+        let contradiction: Vec<f64> = (0..predictions.len())
+            .map(|i| {
+                if (40 + 12..40 + 36).contains(&i) {
+                    25.0
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let (o, every) = (ScoreOptions::default(), [0, 1, 2, 3, 4, 5]);
+        let scores = score_predictions(
+            &ds,
+            "run".as_ref(),
+            &predictions,
+            &contradiction,
+            &every,
+            0.8,
+            &o,
+        );
+        let found: Vec<(i64, i64, i64)> = (scores.segments.iter())
+            .map(|g| (g.episode_index, g.start_frame, g.end_frame))
+            .collect();
+        assert_eq!(found, vec![(1, 12, 36)]);
+        assert!((scores.segments[0].mean_contradiction - 25.0).abs() < 1e-6);
+        assert!(scores.segments[0].mean_surprise < 1.0);
+        assert_eq!(scores.summary.contradicting_frames, 24);
+        assert_eq!(scores.summary.flagged_episodes, vec![1]);
+        assert_eq!(scores.samples[40 + 12].contradiction, 25.0);
+        let plain = score_predictions(&ds, "run".as_ref(), &predictions, &[], &every, 0.8, &o);
+        assert!(plain.segments.is_empty() && plain.summary.contradicting_frames == 0);
     }
 
     #[test]

@@ -40,6 +40,9 @@ pub struct SampleScore {
     /// without its `σ` terms. A policy that fits the frame puts probability `exp(−surprise)`
     /// on actions at least this far out (two action dimensions).
     pub surprise: f32,
+    /// How far the recorded action lies from the actions of the nearest images of other
+    /// episodes, `½·Σ((a − m)/s)²` (nats; 0 when not compared).
+    pub contradiction: f32,
     /// Part of a flagged segment.
     pub flagged: bool,
 }
@@ -67,6 +70,8 @@ pub struct Segment {
     pub mean_weight: f32,
     /// Mean surprise `½·Σ((a − μ)/σ)²` over the segment: what flagged it.
     pub mean_surprise: f32,
+    /// Mean contradiction of the other episodes' nearest images over the segment.
+    pub mean_contradiction: f32,
     /// The source log.
     pub source_file: String,
 }
@@ -120,6 +125,7 @@ mod col {
     pub const WEIGHT: &str = "weight";
     pub const ROBUST_Z: &str = "robust_z";
     pub const SURPRISE: &str = "surprise";
+    pub const CONTRADICTION: &str = "contradiction";
     pub const FLAGGED: &str = "flagged";
     pub const SEGMENT_INDEX: &str = "segment_index";
     pub const START_FRAME: &str = "start_frame";
@@ -131,6 +137,7 @@ mod col {
     pub const MEAN_RHO: &str = "mean_rho";
     pub const MEAN_WEIGHT: &str = "mean_weight";
     pub const MEAN_SURPRISE: &str = "mean_surprise";
+    pub const MEAN_CONTRADICTION: &str = "mean_contradiction";
     pub const SOURCE_FILE: &str = "source_file";
     pub const FROM_INDEX: &str = "dataset_from_index";
     pub const TO_INDEX: &str = "dataset_to_index";
@@ -152,6 +159,7 @@ pub fn write_samples(path: &Path, rows: &[SampleScore]) -> Result<()> {
         .f32(col::RHO, |r| r.rho)
         .f32(col::WEIGHT, |r| r.weight)
         .f32(col::SURPRISE, |r| r.surprise)
+        .f32(col::CONTRADICTION, |r| r.contradiction)
         .bool(col::FLAGGED, |r| r.flagged)
         .finish()?;
     io::write_parquet(path, &[batch])
@@ -174,6 +182,7 @@ pub fn read_samples(path: &Path) -> Result<Vec<SampleScore>> {
             c.f32(col::WEIGHT)?,
             c.f32(col::SURPRISE)?,
         );
+        let contradiction = c.f32(col::CONTRADICTION)?;
         let flagged = c.bool(col::FLAGGED)?;
         out.extend((0..b.num_rows()).map(|r| SampleScore {
             episode_index: e.value(r),
@@ -184,6 +193,7 @@ pub fn read_samples(path: &Path) -> Result<Vec<SampleScore>> {
             rho: rho.value(r),
             weight: w.value(r),
             surprise: z.value(r),
+            contradiction: contradiction.value(r),
             flagged: flagged.value(r),
         }));
     }
@@ -203,6 +213,7 @@ pub fn write_segments(path: &Path, rows: &[Segment]) -> Result<()> {
         .f32(col::MIN_LOGP, |r| r.min_logp)
         .f32(col::MEAN_WEIGHT, |r| r.mean_weight)
         .f32(col::MEAN_SURPRISE, |r| r.mean_surprise)
+        .f32(col::MEAN_CONTRADICTION, |r| r.mean_contradiction)
         .utf8(col::SOURCE_FILE, |r| &r.source_file)
         .finish()?;
     io::write_parquet(path, &[batch])
@@ -227,6 +238,7 @@ pub fn read_segments(path: &Path) -> Result<Vec<Segment>> {
             c.f32(col::MEAN_WEIGHT)?,
             c.f32(col::MEAN_SURPRISE)?,
         );
+        let contradiction = c.f32(col::MEAN_CONTRADICTION)?;
         let file = c.utf8(col::SOURCE_FILE)?;
         out.extend((0..b.num_rows()).map(|r| Segment {
             segment_index: s.value(r),
@@ -239,6 +251,7 @@ pub fn read_segments(path: &Path) -> Result<Vec<Segment>> {
             min_logp: lo.value(r),
             mean_weight: w.value(r),
             mean_surprise: sur.value(r),
+            mean_contradiction: contradiction.value(r),
             source_file: file.value(r).to_string(),
         }));
     }
@@ -332,6 +345,7 @@ mod tests {
             rho: 0.33,
             weight: 0.5,
             surprise: 12.5,
+            contradiction: 7.25,
             flagged: true,
         }];
         let path = dir.path().join(files::SAMPLES);
@@ -348,6 +362,7 @@ mod tests {
             min_logp: -9.0,
             mean_weight: 0.4,
             mean_surprise: 31.5,
+            mean_contradiction: 8.5,
             source_file: "ride.mcap".into(),
         }];
         let path = dir.path().join(files::SEGMENTS);

@@ -13,6 +13,9 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
         q: a.q,
         batch_size: a.batch_size,
         flag_surprise: a.flag_surprise,
+        neighbours: a.neighbours,
+        neighbour_floor: a.neighbour_floor,
+        flag_contradiction: a.flag_contradiction,
         skip_start_s: a.skip_start,
         merge_gap_s: a.merge_gap,
         min_segment_s: a.min_segment,
@@ -47,12 +50,14 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
     )?;
     writeln!(
         w,
-        "flagged: {} frames in {} segments ({} frames after the starts of surprise > {}); \
-         episodes {:?}",
+        "flagged: {} frames in {} segments ({} frames after the starts of surprise > {} or \
+         contradiction > {}, {} of them by contradiction); episodes {:?}",
         s.flagged_frames,
         s.segments,
         s.surprising_frames,
         s.options.flag_surprise,
+        s.options.flag_contradiction,
+        s.contradicting_frames,
         s.flagged_episodes
     )?;
     if let Some(t) = &s.truth {
