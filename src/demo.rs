@@ -258,6 +258,9 @@ pub fn run(
     let trained_on: Vec<u64> = (0..truth.episodes.len() as u64)
         .filter(|e| !held_out.contains(e))
         .collect();
+    let scoring = qbc_curate::ScoreOptions::default();
+    // Which frames contradict the other drives depends on the dataset alone: once for all runs.
+    let contradiction = qbc_curate::neighbour_contradictions(&ds, &scoring, progress)?;
     let mut results = Vec::new();
     for q in [1.0, 0.8] {
         let mut seeds = Vec::new();
@@ -285,8 +288,7 @@ pub fn run(
                     e => anyhow::Error::from(e),
                 })?;
             let run = qbc_train::Run::open(&run_dir)?;
-            let mut scores =
-                qbc_curate::score(&ds, &run, &qbc_curate::ScoreOptions::default(), progress)?;
+            let mut scores = qbc_curate::score_with(&ds, &run, &scoring, &contradiction, progress)?;
             // Judged over the drives trained on, as the table; the report shows the same.
             let against_truth = agreement(&scores, &ds, &truth, &trained_on)?;
             scores.summary.truth = Some(against_truth);

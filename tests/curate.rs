@@ -136,10 +136,48 @@ fn injected_bad_drives_rank_lowest_and_surprise_the_policy_where_they_go_wrong()
         }
     }
 
+    // Every frame was compared with the other drives' nearest images; in a zigzag some
+    // frames turn against all of them.
+    let zigzag = DRIVES
+        .iter()
+        .position(|d| *d == Drive::Zigzag)
+        .expect("a zigzag") as i64;
+    let most = |e: i64| {
+        (samples.iter().filter(|s| s.episode_index == e))
+            .map(|s| s.contradiction)
+            .fold(0.0, f32::max)
+    };
+    assert!(most(zigzag) > 1.0, "{}", most(zigzag));
+    assert!(
+        samples
+            .iter()
+            .all(|s| s.contradiction.is_finite() && s.contradiction >= 0.0)
+    );
+    // A floor of 0 would divide by the spread of neighbours that agree exactly.
+    let refused = qbc(&[
+        &"score",
+        &ds,
+        &"--model",
+        &run,
+        &"-o",
+        &tmp.path("s0"),
+        &"--neighbour-floor",
+        &"0",
+    ]);
+    assert!(!refused.status.success());
+    assert!(
+        text(&refused.stderr).contains("--neighbour-floor"),
+        "{refused:?}"
+    );
+
     let html = scores.join("report.html");
     let md = std::fs::read_to_string(scores.join("report.md")).expect("report.md");
     assert!(
         md.contains("surprise") && md.contains("--flag-surprise") && md.contains("--skip-start"),
+        "{md}"
+    );
+    assert!(
+        md.contains("--flag-contradiction") && md.contains("mean contradiction"),
         "{md}"
     );
     assert!(scores.join("plots/episodes.png").is_file());

@@ -40,8 +40,8 @@ use qbc_train::Policy;
 pub use error::{Error, Result};
 pub use export::{Drop, ExportOptions, ExportSummary, Kept, export};
 pub use score::{
-    ScoreOptions, Scores, Summary, merge_runs, robust_location_scale, score, score_predictions,
-    surprise,
+    ScoreOptions, Scores, Summary, merge_runs, neighbour_contradictions, robust_location_scale,
+    score, score_predictions, score_with, surprise,
 };
 
 /// `report.md`.

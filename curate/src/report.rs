@@ -245,8 +245,8 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
          contradicts the other demonstrations, not that it is hard: a frame is surprising \
          when the surprise of its recorded action, ½·Σ((a − μ)/σ)² under the policy's mean μ \
          and spread σ, exceeds {fs} nats (--flag-surprise; a policy that fits a frame goes \
-         that far out with odds e^−{fs}; the median frame's surprise here is {med:.2}, and \
-         {n} frames after the starts exceed it or the next one). {neighbours} A driver's timing alone surprises \
+         that far out with odds e^−{fs}; the median frame's surprise here is {med:.2}). \
+         {neighbours} After the starts, {n} frames are surprising. A driver's timing alone surprises \
          the policy for a moment: setting off from rest (a still image does not say when), so \
          nothing in the first {skip} s of an episode is flagged (--skip-start), and the last metre of braking, so \
          only runs of at least {min} s (--min-segment), with gaps of at most {gap} s merged \
@@ -282,8 +282,8 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
                  episodes whose images are nearest (24x24 grey thumbnails; --neighbours): it is \
                  surprising, too, when ½·Σ((a − m)/s)² of its action against their mean m and \
                  spread s (at least {floor} per dimension, --neighbour-floor) exceeds {fc} nats \
-                 (--flag-contradiction; {c} frames). Where the drivers themselves differ at an \
-                 image, the spread is wide and nothing is contradicted.",
+                 (--flag-contradiction; {c} frames after the starts). Where the drivers \
+                 themselves differ at an image, the spread is wide and nothing is contradicted.",
                 k = o.neighbours,
                 floor = o.neighbour_floor,
                 fc = o.flag_contradiction,

@@ -253,28 +253,68 @@ pub fn merge_runs(low: &[bool], gap: usize, min_len: usize) -> Vec<Range<usize>>
     runs
 }
 
-/// Scores `ds` with the policy of `run`; `progress` counts the frames scored.
+/// Scores `ds` with the policy of `run`; `progress` counts the frames scored and compared.
 pub fn score(ds: &Dataset, run: &Run, o: &ScoreOptions, progress: &dyn Progress) -> Result<Scores> {
-    let q = o.q.unwrap_or(run.q());
-    qbc_train::check_q(q).map_err(Error::Options)?;
+    // Refused before the comparison's seconds, not after.
+    check_scoring(ds, run, o)?;
+    let contradiction = neighbour_contradictions(ds, o, progress)?;
+    score_with(ds, run, o, &contradiction, progress)
+}
+
+/// Every frame's contradiction of its `o.neighbours` nearest images in other episodes (none
+/// when that is 0). It depends on the dataset alone: scoring several runs of one dataset
+/// (`qbc demo`) computes it once and passes it to [`score_with`].
+pub fn neighbour_contradictions(
+    ds: &Dataset,
+    o: &ScoreOptions,
+    progress: &dyn Progress,
+) -> Result<Vec<f64>> {
     o.check()?;
-    check_trained_on(ds, run)?;
+    if o.neighbours == 0 {
+        return Ok(Vec::new());
+    }
+    contradictions(ds, o.neighbours, o.neighbour_floor, progress)
+}
+
+/// [`score`] with the frames' contradictions already computed by
+/// [`neighbour_contradictions`] for `ds` and `o`.
+pub fn score_with(
+    ds: &Dataset,
+    run: &Run,
+    o: &ScoreOptions,
+    contradiction: &[f64],
+    progress: &dyn Progress,
+) -> Result<Scores> {
+    let q = check_scoring(ds, run, o)?;
     let predictions = qbc_train::predict(ds, run, o.batch_size, progress)?;
-    let contradiction = if o.neighbours > 0 {
-        contradictions(ds, o.neighbours, o.neighbour_floor, progress)?
-    } else {
-        Vec::new()
-    };
+    if !contradiction.is_empty() && contradiction.len() != predictions.len() {
+        return Err(Error::Options(format!(
+            "{} contradictions for the {} frames of {}: compute them for this dataset",
+            contradiction.len(),
+            predictions.len(),
+            ds.root.display()
+        )));
+    }
     let trained = &run.config.train_episodes;
     Ok(score_predictions(
         ds,
         &run.dir,
         &predictions,
-        &contradiction,
+        contradiction,
         trained,
         q,
         o,
     ))
+}
+
+/// The q that `o` scores `run` at, when it and the other options are valid and `run` was
+/// trained on `ds`.
+fn check_scoring(ds: &Dataset, run: &Run, o: &ScoreOptions) -> Result<f64> {
+    let q = o.q.unwrap_or(run.q());
+    qbc_train::check_q(q).map_err(Error::Options)?;
+    o.check()?;
+    check_trained_on(ds, run)?;
+    Ok(q)
 }
 
 /// The run's trained episodes are numbers into the dataset it trained on: `ds` must be that
