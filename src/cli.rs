@@ -406,7 +406,8 @@ pub struct ScoreArgs {
     #[arg(long, default_value_t = scoring().flag_surprise, value_name = "NATS")]
     pub flag_surprise: f64,
     /// Frames of other episodes with the nearest images (24x24 grey thumbnails) each frame's
-    /// action is compared with; 0 compares none.
+    /// action is compared with; 0 compares none. The search is exhaustive: its time grows with
+    /// the square of the frames (8 s for 15 000 frames on 2 cores).
     #[arg(long, default_value_t = scoring().neighbours, value_name = "K")]
     pub neighbours: usize,
     /// The least spread of the neighbours' actions per dimension (action units): agreeing

@@ -12,7 +12,9 @@
 //! Images are compared as grey thumbnails ([`THUMBNAIL_SIDE`] squared block means): coarse
 //! enough that a frame's noise and a few pixels of offset do not matter, fine enough that the
 //! sign's size (its distance) does. The search is exhaustive (`O(frames²)` dot products
-//! through candle's matrix product), about a second for the demo's 15 539 frames on two cores.
+//! through candle's matrix product): 8 s for 15 426 frames on two cores (BENCHMARKS), so ten
+//! times the frames take about a hundred times as long. (An approximate index would be a
+//! dependency of its own for a step that is seconds at the scale of a personal dataset.)
 
 use candle_core::{Device, Tensor};
 use rayon::prelude::*;
@@ -28,7 +30,8 @@ pub const THUMBNAIL_SIDE: usize = 24;
 /// Red, green and blue weights of luma (ITU-R BT.601).
 const LUMA: [f32; 3] = [0.299, 0.587, 0.114];
 
-/// Distances computed at once: a block of rows against every frame, at most this many.
+/// Distances computed at once: a block of rows against every frame, this many or one row
+/// (held twice: candle's product and its copy out).
 const BLOCK_DISTANCES: usize = 1 << 24;
 
 /// Every frame of a dataset as a thumbnail, with its recorded action and episode.
@@ -65,6 +68,9 @@ impl Thumbnails {
     /// Appends the thumbnails of `frames` (CHW `u8` images): the mean luma (ITU-R BT.601,
     /// the weights of a PNG or JPEG grey conversion) over blocks of the image.
     pub fn push(&mut self, frames: &Frames) {
+        if frames.is_empty() {
+            return;
+        }
         let (h, w) = frames.size;
         let side = THUMBNAIL_SIDE.min(h).min(w);
         self.side = side;
@@ -105,7 +111,7 @@ impl Thumbnails {
 }
 
 /// Every frame's [`contradiction`] of its `k` nearest frames in other episodes of `ds`, in
-/// dataset order; `progress` counts the frames read.
+/// dataset order; `progress` counts the frames read, then the frames searched.
 pub fn contradictions(
     ds: &Dataset,
     k: usize,
@@ -118,16 +124,24 @@ pub fn contradictions(
         "frames",
     );
     let thumbnails = Thumbnails::of(ds, progress)?;
-    let near = nearest_in_other_episodes(&thumbnails, k)?;
+    progress.finish("");
+    progress.start("finding neighbours", thumbnails.len() as u64, "frames");
+    let near = nearest_in_other_episodes(&thumbnails, k, progress)?;
     progress.finish("");
     Ok(contradiction(&thumbnails.actions, &near, floor))
 }
 
 /// For every frame, the `k` frames of *other* episodes with the nearest thumbnails (squared
 /// Euclidean distance, ties to the lower index), nearest first; fewer when the other episodes
-/// hold fewer frames.
-pub fn nearest_in_other_episodes(t: &Thumbnails, k: usize) -> Result<Vec<Vec<u32>>> {
+/// hold fewer frames. `progress` advances by the frames done.
+pub fn nearest_in_other_episodes(
+    t: &Thumbnails,
+    k: usize,
+    progress: &dyn Progress,
+) -> Result<Vec<Vec<u32>>> {
     let (n, d) = (t.len(), t.side * t.side);
+    // No frame has more neighbours than there are frames: a huge `k` reserves nothing.
+    let k = k.min(n);
     if n == 0 || k == 0 {
         return Ok(vec![Vec::new(); n]);
     }
@@ -165,6 +179,7 @@ pub fn nearest_in_other_episodes(t: &Thumbnails, k: usize) -> Result<Vec<Vec<u32
             })
             .collect();
         out.extend(found);
+        progress.advance(rows as u64);
     }
     Ok(out)
 }
@@ -195,6 +210,8 @@ pub fn contradiction(actions: &[[f32; 2]], neighbours: &[Vec<u32>], floor: f64) 
 
 #[cfg(test)]
 mod tests {
+    use qbc_schemas::Silent;
+
     use super::*;
 
     /// Thumbnails of side 1 with the given grey levels, episodes and actions.
@@ -214,24 +231,27 @@ mod tests {
             &[0, 0, 1, 1, 2],
             &[[0.0; 2]; 5],
         );
-        let near = nearest_in_other_episodes(&t, 2)?;
+        let near = nearest_in_other_episodes(&t, 2, &Silent)?;
         // Frame 0 (level 0): its own episode's 0.1 is skipped; 0.45 then 0.5.
         assert_eq!(near[0], vec![3, 2]);
         // Frame 2 (0.5): 0.1 at 0.16, then 0.95 at 0.2025.
         assert_eq!(near[2], vec![1, 4]);
         assert_eq!(near[4], vec![2, 3]);
-        // Asking for more than the other episodes hold gives them all.
-        assert_eq!(nearest_in_other_episodes(&t, 10)?[4], vec![2, 3, 1, 0]);
+        // Asking for more than the other episodes hold gives them all (and reserves no more).
+        assert_eq!(
+            nearest_in_other_episodes(&t, usize::MAX, &Silent)?[4],
+            vec![2, 3, 1, 0]
+        );
         Ok(())
     }
 
     #[test]
     fn ties_go_to_the_lower_index_and_one_episode_has_no_neighbours() -> Result<()> {
         let t = thumbs(&[0.5; 4], &[0, 1, 1, 1], &[[0.0; 2]; 4]);
-        assert_eq!(nearest_in_other_episodes(&t, 2)?[0], vec![1, 2]);
+        assert_eq!(nearest_in_other_episodes(&t, 2, &Silent)?[0], vec![1, 2]);
         let alone = thumbs(&[0.5; 2], &[3, 3], &[[0.0; 2]; 2]);
         assert_eq!(
-            nearest_in_other_episodes(&alone, 2)?,
+            nearest_in_other_episodes(&alone, 2, &Silent)?,
             vec![Vec::<u32>::new(); 2]
         );
         Ok(())

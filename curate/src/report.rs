@@ -12,7 +12,7 @@ use qbc_train::plot::{self, BarChart, Chart, LineChart, Series};
 use qbc_train::{Frames, Policy};
 
 use crate::error::Result;
-use crate::score::{MIN_EPISODES_FOR_Z, Scores};
+use crate::score::{MIN_EPISODES_FOR_Z, ScoreOptions, Scores};
 
 /// A PNG image of the report, with the file name it gets beside `report.md`.
 #[derive(Debug, Clone)]
@@ -191,11 +191,18 @@ fn escape(s: &str) -> String {
         .replace('"', "&quot;")
 }
 
-/// The frames at the worst moments: flagged frames first, most surprising first, at most one
-/// per `spacing` frames of an episode and first one per episode.
-fn worst_moments(samples: &[SampleScore], n: usize, spacing: i64) -> Vec<SampleScore> {
+/// The frames at the worst moments: flagged frames first, then by how far past its threshold
+/// the surprise or the contradiction lies (`o`), at most one per `spacing` frames of an
+/// episode and first one per episode.
+fn worst_moments(
+    samples: &[SampleScore],
+    o: &ScoreOptions,
+    n: usize,
+    spacing: i64,
+) -> Vec<SampleScore> {
+    let strength = |s: &SampleScore| o.strength(s.surprise, s.contradiction);
     let mut order: Vec<&SampleScore> = samples.iter().collect();
-    order.sort_by(|a, b| (b.flagged.cmp(&a.flagged)).then(b.surprise.total_cmp(&a.surprise)));
+    order.sort_by(|a, b| (b.flagged.cmp(&a.flagged)).then(strength(b).total_cmp(&strength(a))));
     let mut picked: Vec<SampleScore> = Vec::new();
     // First the worst frame of each episode, then more of the same episodes.
     for one_per_episode in [true, false] {
@@ -279,12 +286,13 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
             format!(
                 "A policy trained long learns a wrong drive by heart and is no longer \
                  surprised by it, so each frame is also compared with the {k} frames of other \
-                 episodes whose images are nearest (24x24 grey thumbnails; --neighbours): it is \
+                 episodes whose images are nearest ({side}x{side} grey thumbnails; --neighbours): it is \
                  surprising, too, when ½·Σ((a − m)/s)² of its action against their mean m and \
                  spread s (at least {floor} per dimension, --neighbour-floor) exceeds {fc} nats \
                  (--flag-contradiction; {c} frames after the starts). Where the drivers \
                  themselves differ at an image, the spread is wide and nothing is contradicted.",
                 k = o.neighbours,
+                side = crate::contradiction::THUMBNAIL_SIDE,
                 floor = o.neighbour_floor,
                 fc = o.flag_contradiction,
                 c = s.contradicting_frames,
@@ -415,11 +423,14 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
     // Segments, worst first.
     blocks.push(Block::Heading("Flagged segments".into()));
     let mut segments = scores.segments.clone();
-    segments.sort_by(|a, b| b.mean_surprise.total_cmp(&a.mean_surprise));
+    let strength =
+        |g: &qbc_schemas::curation::Segment| o.strength(g.mean_surprise, g.mean_contradiction);
+    segments.sort_by(|a, b| strength(b).total_cmp(&strength(a)));
     const MAX_ROWS: usize = 100;
     if segments.len() > MAX_ROWS {
         blocks.push(Block::Paragraph(format!(
-            "The {MAX_ROWS} most surprising of {} segments; all are in segments.parquet.",
+            "The {MAX_ROWS} segments farthest past a threshold (surprise or contradiction) of \
+             {}; all are in segments.parquet.",
             segments.len()
         )));
     }
@@ -470,7 +481,7 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
 
     // The worst moments, read one episode at a time: the frame, and with the policy where
     // it looked (the original and the modified VisualBackProp).
-    let worst = worst_moments(&scores.samples, o.thumbnails, (2.0 * fps) as i64);
+    let worst = worst_moments(&scores.samples, o, o.thumbnails, (2.0 * fps) as i64);
     if !worst.is_empty() {
         blocks.push(Block::Heading("Worst moments".into()));
         if policy.is_some() {
@@ -666,7 +677,7 @@ mod tests {
             sample(1, 1, -6.0),
             sample(1, 2, 1.0),
         ];
-        let w: Vec<(i64, i64)> = worst_moments(&s, 3, 20)
+        let w: Vec<(i64, i64)> = worst_moments(&s, &ScoreOptions::default(), 3, 20)
             .iter()
             .map(|s| (s.episode_index, s.frame_index))
             .collect();

@@ -67,6 +67,13 @@ pub struct ScoreOptions {
 }
 
 impl ScoreOptions {
+    /// How far a frame's (or a segment's mean) surprise and contradiction lie past their
+    /// thresholds, the larger of the two ratios: what orders the report's worst moments.
+    pub fn strength(&self, surprise: f32, contradiction: f32) -> f64 {
+        let past = |x: f32, threshold: f64| f64::from(x) / threshold.max(f64::MIN_POSITIVE);
+        past(surprise, self.flag_surprise).max(past(contradiction, self.flag_contradiction))
+    }
+
     /// Refuses thresholds that are negative or not finite, naming the flag.
     pub fn check(&self) -> Result<()> {
         for (flag, v) in [
@@ -83,12 +90,12 @@ impl ScoreOptions {
                 )));
             }
         }
-        // Neighbours that agree exactly would divide by a spread of 0.
-        if self.neighbours > 0 && !(self.neighbour_floor.is_finite() && self.neighbour_floor > 0.0)
-        {
+        // Neighbours that agree exactly would divide by a spread of 0 (or, squared, of an
+        // underflow).
+        let floor = self.neighbour_floor;
+        if self.neighbours > 0 && !(floor.is_finite() && floor >= MIN_NEIGHBOUR_FLOOR) {
             return Err(Error::Options(format!(
-                "--neighbour-floor must be a finite number > 0, not {}",
-                self.neighbour_floor
+                "--neighbour-floor must be a finite number ≥ {MIN_NEIGHBOUR_FLOOR}, not {floor}"
             )));
         }
         Ok(())
@@ -112,6 +119,10 @@ impl Default for ScoreOptions {
         }
     }
 }
+
+/// The least `--neighbour-floor` (action units): far below the stick's own noise, far above
+/// a square that underflows.
+pub const MIN_NEIGHBOUR_FLOOR: f64 = 1e-6;
 
 /// What the episodes are ranked by, in `summary.json`.
 pub const RANKED_BY: &str = "mean_logp";
@@ -255,7 +266,8 @@ pub fn merge_runs(low: &[bool], gap: usize, min_len: usize) -> Vec<Range<usize>>
 
 /// Scores `ds` with the policy of `run`; `progress` counts the frames scored and compared.
 pub fn score(ds: &Dataset, run: &Run, o: &ScoreOptions, progress: &dyn Progress) -> Result<Scores> {
-    // Refused before the comparison's seconds, not after.
+    // Refused before the comparison's seconds, not after (`score_with` checks again, for
+    // callers of its own).
     check_scoring(ds, run, o)?;
     let contradiction = neighbour_contradictions(ds, o, progress)?;
     score_with(ds, run, o, &contradiction, progress)
@@ -287,12 +299,19 @@ pub fn score_with(
 ) -> Result<Scores> {
     let q = check_scoring(ds, run, o)?;
     let predictions = qbc_train::predict(ds, run, o.batch_size, progress)?;
-    if !contradiction.is_empty() && contradiction.len() != predictions.len() {
+    let wanted = if o.neighbours > 0 {
+        predictions.len()
+    } else {
+        0
+    };
+    if contradiction.len() != wanted {
         return Err(Error::Options(format!(
-            "{} contradictions for the {} frames of {}: compute them for this dataset",
+            "{} contradictions for the {} frames of {} at --neighbours {}: compute them \
+             with `neighbour_contradictions` for this dataset and these options",
             contradiction.len(),
             predictions.len(),
-            ds.root.display()
+            ds.root.display(),
+            o.neighbours
         )));
     }
     let trained = &run.config.train_episodes;
@@ -763,6 +782,24 @@ mod tests {
         assert_eq!(scores.samples[40 + 12].contradiction, 25.0);
         let plain = score_predictions(&ds, "run".as_ref(), &predictions, &[], &every, 0.8, &o);
         assert!(plain.segments.is_empty() && plain.summary.contradicting_frames == 0);
+    }
+
+    #[test]
+    fn strength_is_the_larger_ratio_to_its_threshold_and_tiny_floors_are_refused() {
+        let o = ScoreOptions::default();
+        // 30 / 20 against 10 / 20; then 50 / 20 wins.
+        assert_eq!(o.strength(30.0, 10.0), 1.5);
+        assert_eq!(o.strength(1.0, 50.0), 2.5);
+        let tiny = ScoreOptions {
+            neighbour_floor: 1e-200,
+            ..ScoreOptions::default()
+        };
+        assert!(tiny.check().is_err());
+        let off = ScoreOptions {
+            neighbours: 0,
+            ..tiny
+        };
+        assert!(off.check().is_ok(), "no comparison, no floor needed");
     }
 
     #[test]

@@ -48,16 +48,23 @@ pub fn score(a: &ScoreArgs) -> anyhow::Result<Outcome> {
         s.q,
         s.mean_rho
     )?;
+    let contradiction = if s.options.neighbours > 0 {
+        format!(
+            " or contradiction > {}; {} above the contradiction threshold",
+            s.options.flag_contradiction, s.contradicting_frames
+        )
+    } else {
+        String::new()
+    };
     writeln!(
         w,
-        "flagged: {} frames in {} segments ({} frames after the starts of surprise > {} or \
-         contradiction > {}, {} of them by contradiction); episodes {:?}",
+        "flagged: {} frames in {} segments ({} frames after the starts of surprise > {}{}); \
+         episodes {:?}",
         s.flagged_frames,
         s.segments,
         s.surprising_frames,
         s.options.flag_surprise,
-        s.options.flag_contradiction,
-        s.contradicting_frames,
+        contradiction,
         s.flagged_episodes
     )?;
     if let Some(t) = &s.truth {

@@ -407,8 +407,9 @@ fn log_episode(
         rec.set_duration_secs("timestamp", s.start_frame as f64 / fps);
         rec.set_timestamp_nanos_since_epoch("log_time", s.start_log_time_ns);
         let text = format!(
-            "segment {}: frames {}..{} ({:.1}-{:.1} s of {}), mean surprise {:.1}, mean weight \
-             {:.3}, mean logp {:.2} (min {:.2}): the policy finds these actions unlikely",
+            "segment {}: frames {}..{} ({:.1}-{:.1} s of {}), mean surprise {:.1}, mean \
+             contradiction of the other drives {:.1}, mean weight {:.3}, mean logp {:.2} (min \
+             {:.2}): the policy or the other drives' actions at these images say otherwise",
             s.segment_index,
             s.start_frame,
             s.end_frame,
@@ -416,6 +417,7 @@ fn log_episode(
             s.end_frame as f64 / fps,
             s.source_file,
             s.mean_surprise,
+            s.mean_contradiction,
             s.mean_weight,
             s.mean_logp,
             s.min_logp
