@@ -114,7 +114,7 @@ impl Curation {
     /// Reads `samples.parquet`, `segments.parquet` and `episodes.parquet` of a scores folder,
     /// checked against `ds`.
     pub fn read(dir: &Path, ds: &Dataset) -> Result<Curation> {
-        // A column missing is most likely scores of an older qbc (`surprise`, `mean_surprise`).
+        // A column missing is most likely scores of an older qbc (`surprise`, `contradiction`).
         let older = |e: qbc_schemas::Error| {
             Error::Options(format!(
                 "{e} (scores of an older qbc? run `qbc score` again)"
