@@ -48,20 +48,15 @@ pub struct Thumbnails {
 }
 
 impl Thumbnails {
-    /// The thumbnails of every frame of `ds`, in dataset order; a few episodes are decoded at
-    /// a time, in parallel. `progress` advances by the frames read.
+    /// The thumbnails of every frame of `ds`, in dataset order (`Frames::each_episode`: a few
+    /// episodes decoded at a time). `progress` advances by the frames read.
     pub fn of(ds: &Dataset, progress: &dyn Progress) -> Result<Thumbnails> {
         let mut out = Thumbnails::default();
-        let group = 2 * rayon::current_num_threads().max(1);
-        for episodes in ds.episodes.chunks(group) {
-            let decoded: Vec<Frames> = (episodes.par_iter())
-                .map(|e| Frames::episode(ds, e))
-                .collect::<std::result::Result<_, _>>()?;
-            for f in &decoded {
-                out.push(f);
-                progress.advance(f.len() as u64);
-            }
-        }
+        Frames::each_episode(ds, |f| -> Result<()> {
+            out.push(&f);
+            progress.advance(f.len() as u64);
+            Ok(())
+        })?;
         Ok(out)
     }
 

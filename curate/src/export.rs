@@ -104,12 +104,7 @@ pub struct Kept {
 pub fn export(ds: &Dataset, scores: &Path, out: &Path, o: &ExportOptions) -> Result<ExportSummary> {
     let dataset = &ds.root;
     let summary: Summary = read_json(&scores.join(files::SUMMARY))?;
-    // A column missing is most likely scores of an older qbc (`contradiction`, 2026-12-23).
-    let samples = curation::read_samples(&scores.join(files::SAMPLES)).map_err(|e| {
-        Error::Options(format!(
-            "{e} (scores of an older qbc? run `qbc score` again)"
-        ))
-    })?;
+    let samples = curation::read_samples(&scores.join(files::SAMPLES))?;
     if samples.len() as u64 != ds.info.total_frames {
         return Err(Error::Options(format!(
             "{} scores {} frames but {} has {}: score this dataset first",

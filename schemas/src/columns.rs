@@ -85,18 +85,34 @@ impl<'a, T> BatchBuilder<'a, T> {
 pub(crate) struct Columns<'a> {
     batch: &'a RecordBatch,
     path: &'a Path,
+    hint: &'static str,
 }
 
 impl<'a> Columns<'a> {
     /// The columns of `batch`, read from `path`.
     pub fn new(batch: &'a RecordBatch, path: &'a Path) -> Self {
-        Columns { batch, path }
+        Columns {
+            batch,
+            path,
+            hint: "",
+        }
+    }
+
+    /// The same, with `hint` added to every missing-column error: what most likely wrote
+    /// such a file.
+    pub fn with_hint(self, hint: &'static str) -> Self {
+        Columns { hint, ..self }
     }
 
     fn bad(&self, name: &str) -> Error {
+        let hint = if self.hint.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", self.hint)
+        };
         Error::layout(
             self.path,
-            format!("column {name} missing or of another type"),
+            format!("column {name} missing or of another type{hint}"),
         )
     }
 

@@ -148,6 +148,10 @@ mod col {
     pub const REASON: &str = "reason";
 }
 
+/// Said of a scores table that lacks a column: columns were added since (`surprise`,
+/// `contradiction`, …), so it most likely comes from an older qbc.
+const OLDER_SCORES: &str = "scores of an older qbc? run `qbc score` again";
+
 /// Writes `samples.parquet` atomically.
 pub fn write_samples(path: &Path, rows: &[SampleScore]) -> Result<()> {
     let batch = BatchBuilder::new(rows)
@@ -169,7 +173,7 @@ pub fn write_samples(path: &Path, rows: &[SampleScore]) -> Result<()> {
 pub fn read_samples(path: &Path) -> Result<Vec<SampleScore>> {
     let mut out = Vec::new();
     for b in io::read_parquet(path, None)? {
-        let c = Columns::new(&b, path);
+        let c = Columns::new(&b, path).with_hint(OLDER_SCORES);
         let (e, f, i, t) = (
             c.i64(col::EPISODE_INDEX)?,
             c.i64(col::FRAME_INDEX)?,
@@ -223,7 +227,7 @@ pub fn write_segments(path: &Path, rows: &[Segment]) -> Result<()> {
 pub fn read_segments(path: &Path) -> Result<Vec<Segment>> {
     let mut out = Vec::new();
     for b in io::read_parquet(path, None)? {
-        let c = Columns::new(&b, path);
+        let c = Columns::new(&b, path).with_hint(OLDER_SCORES);
         let (s, e, f0, f1, t0, t1) = (
             c.i64(col::SEGMENT_INDEX)?,
             c.i64(col::EPISODE_INDEX)?,
@@ -285,7 +289,7 @@ pub fn write_episode_scores(path: &Path, rows: &[EpisodeScore]) -> Result<()> {
 pub fn read_episode_scores(path: &Path) -> Result<Vec<EpisodeScore>> {
     let mut out = Vec::new();
     for b in io::read_parquet(path, None)? {
-        let c = Columns::new(&b, path);
+        let c = Columns::new(&b, path).with_hint(OLDER_SCORES);
         let (e, t0, t1, from, to, n) = (
             c.i64(col::EPISODE_INDEX)?,
             c.i64(col::START_LOG_TIME_NS)?,
@@ -368,6 +372,12 @@ mod tests {
         let path = dir.path().join(files::SEGMENTS);
         write_segments(&path, &segments)?;
         assert_eq!(read_segments(&path)?, segments);
+        // A table without a column is most likely an older qbc's: the error says what to do.
+        let older = read_samples(&path)
+            .map(|_| ())
+            .expect_err("a segments table read as samples")
+            .to_string();
+        assert!(older.contains("run `qbc score` again"), "{older}");
         let episodes = vec![EpisodeScore {
             episode_index: 1,
             source_file: "ride.mcap".into(),

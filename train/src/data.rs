@@ -67,19 +67,32 @@ impl Frames {
             log_time_ns: Vec::new(),
             size: (h as usize, w as usize),
         };
+        Self::each_episode(ds, |f| -> Result<()> {
+            out.images.extend(f.images);
+            out.actions.extend(f.actions);
+            out.episodes.extend(f.episodes);
+            out.log_time_ns.extend(f.log_time_ns);
+            Ok(())
+        })?;
+        Ok(out)
+    }
+
+    /// Decodes every episode of `ds` and gives each to `visit`, in episode order: a few
+    /// episodes at a time decode in parallel, so memory holds a few episodes, not the dataset.
+    pub fn each_episode<E: From<Error>>(
+        ds: &Dataset,
+        mut visit: impl FnMut(Frames) -> std::result::Result<(), E>,
+    ) -> std::result::Result<(), E> {
         let group = 2 * rayon::current_num_threads().max(1);
         for episodes in ds.episodes.chunks(group) {
             let decoded: Vec<Frames> = (episodes.par_iter())
                 .map(|e| Self::episode(ds, e))
                 .collect::<Result<_>>()?;
             for f in decoded {
-                out.images.extend(f.images);
-                out.actions.extend(f.actions);
-                out.episodes.extend(f.episodes);
-                out.log_time_ns.extend(f.log_time_ns);
+                visit(f)?;
             }
         }
-        Ok(out)
+        Ok(())
     }
 
     /// Decodes the frames of one episode.

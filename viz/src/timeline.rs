@@ -114,13 +114,7 @@ impl Curation {
     /// Reads `samples.parquet`, `segments.parquet` and `episodes.parquet` of a scores folder,
     /// checked against `ds`.
     pub fn read(dir: &Path, ds: &Dataset) -> Result<Curation> {
-        // A column missing is most likely scores of an older qbc (`surprise`, `contradiction`).
-        let older = |e: qbc_schemas::Error| {
-            Error::Options(format!(
-                "{e} (scores of an older qbc? run `qbc score` again)"
-            ))
-        };
-        let samples = read_samples(&dir.join(files::SAMPLES)).map_err(older)?;
+        let samples = read_samples(&dir.join(files::SAMPLES))?;
         if samples.len() as u64 != ds.info.total_frames {
             return Err(Error::Options(format!(
                 "{} scores {} frames, {} has {}: score this dataset first",
@@ -138,8 +132,8 @@ impl Curation {
                 s.index
             )));
         }
-        let segments = read_segments(&dir.join(files::SEGMENTS)).map_err(older)?;
-        let episodes = read_episode_scores(&dir.join(files::EPISODES)).map_err(older)?;
+        let segments = read_segments(&dir.join(files::SEGMENTS))?;
+        let episodes = read_episode_scores(&dir.join(files::EPISODES))?;
         Ok(Curation {
             samples,
             segments,
