@@ -405,9 +405,9 @@ pub struct ScoreArgs {
     /// a policy that fits the frame goes this far out with odds e^−NATS).
     #[arg(long, default_value_t = scoring().flag_surprise, value_name = "NATS")]
     pub flag_surprise: f64,
-    /// Frames of other episodes with the nearest images (24x24 grey thumbnails) each frame's
-    /// action is compared with; 0 compares none. The search is exhaustive: its time grows with
-    /// the square of the frames (8 s for 15 000 frames on 2 cores).
+    /// Other episodes each frame's action is compared with: the K whose nearest image (24x24
+    /// grey thumbnails) is nearest, one frame each; 0 compares none. The search is exhaustive:
+    /// its time grows with the square of the frames (8 s for 15 000 frames on 2 cores).
     #[arg(long, default_value_t = scoring().neighbours, value_name = "K")]
     pub neighbours: usize,
     /// The least spread of the neighbours' actions per dimension (action units): agreeing
@@ -415,8 +415,8 @@ pub struct ScoreArgs {
     #[arg(long, default_value_t = scoring().neighbour_floor, value_name = "SPREAD")]
     pub neighbour_floor: f64,
     /// A frame is also surprising when ½·Σ((a − m)/s)² of its action against its neighbours'
-    /// mean m and spread s exceeds this (nats): it contradicts the other demonstrations,
-    /// whatever the policy learned.
+    /// median m and robust spread s (1.4826 × MAD) exceeds this (nats): it contradicts the
+    /// other demonstrations, whatever the policy learned.
     #[arg(long, default_value_t = scoring().flag_contradiction, value_name = "NATS")]
     pub flag_contradiction: f64,
     /// The first seconds of every episode are never flagged (setting off from rest).

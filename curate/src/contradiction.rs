@@ -3,11 +3,18 @@
 //!
 //! Why beside the policy's surprise: a policy trained long at a small learning rate (the
 //! paper's defaults) learns a wrong drive by heart, and then its surprise at that drive is a
-//! fitted frame's (BENCHMARKS, "Curation against the simulator's truth"). The frames of other
-//! episodes whose images are nearest are a judge that never saw the drive: where most drivers
-//! braked at an image and this one drove on, the action contradicts them whatever the policy
-//! learned. Where the drivers themselves differ at an image (a start from rest, a corner
-//! taken early or late) the neighbours' spread is wide and nothing is contradicted.
+//! fitted frame's (BENCHMARKS, "Curation against the simulator's truth"). The other episodes
+//! are a judge that never saw the drive: from each of the `k` nearest, its frame whose image is
+//! nearest. Where most drivers braked at an image and this one drove on, the action contradicts
+//! their median whatever the policy learned. Where the drivers themselves differ at an image (a
+//! start from rest, a corner taken early or late) their spread is wide and nothing is
+//! contradicted.
+//!
+//! Why one frame per episode and a median: the judges must be many drivers and their majority.
+//! Sixteen frames of one drive are one opinion, and the mean and variance of the neighbours let
+//! two drives that stopped past the corner (two no-stop drives) vouch for each other; they went
+//! unflagged at the paper's defaults until the rule became one frame each of 16 episodes, their
+//! median and `1.4826 × MAD` (BENCHMARKS, "One frame per episode, the median").
 //!
 //! Images are compared as grey thumbnails ([`THUMBNAIL_SIDE`] squared block means): coarse
 //! enough that a frame's noise and a few pixels of offset do not matter, fine enough that the
@@ -23,6 +30,7 @@ use qbc_schemas::{Dataset, Progress};
 use qbc_train::Frames;
 
 use crate::error::{Error, Result};
+use crate::score::robust_location_scale;
 
 /// Side of the grey thumbnail a frame is compared by (pixels).
 pub const THUMBNAIL_SIDE: usize = 24;
@@ -105,8 +113,9 @@ impl Thumbnails {
     }
 }
 
-/// Every frame's [`contradiction`] of its `k` nearest frames in other episodes of `ds`, in
-/// dataset order; `progress` counts the frames read, then the frames searched.
+/// Every frame's [`contradiction`] of the nearest frames of its `k` nearest other episodes
+/// of `ds` ([`nearest_in_other_episodes`]), in dataset order; `progress` counts the frames
+/// read, then the frames searched.
 pub fn contradictions(
     ds: &Dataset,
     k: usize,
@@ -126,17 +135,27 @@ pub fn contradictions(
     Ok(contradiction(&thumbnails.actions, &near, floor))
 }
 
-/// For every frame, the `k` frames of *other* episodes with the nearest thumbnails (squared
-/// Euclidean distance, ties to the lower index), nearest first; fewer when the other episodes
-/// hold fewer frames. `progress` advances by the frames done.
+/// For every frame, the nearest frame of each of the `k` *other* episodes that come nearest
+/// (squared Euclidean distance between thumbnails, ties to the lower index), nearest first;
+/// fewer when there are fewer other episodes. One frame per episode: `k` drivers judge, so
+/// two wrong drives alike (two drivers who drove on at the sign) cannot vouch for each other
+/// with all their frames. `progress` advances by the frames done.
 pub fn nearest_in_other_episodes(
     t: &Thumbnails,
     k: usize,
     progress: &dyn Progress,
 ) -> Result<Vec<Vec<u32>>> {
     let (n, d) = (t.len(), t.side * t.side);
-    // No frame has more neighbours than there are frames: a huge `k` reserves nothing.
-    let k = k.min(n);
+    // Episodes as dense slots, so that a row keeps one best frame per episode in a vector.
+    let mut slot_of = std::collections::HashMap::new();
+    let slots: Vec<usize> = (t.episodes.iter())
+        .map(|&e| {
+            let next = slot_of.len();
+            *slot_of.entry(e).or_insert(next)
+        })
+        .collect();
+    let episodes = slot_of.len();
+    let k = k.min(episodes.saturating_sub(1));
     if n == 0 || k == 0 {
         return Ok(vec![Vec::new(); n]);
     }
@@ -157,19 +176,19 @@ pub fn nearest_in_other_episodes(
         let found: Vec<Vec<u32>> = (dots.par_chunks_exact(n).enumerate())
             .map(|(r, dot)| {
                 let i = start + r;
-                // The k nearest so far, nearest first: a frame enters only when it is nearer
-                // than the last, so a row costs one pass over the frames and no buffer of them.
-                let mut nearest: Vec<(f32, u32)> = Vec::with_capacity(k + 1);
-                for j in (0..n).filter(|&j| t.episodes[j] != t.episodes[i]) {
+                // Each episode's nearest frame so far: strictly nearer replaces, so ties keep
+                // the lower index.
+                let mut best = vec![(f32::INFINITY, u32::MAX); episodes];
+                for j in (0..n).filter(|&j| slots[j] != slots[i]) {
                     let d = norms[i] + norms[j] - 2.0 * dot[j];
-                    if nearest.len() == k && nearest[k - 1].0 <= d {
-                        continue;
+                    if d < best[slots[j]].0 {
+                        best[slots[j]] = (d, j as u32);
                     }
-                    // After the equal ones: j grows, so ties keep the lower index first.
-                    let at = nearest.partition_point(|&(e, _)| e <= d);
-                    nearest.insert(at, (d, j as u32));
-                    nearest.truncate(k);
                 }
+                let mut nearest: Vec<(f32, u32)> =
+                    best.into_iter().filter(|&(_, j)| j != u32::MAX).collect();
+                nearest.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                nearest.truncate(k);
                 nearest.into_iter().map(|(_, j)| j).collect()
             })
             .collect();
@@ -179,24 +198,31 @@ pub fn nearest_in_other_episodes(
     Ok(out)
 }
 
+/// Fewer neighbours than this are no majority (the median of two is their mean): such a frame
+/// contradicts nothing.
+pub const MIN_NEIGHBOURS: usize = 3;
+
 /// The contradiction `½·Σ((a − m)/s)²` of each frame's action `a` with its neighbours'
-/// actions (nats, as the policy's surprise): `m` their mean and `s² = v + floor²`, `v` their
-/// variance per dimension. `floor` is the spread below which neighbours that agree are not
-/// trusted further (the joystick's own noise); a frame without neighbours contradicts
-/// nothing (0).
+/// actions (nats, as the policy's surprise), per dimension `m` their median and
+/// `s² = r² + floor²`, `r` their robust spread (`1.4826 × MAD`, [`robust_location_scale`]).
+/// Median and MAD because the judges are the majority: one neighbour that also stopped where
+/// the rest drove on neither moves `m` nor widens `s` (with the mean and variance two such
+/// neighbours of sixteen tripled `s²`). `floor` is the spread below which neighbours that agree
+/// are not trusted further (the joystick's own noise); a frame with fewer than
+/// [`MIN_NEIGHBOURS`] contradicts nothing (0).
 pub fn contradiction(actions: &[[f32; 2]], neighbours: &[Vec<u32>], floor: f64) -> Vec<f64> {
     (actions.iter().zip(neighbours))
         .map(|(a, near)| {
-            if near.is_empty() {
+            if near.len() < MIN_NEIGHBOURS {
                 return 0.0;
             }
-            let k = near.len() as f64;
             (0..2)
                 .map(|dim| {
-                    let values = near.iter().map(|&j| f64::from(actions[j as usize][dim]));
-                    let mean = values.clone().sum::<f64>() / k;
-                    let var = values.map(|v| (v - mean).powi(2)).sum::<f64>() / k;
-                    0.5 * (f64::from(a[dim]) - mean).powi(2) / (var + floor * floor)
+                    let values: Vec<f64> = (near.iter())
+                        .map(|&j| f64::from(actions[j as usize][dim]))
+                        .collect();
+                    let (median, spread) = robust_location_scale(&values);
+                    0.5 * (f64::from(a[dim]) - median).powi(2) / (spread.powi(2) + floor * floor)
                 })
                 .sum()
         })
@@ -220,30 +246,31 @@ mod tests {
     }
 
     #[test]
-    fn neighbours_come_from_other_episodes_nearest_first() -> Result<()> {
+    fn the_nearest_frame_of_each_nearest_other_episode_nearest_first() -> Result<()> {
         let t = thumbs(
             &[0.0, 0.1, 0.5, 0.45, 0.95],
             &[0, 0, 1, 1, 2],
             &[[0.0; 2]; 5],
         );
         let near = nearest_in_other_episodes(&t, 2, &Silent)?;
-        // Frame 0 (level 0): its own episode's 0.1 is skipped; 0.45 then 0.5.
-        assert_eq!(near[0], vec![3, 2]);
-        // Frame 2 (0.5): 0.1 at 0.16, then 0.95 at 0.2025.
+        // Frame 0 (level 0): its own episode's 0.1 is skipped; episode 1's nearest is 0.45
+        // (not 0.5 as well), then episode 2's 0.95.
+        assert_eq!(near[0], vec![3, 4]);
+        // Frame 2 (0.5): episode 0's 0.1 at 0.16, then episode 2's 0.95 at 0.2025.
         assert_eq!(near[2], vec![1, 4]);
-        assert_eq!(near[4], vec![2, 3]);
-        // Asking for more than the other episodes hold gives them all (and reserves no more).
-        assert_eq!(
-            nearest_in_other_episodes(&t, usize::MAX, &Silent)?[4],
-            vec![2, 3, 1, 0]
-        );
+        assert_eq!(near[4], vec![2, 1]);
+        // Asking for more than there are other episodes gives one frame of each (and reserves
+        // no more).
+        let all = nearest_in_other_episodes(&t, usize::MAX, &Silent)?;
+        assert_eq!((all[4].clone(), all[0].clone()), (vec![2, 1], vec![3, 4]));
         Ok(())
     }
 
     #[test]
     fn ties_go_to_the_lower_index_and_one_episode_has_no_neighbours() -> Result<()> {
-        let t = thumbs(&[0.5; 4], &[0, 1, 1, 1], &[[0.0; 2]; 4]);
-        assert_eq!(nearest_in_other_episodes(&t, 2, &Silent)?[0], vec![1, 2]);
+        let t = thumbs(&[0.5; 5], &[0, 1, 1, 2, 2], &[[0.0; 2]; 5]);
+        assert_eq!(nearest_in_other_episodes(&t, 2, &Silent)?[0], vec![1, 3]);
+        assert_eq!(nearest_in_other_episodes(&t, 1, &Silent)?[4], vec![0]);
         let alone = thumbs(&[0.5; 2], &[3, 3], &[[0.0; 2]; 2]);
         assert_eq!(
             nearest_in_other_episodes(&alone, 2, &Silent)?,
@@ -253,15 +280,38 @@ mod tests {
     }
 
     #[test]
-    fn contradiction_is_the_squared_distance_in_the_neighbours_spread() {
-        // Frame 0 drives on (1, 0) where its neighbours 1 and 2 stopped (0 and 0.2 forward,
-        // no turn): mean 0.1, variance 0.01, floor 0.1 → s² = 0.02 forward, 0.01 turning.
-        let actions = [[1.0, 0.0], [0.0, 0.0], [0.2, 0.0]];
-        let c = contradiction(&actions, &[vec![1, 2], vec![2], vec![]], 0.1);
-        assert!((c[0] - 0.5 * 0.81 / 0.02).abs() < 1e-5, "{c:?}");
-        // One neighbour: no spread, only the floor: ½·0.04 / 0.01.
-        assert!((c[1] - 2.0).abs() < 1e-5, "{c:?}");
-        assert_eq!(c[2], 0.0);
+    fn contradiction_is_the_squared_distance_from_the_median_in_the_robust_spread() {
+        // Frame 0 drives on (1, 0) where its neighbours 1-3 stopped or crept (0, 0.2 and 0.1
+        // forward, no turn): median 0.1, MAD 0.1, so s² = 0.14826² + 0.1² forward; turning,
+        // all agree with it and add nothing.
+        let actions = [[1.0, 0.0], [0.0, 0.0], [0.2, 0.0], [0.1, 0.0]];
+        let near = [vec![1, 2, 3], vec![2, 3], vec![], vec![0, 1, 2]];
+        let c = contradiction(&actions, &near, 0.1);
+        let expected = 0.5 * 0.81 / (0.14826f64.powi(2) + 0.01);
+        assert!((c[0] - expected).abs() < 1e-4, "{c:?}");
+        // Two neighbours or none are no majority.
+        assert_eq!((c[1], c[2]), (0.0, 0.0));
+        // Frame 3 (0.1) against 1, 0 and 0.2: median 0.2, MAD 0.2, ½·0.1² / (0.29652² + 0.01).
+        let expected = 0.5 * 0.01 / (0.29652f64.powi(2) + 0.01);
+        assert!((c[3] - expected).abs() < 1e-4, "{c:?}");
+    }
+
+    #[test]
+    fn one_neighbour_that_also_stopped_does_not_excuse_a_stop() {
+        // Frame 0 stopped where four of five neighbours drove on at 0.45-0.55 and one stopped
+        // too: median 0.5, MAD 0.05, so s² = 0.07413² + 0.05². The mean (0.4) and variance
+        // (0.0425) would have made it 0.5·0.16/0.045 ≈ 1.8 nats, nothing.
+        let actions = [
+            [0.0, 0.0],
+            [0.5, 0.0],
+            [0.55, 0.0],
+            [0.45, 0.0],
+            [0.0, 0.0],
+            [0.5, 0.0],
+        ];
+        let c = contradiction(&actions, &[vec![1, 2, 3, 4, 5]], 0.05);
+        let expected = 0.5 * 0.25 / (0.07413f64.powi(2) + 0.0025);
+        assert!((c[0] - expected).abs() < 1e-3 && c[0] > 15.0, "{c:?}");
     }
 
     #[test]

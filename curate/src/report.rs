@@ -285,12 +285,15 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
         neighbours = if o.neighbours > 0 {
             format!(
                 "A policy trained long learns a wrong drive by heart and is no longer \
-                 surprised by it, so each frame is also compared with the {k} frames of other \
-                 episodes whose images are nearest ({side}x{side} grey thumbnails; --neighbours): it is \
-                 surprising, too, when ½·Σ((a − m)/s)² of its action against their mean m and \
-                 spread s (at least {floor} per dimension, --neighbour-floor) exceeds {fc} nats \
-                 (--flag-contradiction; {c} frames after the starts). Where the drivers \
-                 themselves differ at an image, the spread is wide and nothing is contradicted.",
+                 surprised by it, so each frame is also compared with what {k} other drivers \
+                 did: the frame of each of the {k} other episodes whose image is nearest \
+                 ({side}x{side} grey thumbnails; --neighbours). It is surprising, too, when \
+                 ½·Σ((a − m)/s)² of its action against their median m and robust spread s \
+                 (1.4826 × MAD, at least {floor} per dimension, --neighbour-floor) exceeds {fc} \
+                 nats (--flag-contradiction; {c} frames after the starts): one frame per episode \
+                 and the median, so that two wrong drives alike cannot vouch for each other. \
+                 Where the drivers themselves differ at an image, the spread is wide and nothing \
+                 is contradicted.",
                 k = o.neighbours,
                 side = crate::contradiction::THUMBNAIL_SIDE,
                 floor = o.neighbour_floor,

@@ -44,13 +44,13 @@ pub struct ScoreOptions {
     pub batch_size: usize,
     /// A frame is surprising when its surprise `½·Σ((a − μ)/σ)²` exceeds this (nats).
     pub flag_surprise: f64,
-    /// Frames of other episodes each frame is compared with ([`crate::contradiction`]); 0
-    /// compares none.
+    /// Other episodes each frame is compared with, by their nearest frame each
+    /// ([`crate::contradiction`]); 0 compares none.
     pub neighbours: usize,
     /// The least spread of the neighbours' actions, per dimension (action units).
     pub neighbour_floor: f64,
     /// A frame is also surprising when its action's contradiction of its neighbours
-    /// `½·Σ((a − m)/s)²` exceeds this (nats).
+    /// `½·Σ((a − m)/s)²` (median `m`, robust spread `s`) exceeds this (nats).
     pub flag_contradiction: f64,
     /// The first seconds of every episode are never flagged: the chair sets off from rest.
     pub skip_start_s: f64,
@@ -273,8 +273,8 @@ pub fn score(ds: &Dataset, run: &Run, o: &ScoreOptions, progress: &dyn Progress)
     score_with(ds, run, o, &contradiction, progress)
 }
 
-/// Every frame's contradiction of its `o.neighbours` nearest images in other episodes (none
-/// when that is 0). It depends on the dataset alone: scoring several runs of one dataset
+/// Every frame's contradiction of the nearest images of its `o.neighbours` nearest other
+/// episodes (none when that is 0). It depends on the dataset alone: scoring several runs of one dataset
 /// (`qbc demo`) computes it once and passes it to [`score_with`].
 pub fn neighbour_contradictions(
     ds: &Dataset,
