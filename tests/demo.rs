@@ -68,10 +68,10 @@ fn quick_demo_compares_both_q_and_ranks_a_bad_drive_lowest() {
     let episodes = &results[1]["seeds"][0]["agreement"]["episodes"];
     assert_eq!(episodes["flagged"], episodes["both"], "{episodes}");
     assert!(episodes["both"].as_u64() >= Some(1), "{episodes}");
-    // The flags against the truth, frame by frame: measured precision 0.99 (169 of 170) and
-    // recall 0.64 (169 of 263; the no-stop drive's stop is learned from, at this scale), at
-    // 2026-12-19's rule; asserted with margins of 0.09 and 0.14. The full-size figures, with
-    // every bad drive found, are in BENCHMARKS ("Curation against the simulator's truth").
+    // The flags against the truth, frame by frame: measured precision 0.996 (245 of 246) and
+    // recall 0.93 (245 of 263) at bbea680's rule (0.99 and 0.64 with the policy's surprise
+    // alone); asserted with margins of 0.09 and 0.13. The full-size figures are in BENCHMARKS
+    // ("Curation against the simulator's truth").
     let frames = &results[1]["seeds"][0]["agreement"]["frames"];
     let n = |k: &str| {
         frames[k]
@@ -79,7 +79,15 @@ fn quick_demo_compares_both_q_and_ranks_a_bad_drive_lowest() {
             .unwrap_or_else(|| panic!("{k}: {frames}"))
     };
     assert!(n("both") >= 0.9 * n("flagged"), "precision: {frames}");
-    assert!(n("both") >= 0.5 * n("wrong"), "recall: {frames}");
+    assert!(n("both") >= 0.8 * n("wrong"), "recall: {frames}");
+    // q = 1 learns the bad drives, but the other drives still contradict them (a comparison
+    // that needs no policy): both found, no clean one (measured 2 of 2, frames 207 of 207).
+    let episodes = &results[0]["seeds"][0]["agreement"]["episodes"];
+    assert_eq!(
+        (episodes["flagged"].as_u64(), episodes["both"].as_u64()),
+        (Some(2), Some(2)),
+        "q = 1: {episodes}"
+    );
     let table = r["table"].as_str().expect("table");
     for row in [
         "held-out NLL",
