@@ -406,7 +406,8 @@ pub struct ScoreArgs {
     #[arg(long, default_value_t = scoring().flag_surprise, value_name = "NATS")]
     pub flag_surprise: f64,
     /// Other episodes each frame's action is compared with: the K whose nearest image (24x24
-    /// grey thumbnails) is nearest, one frame each; 0 compares none. The search is exhaustive:
+    /// grey thumbnails) is nearest, one frame each; 0 compares none, at least 3 otherwise (a
+    /// majority; fewer other episodes than 3 compare nothing). The search is exhaustive:
     /// its time grows with the square of the frames (4.5 s for 15 000 frames on 2 cores).
     #[arg(long, default_value_t = scoring().neighbours, value_name = "K")]
     pub neighbours: usize,

@@ -70,7 +70,7 @@ fn quick_demo_compares_both_q_and_ranks_a_bad_drive_lowest() {
     assert!(episodes["both"].as_u64() >= Some(1), "{episodes}");
     // The flags against the truth, frame by frame: measured precision 0.996 (245 of 246) and
     // recall 0.93 (245 of 263) at bbea680's rule (0.99 and 0.64 with the policy's surprise
-    // alone); asserted with margins of 0.09 and 0.13. The full-size figures are in BENCHMARKS
+    // alone); asserted with margins of 0.096 and 0.13. The full-size figures are in BENCHMARKS
     // ("Curation against the simulator's truth").
     let frames = &results[1]["seeds"][0]["agreement"]["frames"];
     let n = |k: &str| {

@@ -101,6 +101,8 @@ fn saved_recordings_hold_every_entity_on_the_three_timelines() {
             "curation/rho",
             "curation/weight",
             "curation/flagged",
+            "curation/surprise",
+            "curation/contradiction",
             "observation.image/attention/original",
             "observation.image/attention/normalised",
             "observation.image/attention/fully_connected",

@@ -185,11 +185,16 @@ pub fn nearest_in_other_episodes(
                         best[slots[j]] = (d, j as u32);
                     }
                 }
-                let mut nearest: Vec<(f32, u32)> =
-                    best.into_iter().filter(|&(_, j)| j != u32::MAX).collect();
-                nearest.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-                nearest.truncate(k);
-                nearest.into_iter().map(|(_, j)| j).collect()
+                best.retain(|&(_, j)| j != u32::MAX);
+                let order =
+                    |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+                let k = k.min(best.len());
+                if k > 0 && k < best.len() {
+                    best.select_nth_unstable_by(k - 1, order);
+                }
+                best[..k].sort_unstable_by(order);
+                // A fresh row of k: `best` holds one entry per episode and is dropped here.
+                best[..k].iter().map(|&(_, j)| j).collect()
             })
             .collect();
         out.extend(found);
@@ -206,7 +211,7 @@ pub const MIN_NEIGHBOURS: usize = 3;
 /// actions (nats, as the policy's surprise), per dimension `m` their median and
 /// `s² = r² + floor²`, `r` their robust spread (`1.4826 × MAD`, [`robust_location_scale`]).
 /// Median and MAD because the judges are the majority: one neighbour that also stopped where
-/// the rest drove on neither moves `m` nor widens `s` (with the mean and variance two such
+/// the rest drove on barely moves `m` and does not widen `s` (with the mean and variance two such
 /// neighbours of sixteen tripled `s²`). `floor` is the spread below which neighbours that agree
 /// are not trusted further (the joystick's own noise); a frame with fewer than
 /// [`MIN_NEIGHBOURS`] contradicts nothing (0).
@@ -259,8 +264,7 @@ mod tests {
         // Frame 2 (0.5): episode 0's 0.1 at 0.16, then episode 2's 0.95 at 0.2025.
         assert_eq!(near[2], vec![1, 4]);
         assert_eq!(near[4], vec![2, 1]);
-        // Asking for more than there are other episodes gives one frame of each (and reserves
-        // no more).
+        // Asking for more than there are other episodes gives one frame of each.
         let all = nearest_in_other_episodes(&t, usize::MAX, &Silent)?;
         assert_eq!((all[4].clone(), all[0].clone()), (vec![2, 1], vec![3, 4]));
         Ok(())
@@ -300,7 +304,7 @@ mod tests {
     fn one_neighbour_that_also_stopped_does_not_excuse_a_stop() {
         // Frame 0 stopped where four of five neighbours drove on at 0.45-0.55 and one stopped
         // too: median 0.5, MAD 0.05, so s² = 0.07413² + 0.05². The mean (0.4) and variance
-        // (0.0425) would have made it 0.5·0.16/0.045 ≈ 1.8 nats, nothing.
+        // (0.041) would have made it 0.5·0.16/0.0435 ≈ 1.8 nats, nothing.
         let actions = [
             [0.0, 0.0],
             [0.5, 0.0],

@@ -11,6 +11,7 @@ use qbc_train::attention::{Backprojection, Variant, attention_maps};
 use qbc_train::plot::{self, BarChart, Chart, LineChart, Series};
 use qbc_train::{Frames, Policy};
 
+use crate::contradiction::MIN_NEIGHBOURS;
 use crate::error::Result;
 use crate::score::{MIN_EPISODES_FOR_Z, ScoreOptions, Scores};
 
@@ -282,7 +283,7 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
         },
         q = s.q,
         mean_rho = s.mean_rho,
-        neighbours = if o.neighbours > 0 {
+        neighbours = if o.neighbours > 0 && s.episodes > MIN_NEIGHBOURS {
             format!(
                 "A policy trained long learns a wrong drive by heart and is no longer \
                  surprised by it, so each frame is also compared with what {k} other drivers \
@@ -294,11 +295,17 @@ pub fn build(scores: &Scores, ds: &Dataset, policy: Option<&Policy>) -> Result<R
                  and the median, so that two wrong drives alike cannot vouch for each other. \
                  Where the drivers themselves differ at an image, the spread is wide and nothing \
                  is contradicted.",
-                k = o.neighbours,
+                k = o.neighbours.min(s.episodes - 1),
                 side = crate::contradiction::THUMBNAIL_SIDE,
                 floor = o.neighbour_floor,
                 fc = o.flag_contradiction,
                 c = s.contradicting_frames,
+            )
+        } else if o.neighbours > 0 {
+            format!(
+                "Frames were not compared with other episodes': {} episodes leave each frame \
+                 fewer than {MIN_NEIGHBOURS} others to judge it, no majority.",
+                s.episodes
             )
         } else {
             "Frames were not compared with other episodes' (--neighbours 0).".to_string()

@@ -30,7 +30,7 @@ use qbc_schemas::curation::{EpisodeScore, SampleScore, Segment};
 use qbc_schemas::{Dataset, Prediction, Progress};
 use qbc_train::Run;
 
-use crate::contradiction::contradictions;
+use crate::contradiction::{MIN_NEIGHBOURS, contradictions};
 use crate::error::{Error, Result};
 
 /// How frames, segments and episodes are flagged; every threshold is a CLI flag. (Options of
@@ -45,7 +45,8 @@ pub struct ScoreOptions {
     /// A frame is surprising when its surprise `½·Σ((a − μ)/σ)²` exceeds this (nats).
     pub flag_surprise: f64,
     /// Other episodes each frame is compared with, by their nearest frame each
-    /// ([`crate::contradiction`]); 0 compares none.
+    /// ([`crate::contradiction`]); 0 compares none, and fewer than
+    /// [`crate::contradiction::MIN_NEIGHBOURS`] are refused (no majority).
     pub neighbours: usize,
     /// The least spread of the neighbours' actions, per dimension (action units).
     pub neighbour_floor: f64,
@@ -89,6 +90,13 @@ impl ScoreOptions {
                     "{flag} must be a finite number ≥ 0, not {v}"
                 )));
             }
+        }
+        if (1..MIN_NEIGHBOURS).contains(&self.neighbours) {
+            return Err(Error::Options(format!(
+                "--neighbours must be 0 (no comparison) or at least {MIN_NEIGHBOURS}, not {}: \
+                 fewer other episodes are no majority",
+                self.neighbours
+            )));
         }
         // Neighbours that agree exactly would divide by a spread of 0 (or, squared, of an
         // underflow).
@@ -274,8 +282,8 @@ pub fn score(ds: &Dataset, run: &Run, o: &ScoreOptions, progress: &dyn Progress)
 }
 
 /// Every frame's contradiction of the nearest images of its `o.neighbours` nearest other
-/// episodes (none when that is 0). It depends on the dataset alone: scoring several runs of one dataset
-/// (`qbc demo`) computes it once and passes it to [`score_with`].
+/// episodes (none when that is 0). It depends on the dataset alone: scoring several runs of
+/// one dataset (`qbc demo`) computes it once and passes it to [`score_with`].
 pub fn neighbour_contradictions(
     ds: &Dataset,
     o: &ScoreOptions,
@@ -785,7 +793,7 @@ mod tests {
     }
 
     #[test]
-    fn strength_is_the_larger_ratio_to_its_threshold_and_tiny_floors_are_refused() {
+    fn strength_is_the_larger_ratio_to_its_threshold_and_tiny_floors_and_juries_are_refused() {
         let o = ScoreOptions::default();
         // 30 / 20 against 10 / 20; then 50 / 20 wins.
         assert_eq!(o.strength(30.0, 10.0), 1.5);
@@ -800,6 +808,13 @@ mod tests {
             ..tiny
         };
         assert!(off.check().is_ok(), "no comparison, no floor needed");
+        for (neighbours, ok) in [(1, false), (2, false), (3, true)] {
+            let o = ScoreOptions {
+                neighbours,
+                ..ScoreOptions::default()
+            };
+            assert_eq!(o.check().is_ok(), ok, "--neighbours {neighbours}");
+        }
     }
 
     #[test]

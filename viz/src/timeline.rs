@@ -45,6 +45,11 @@ pub mod entity {
     pub const WEIGHT: &str = "curation/weight";
     /// 1 inside a flagged segment, else 0.
     pub const FLAGGED: &str = "curation/flagged";
+    /// The policy's surprise at the recorded action, `½·Σ((a − μ)/σ)²` (nats).
+    pub const SURPRISE: &str = "curation/surprise";
+    /// How far the recorded action contradicts the other episodes' at the nearest images
+    /// (nats).
+    pub const CONTRADICTION: &str = "curation/contradiction";
     /// A text line at the start of each flagged episode and segment, with why it was flagged.
     pub const SEGMENTS: &str = "curation/segments";
 
@@ -163,6 +168,12 @@ const DATASET: Layout = Layout {
         ),
         ("policy std", &[entity::POLICY_STD]),
         ("q-weight", &[entity::RHO, entity::WEIGHT, entity::FLAGGED]),
+        // The two tests a frame is flagged by, beside each other: which one fired, and by how
+        // far (`qbc score`'s thresholds, 20 nats each by default).
+        (
+            "why flagged: surprise and contradiction (nats)",
+            &[entity::SURPRISE, entity::CONTRADICTION],
+        ),
     ],
     segments: true,
 };
@@ -227,15 +238,15 @@ fn start(rec: &rerun::RecordingStream, attention: &[Variant], layout: &Layout) -
         &lines(["policy forward", "policy turn"]),
     )?;
     rec.log_static(entity::POLICY_STD, &lines(["std forward", "std turn"]))?;
-    rec.log_static(entity::RHO, &rerun::SeriesLines::new().with_names(["rho"]))?;
-    rec.log_static(
-        entity::WEIGHT,
-        &rerun::SeriesLines::new().with_names(["weight"]),
-    )?;
-    rec.log_static(
-        entity::FLAGGED,
-        &rerun::SeriesLines::new().with_names(["flagged"]),
-    )?;
+    for (path, name) in [
+        (entity::RHO, "rho"),
+        (entity::WEIGHT, "weight"),
+        (entity::FLAGGED, "flagged"),
+        (entity::SURPRISE, "surprise"),
+        (entity::CONTRADICTION, "contradiction"),
+    ] {
+        rec.log_static(path, &rerun::SeriesLines::new().with_names([name]))?;
+    }
     Ok(())
 }
 
@@ -372,6 +383,11 @@ fn log_episode(
                 rec.log(
                     entity::FLAGGED,
                     &rerun::Scalars::single(f64::from(u8::from(s.flagged))),
+                )?;
+                rec.log(entity::SURPRISE, &rerun::Scalars::single(s.surprise as f64))?;
+                rec.log(
+                    entity::CONTRADICTION,
+                    &rerun::Scalars::single(s.contradiction as f64),
                 )?;
             }
         }
