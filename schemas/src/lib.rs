@@ -32,12 +32,14 @@ mod episode;
 mod error;
 mod io;
 pub mod layout;
+mod map;
 mod meta;
 mod predictions;
 mod progress;
 mod reader;
 pub mod stats;
 mod tables;
+pub mod trial;
 pub mod truth;
 mod writer;
 
@@ -49,6 +51,7 @@ pub use io::{
     TempFile, create_parent, read_json, recover_replaced, replace_dir, temporary, write_atomic,
     write_atomic_with, write_json,
 };
+pub use map::Map;
 pub use meta::{
     EpisodeMeta, Feature, Info, RawAction, Source, SplitReason, features, stats_from_json,
     stats_to_json,

@@ -18,10 +18,10 @@ use serde::Serialize;
 
 use qbc_ingest::image::{JpegDecode, compressed_frame};
 use qbc_ingest::msg::CompressedImageMsg;
+use qbc_schemas::trial::DriveFrame;
 use qbc_schemas::{Progress, encode_png};
 use qbc_train::attention::{Backprojection, Variant, attention_maps, attention_mass, box_mask};
 use qbc_train::{Policy, Run, hwc_to_chw};
-use qbc_viz::drive::DriveFrame;
 
 use crate::chair::{Chair, Pose, RATE_HZ};
 use crate::course::{Course, Pattern, Route};

@@ -7,7 +7,9 @@ use std::sync::atomic::AtomicBool;
 
 use serde::Serialize;
 
-use crate::attention::{Map, Variant};
+use qbc_schemas::trial::DriveFrame;
+
+use crate::attention::Variant;
 use crate::error::Result;
 use crate::timeline::{Layout, Recordings, Sink, entity, log_frame};
 
@@ -37,23 +39,6 @@ pub mod drive_entity {
     pub const TO_LINE: &str = "closed_loop/to_line";
     /// Lateral offset from the centre line (m, left positive).
     pub const LATERAL: &str = "closed_loop/lateral";
-}
-
-/// One camera frame of a trial.
-#[derive(Debug, Clone, PartialEq)]
-pub struct DriveFrame {
-    /// The frame as the policy saw it (PNG).
-    pub png: Vec<u8>,
-    /// The policy's mean action, which drove the chair.
-    pub action: [f32; 2],
-    /// Attention maps, one per variant logged.
-    pub maps: Vec<Map>,
-    /// The stop sign's box in the frame's pixels `[x0, y0, x1, y1]`.
-    pub sign_box: Option<[f32; 4]>,
-    /// Distance to the stop line along the route (m).
-    pub to_line: f64,
-    /// Lateral offset from the centre line (m).
-    pub lateral: f64,
 }
 
 /// What was logged.
