@@ -19,7 +19,7 @@
 //! Images are compared as grey thumbnails ([`THUMBNAIL_SIDE`] squared block means): coarse
 //! enough that a frame's noise and a few pixels of offset do not matter, fine enough that the
 //! sign's size (its distance) does. The search is exhaustive (`O(frames²)` dot products
-//! through candle's matrix product): 4.5 s for 15 426 frames on two cores (BENCHMARKS), so ten
+//! through candle's matrix product): about 3.5 s for 15 426 frames on two cores (BENCHMARKS), so ten
 //! times the frames take about a hundred times as long. (An approximate index would be a
 //! dependency of its own for a step that is seconds at the scale of a personal dataset.)
 
@@ -39,8 +39,10 @@ pub const THUMBNAIL_SIDE: usize = 24;
 const LUMA: [f32; 3] = [0.299, 0.587, 0.114];
 
 /// Distances computed at once: a block of rows against every frame, this many or one row
-/// (held twice: candle's product and its copy out).
-const BLOCK_DISTANCES: usize = 1 << 24;
+/// (held twice: candle's product and its copy out, 32 MB). `qbc score` searches after the
+/// policy has run, whose freed buffers the allocator keeps: blocks of 2^24 took its peak from
+/// 116 to 320 MB, these to 205 MB at the same speed (BENCHMARKS).
+const BLOCK_DISTANCES: usize = 1 << 22;
 
 /// Every frame of a dataset as a thumbnail, with its recorded action and episode.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -60,7 +62,7 @@ impl Thumbnails {
     /// episodes decoded at a time). `progress` advances by the frames read.
     pub fn of(ds: &Dataset, progress: &dyn Progress) -> Result<Thumbnails> {
         let mut out = Thumbnails::default();
-        Frames::each_episode(ds, |f| -> Result<()> {
+        Frames::each_episode(ds, |_, f| -> Result<()> {
             out.push(&f);
             progress.advance(f.len() as u64);
             Ok(())
@@ -129,8 +131,19 @@ pub fn contradictions(
     );
     let thumbnails = Thumbnails::of(ds, progress)?;
     progress.finish("");
+    contradictions_of(&thumbnails, k, floor, progress)
+}
+
+/// [`contradictions`] of frames already read as `thumbnails`; `progress` counts the frames
+/// searched.
+pub fn contradictions_of(
+    thumbnails: &Thumbnails,
+    k: usize,
+    floor: f64,
+    progress: &dyn Progress,
+) -> Result<Vec<f64>> {
     progress.start("finding neighbours", thumbnails.len() as u64, "frames");
-    let near = nearest_in_other_episodes(&thumbnails, k, progress)?;
+    let near = nearest_in_other_episodes(thumbnails, k, progress)?;
     progress.finish("");
     Ok(contradiction(&thumbnails.actions, &near, floor))
 }
@@ -159,7 +172,7 @@ pub fn nearest_in_other_episodes(
     if n == 0 || k == 0 {
         return Ok(vec![Vec::new(); n]);
     }
-    let candle = |e: candle_core::Error| Error::Train(e.into());
+    let candle = Error::Neighbours;
     let x = Tensor::from_slice(&t.pixels, (n, d), &Device::Cpu).map_err(candle)?;
     let xt = x.t().map_err(candle)?;
     let norms: Vec<f32> = (t.pixels.chunks_exact(d))

@@ -9,6 +9,10 @@ pub enum Error {
     /// The policy could not be loaded or run.
     #[error(transparent)]
     Train(#[from] qbc_train::Error),
+    /// The search for each frame's nearest images in other episodes failed (candle's matrix
+    /// product of the thumbnails).
+    #[error("comparing each frame with the other episodes' nearest images: {0}")]
+    Neighbours(#[source] candle_core::Error),
     /// The options do not fit.
     #[error("{0}")]
     Options(String),

@@ -28,9 +28,9 @@ use serde::{Deserialize, Serialize};
 
 use qbc_schemas::curation::{EpisodeScore, SampleScore, Segment};
 use qbc_schemas::{Dataset, Prediction, Progress};
-use qbc_train::Run;
+use qbc_train::{Frames, Run};
 
-use crate::contradiction::{MIN_NEIGHBOURS, contradictions};
+use crate::contradiction::{MIN_NEIGHBOURS, Thumbnails, contradictions, contradictions_of};
 use crate::error::{Error, Result};
 
 /// How frames, segments and episodes are flagged; every threshold is a CLI flag. (Options of
@@ -272,13 +272,41 @@ pub fn merge_runs(low: &[bool], gap: usize, min_len: usize) -> Vec<Range<usize>>
     runs
 }
 
-/// Scores `ds` with the policy of `run`; `progress` counts the frames scored and compared.
+/// Scores `ds` with the policy of `run`; `progress` counts the frames scored, then the frames
+/// compared. Each frame is decoded once, for the policy and for its thumbnail.
 pub fn score(ds: &Dataset, run: &Run, o: &ScoreOptions, progress: &dyn Progress) -> Result<Scores> {
-    // Refused before the comparison's seconds, not after (`score_with` checks again, for
-    // callers of its own).
-    check_scoring(ds, run, o)?;
-    let contradiction = neighbour_contradictions(ds, o, progress)?;
-    score_with(ds, run, o, &contradiction, progress)
+    let q = check_scoring(ds, run, o)?;
+    run.policy.config().check_dataset(ds)?;
+    progress.start(
+        "predicting",
+        ds.episodes.iter().map(|e| e.length).sum(),
+        "frames",
+    );
+    let (mut predictions, mut thumbnails) = (Vec::new(), Thumbnails::default());
+    // One episode decoded at a time, as `qbc predict` holds them.
+    for e in &ds.episodes {
+        let frames = Frames::episode(ds, e)?;
+        predictions.extend(qbc_train::predict_frames(run, e, &frames, o.batch_size)?);
+        if o.neighbours > 0 {
+            thumbnails.push(&frames);
+        }
+        progress.advance(frames.len() as u64);
+    }
+    progress.finish("");
+    let contradiction = if o.neighbours > 0 {
+        contradictions_of(&thumbnails, o.neighbours, o.neighbour_floor, progress)?
+    } else {
+        Vec::new()
+    };
+    Ok(score_predictions(
+        ds,
+        &run.dir,
+        &predictions,
+        &contradiction,
+        &run.config.train_episodes,
+        q,
+        o,
+    ))
 }
 
 /// Every frame's contradiction of the nearest images of its `o.neighbours` nearest other
@@ -306,22 +334,8 @@ pub fn score_with(
     progress: &dyn Progress,
 ) -> Result<Scores> {
     let q = check_scoring(ds, run, o)?;
+    check_contradictions(contradiction, ds, o)?;
     let predictions = qbc_train::predict(ds, run, o.batch_size, progress)?;
-    let wanted = if o.neighbours > 0 {
-        predictions.len()
-    } else {
-        0
-    };
-    if contradiction.len() != wanted {
-        return Err(Error::Options(format!(
-            "{} contradictions for the {} frames of {} at --neighbours {}: compute them \
-             with `neighbour_contradictions` for this dataset and these options",
-            contradiction.len(),
-            predictions.len(),
-            ds.root.display(),
-            o.neighbours
-        )));
-    }
     let trained = &run.config.train_episodes;
     Ok(score_predictions(
         ds,
@@ -332,6 +346,23 @@ pub fn score_with(
         q,
         o,
     ))
+}
+
+/// Refuses contradictions that are not one per frame of `ds` (none at `--neighbours 0`), before
+/// any prediction: they were computed for another dataset or other options.
+fn check_contradictions(contradiction: &[f64], ds: &Dataset, o: &ScoreOptions) -> Result<()> {
+    let frames = ds.info.total_frames;
+    let wanted = if o.neighbours > 0 { frames } else { 0 };
+    if contradiction.len() as u64 != wanted {
+        return Err(Error::Options(format!(
+            "{} contradictions for the {frames} frames of {} at --neighbours {}: compute them \
+             with `neighbour_contradictions` for this dataset and these options",
+            contradiction.len(),
+            ds.root.display(),
+            o.neighbours
+        )));
+    }
+    Ok(())
 }
 
 /// The q that `o` scores `run` at, when it and the other options are valid and `run` was
@@ -815,6 +846,24 @@ mod tests {
             };
             assert_eq!(o.check().is_ok(), ok, "--neighbours {neighbours}");
         }
+    }
+
+    #[test]
+    fn contradictions_of_another_dataset_or_options_are_refused() {
+        let ds = dataset(&[3, 2]);
+        let o = ScoreOptions::default();
+        assert!(check_contradictions(&[0.0; 5], &ds, &o).is_ok());
+        let short = check_contradictions(&[0.0; 4], &ds, &o)
+            .expect_err("4 of 5")
+            .to_string();
+        assert!(
+            short.contains("4 contradictions for the 5 frames")
+                && short.contains("--neighbours 16"),
+            "{short}"
+        );
+        let off = ScoreOptions { neighbours: 0, ..o };
+        assert!(check_contradictions(&[], &ds, &off).is_ok());
+        assert!(check_contradictions(&[0.0; 5], &ds, &off).is_err());
     }
 
     #[test]

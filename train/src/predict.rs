@@ -27,9 +27,7 @@ pub fn predict_episodes(
     batch_size: usize,
     progress: &dyn Progress,
 ) -> Result<Vec<Prediction>> {
-    let dev = Device::Cpu;
-    let policy = &run.policy;
-    policy.config().check_dataset(ds)?;
+    run.policy.config().check_dataset(ds)?;
     progress.start(
         "predicting",
         episodes.iter().map(|e| e.length).sum(),
@@ -39,41 +37,55 @@ pub fn predict_episodes(
     let mut out = Vec::new();
     for e in episodes {
         let frames = Frames::episode(ds, e)?;
-        out.reserve(frames.len());
-        let idx: Vec<usize> = (0..frames.len()).collect();
-        for chunk in idx.chunks(batch_size.max(1)) {
-            let (x, a) = frames.batch(chunk, &dev)?;
-            let g = policy.forward(&x)?;
-            let logp: Vec<f32> = g.log_prob(&a)?.to_dtype(DType::F32)?.to_vec1()?;
-            let mean: Vec<Vec<f32>> = g.mean.to_vec2()?;
-            let log_std: Vec<Vec<f32>> = g.log_std.to_vec2()?;
-            for (k, &i) in chunk.iter().enumerate() {
-                let p = Prediction {
-                    episode_index: e.episode_index as i64,
-                    frame_index: i as i64,
-                    index: (e.dataset_from_index + i as u64) as i64,
-                    log_time_ns: frames.log_time_ns[i],
-                    mean: [mean[k][0], mean[k][1]],
-                    log_std: [log_std[k][0], log_std[k][1]],
-                    logp: logp[k],
-                };
-                // A NaN would rank its episode anywhere and weigh every frame 1 downstream.
-                let numbers = p.mean.iter().chain(&p.log_std).chain([&p.logp]);
-                if !numbers.into_iter().all(|v| v.is_finite()) {
-                    return Err(Error::Run {
-                        path: run.dir.clone(),
-                        message: format!(
-                            "the policy's output for frame {i} of episode {} is not finite \
-                             (mean {:?}, log std {:?}, logp {}): a diverged checkpoint",
-                            e.episode_index, p.mean, p.log_std, p.logp
-                        ),
-                    });
-                }
-                out.push(p);
-            }
-        }
+        out.extend(predict_frames(run, e, &frames, batch_size)?);
         progress.advance(e.length);
     }
     progress.finish("");
+    Ok(out)
+}
+
+/// The policy of `run` on the decoded `frames` of episode `e` (of a dataset
+/// `run.policy.config().check_dataset` accepted), in frame order: for a caller that decodes
+/// the frames for more than predicting and so decodes them once.
+pub fn predict_frames(
+    run: &Run,
+    e: &EpisodeMeta,
+    frames: &Frames,
+    batch_size: usize,
+) -> Result<Vec<Prediction>> {
+    let dev = Device::Cpu;
+    let mut out = Vec::with_capacity(frames.len());
+    let idx: Vec<usize> = (0..frames.len()).collect();
+    for chunk in idx.chunks(batch_size.max(1)) {
+        let (x, a) = frames.batch(chunk, &dev)?;
+        let g = run.policy.forward(&x)?;
+        let logp: Vec<f32> = g.log_prob(&a)?.to_dtype(DType::F32)?.to_vec1()?;
+        let mean: Vec<Vec<f32>> = g.mean.to_vec2()?;
+        let log_std: Vec<Vec<f32>> = g.log_std.to_vec2()?;
+        for (k, &i) in chunk.iter().enumerate() {
+            let p = Prediction {
+                episode_index: e.episode_index as i64,
+                frame_index: i as i64,
+                index: (e.dataset_from_index + i as u64) as i64,
+                log_time_ns: frames.log_time_ns[i],
+                mean: [mean[k][0], mean[k][1]],
+                log_std: [log_std[k][0], log_std[k][1]],
+                logp: logp[k],
+            };
+            // A NaN would rank its episode anywhere and weigh every frame 1 downstream.
+            let numbers = p.mean.iter().chain(&p.log_std).chain([&p.logp]);
+            if !numbers.into_iter().all(|v| v.is_finite()) {
+                return Err(Error::Run {
+                    path: run.dir.clone(),
+                    message: format!(
+                        "the policy's output for frame {i} of episode {} is not finite \
+                         (mean {:?}, log std {:?}, logp {}): a diverged checkpoint",
+                        e.episode_index, p.mean, p.log_std, p.logp
+                    ),
+                });
+            }
+            out.push(p);
+        }
+    }
     Ok(out)
 }
