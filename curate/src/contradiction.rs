@@ -62,7 +62,7 @@ impl Thumbnails {
     /// episodes decoded at a time). `progress` advances by the frames read.
     pub fn of(ds: &Dataset, progress: &dyn Progress) -> Result<Thumbnails> {
         let mut out = Thumbnails::default();
-        Frames::each_episode(ds, |_, f| -> Result<()> {
+        Frames::each_episode(ds, |f| -> Result<()> {
             out.push(&f);
             progress.advance(f.len() as u64);
             Ok(())

@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 
 use qbc_schemas::curation::{EpisodeScore, SampleScore, Segment};
 use qbc_schemas::{Dataset, Prediction, Progress};
-use qbc_train::{Frames, Run};
+use qbc_train::Run;
 
 use crate::contradiction::{MIN_NEIGHBOURS, Thumbnails, contradictions, contradictions_of};
 use crate::error::{Error, Result};
@@ -276,23 +276,13 @@ pub fn merge_runs(low: &[bool], gap: usize, min_len: usize) -> Vec<Range<usize>>
 /// compared. Each frame is decoded once, for the policy and for its thumbnail.
 pub fn score(ds: &Dataset, run: &Run, o: &ScoreOptions, progress: &dyn Progress) -> Result<Scores> {
     let q = check_scoring(ds, run, o)?;
-    run.policy.config().check_dataset(ds)?;
-    progress.start(
-        "predicting",
-        ds.episodes.iter().map(|e| e.length).sum(),
-        "frames",
-    );
-    let (mut predictions, mut thumbnails) = (Vec::new(), Thumbnails::default());
-    // One episode decoded at a time, as `qbc predict` holds them.
-    for e in &ds.episodes {
-        let frames = Frames::episode(ds, e)?;
-        predictions.extend(qbc_train::predict_frames(run, e, &frames, o.batch_size)?);
-        if o.neighbours > 0 {
-            thumbnails.push(&frames);
-        }
-        progress.advance(frames.len() as u64);
-    }
-    progress.finish("");
+    let mut thumbnails = Thumbnails::default();
+    let predictions =
+        qbc_train::predict_each(ds, &ds.episodes, run, o.batch_size, progress, |f| {
+            if o.neighbours > 0 {
+                thumbnails.push(f);
+            }
+        })?;
     let contradiction = if o.neighbours > 0 {
         contradictions_of(&thumbnails, o.neighbours, o.neighbour_floor, progress)?
     } else {

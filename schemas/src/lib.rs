@@ -1,5 +1,9 @@
 //! # qbc-schemas: the dataset contract
 //!
+//! It also holds the contracts between stages that may not depend on each other: the
+//! simulator's truth ([`truth`], from `sim` to `curate`) and a closed-loop trial's frames
+//! ([`trial`], from `sim` to `viz`) with the attention planes they carry ([`Map`]).
+//!
 //! Every qbc stage reads and writes episodes through this crate, and it is the only place that
 //! knows file and column names. The format is LeRobot v3.0 (loadable by
 //! `lerobot.datasets.LeRobotDataset` and HF `datasets`):

@@ -67,7 +67,7 @@ impl Frames {
             log_time_ns: Vec::new(),
             size: (h as usize, w as usize),
         };
-        Self::each_episode(ds, |_, f| -> Result<()> {
+        Self::each_episode(ds, |f| -> Result<()> {
             out.images.extend(f.images);
             out.actions.extend(f.actions);
             out.episodes.extend(f.episodes);
@@ -77,20 +77,19 @@ impl Frames {
         Ok(out)
     }
 
-    /// Decodes every episode of `ds` and gives each to `visit` with its metadata, in episode
-    /// order: a few episodes at a time decode in parallel, so memory holds a few episodes, not
-    /// the dataset.
+    /// Decodes every episode of `ds` and gives each to `visit`, in episode order: a few
+    /// episodes at a time decode in parallel, so memory holds a few episodes, not the dataset.
     pub fn each_episode<E: From<Error>>(
         ds: &Dataset,
-        mut visit: impl FnMut(&qbc_schemas::EpisodeMeta, Frames) -> std::result::Result<(), E>,
+        mut visit: impl FnMut(Frames) -> std::result::Result<(), E>,
     ) -> std::result::Result<(), E> {
         let group = 2 * rayon::current_num_threads().max(1);
         for episodes in ds.episodes.chunks(group) {
             let decoded: Vec<Frames> = (episodes.par_iter())
                 .map(|e| Self::episode(ds, e))
                 .collect::<Result<_>>()?;
-            for (e, f) in episodes.iter().zip(decoded) {
-                visit(e, f)?;
+            for f in decoded {
+                visit(f)?;
             }
         }
         Ok(())

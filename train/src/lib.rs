@@ -56,7 +56,7 @@ pub use kernels::Kernels;
 pub use metrics::{Curves, EpochMetrics, StepMetrics, learning_curve};
 pub use options::{Provenance, TrainOptions};
 pub use policy::{Activations, Gaussian, Policy, PolicyConfig};
-pub use predict::{predict, predict_episodes, predict_frames};
+pub use predict::{predict, predict_each, predict_episodes};
 pub use q_log::{check_q, q_log, q_log_scalar, q_loss, rho, rho_scalar};
 pub use sweep::{QScore, SweepOptions, SweepRun, SweepSummary, sweep};
 pub use trainer::{TrainReport, split, train};

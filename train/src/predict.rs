@@ -27,6 +27,20 @@ pub fn predict_episodes(
     batch_size: usize,
     progress: &dyn Progress,
 ) -> Result<Vec<Prediction>> {
+    predict_each(ds, episodes, run, batch_size, progress, |_| {})
+}
+
+/// [`predict_episodes`], also giving each episode's decoded frames to `also`: for a caller that
+/// needs the frames for more than the policy (curation's thumbnails) and so decodes them once.
+/// One episode is held at a time.
+pub fn predict_each(
+    ds: &Dataset,
+    episodes: &[EpisodeMeta],
+    run: &Run,
+    batch_size: usize,
+    progress: &dyn Progress,
+    mut also: impl FnMut(&Frames),
+) -> Result<Vec<Prediction>> {
     run.policy.config().check_dataset(ds)?;
     progress.start(
         "predicting",
@@ -38,6 +52,7 @@ pub fn predict_episodes(
     for e in episodes {
         let frames = Frames::episode(ds, e)?;
         out.extend(predict_frames(run, e, &frames, batch_size)?);
+        also(&frames);
         progress.advance(e.length);
     }
     progress.finish("");
@@ -45,9 +60,8 @@ pub fn predict_episodes(
 }
 
 /// The policy of `run` on the decoded `frames` of episode `e` (of a dataset
-/// `run.policy.config().check_dataset` accepted), in frame order: for a caller that decodes
-/// the frames for more than predicting and so decodes them once.
-pub fn predict_frames(
+/// `run.policy.config().check_dataset` accepted), in frame order.
+fn predict_frames(
     run: &Run,
     e: &EpisodeMeta,
     frames: &Frames,
