@@ -3,6 +3,8 @@
 
 use std::collections::BTreeMap;
 
+use qbc_schemas::curation::SampleScore;
+
 use crate::util::{Dir, interrupt_when, json, qbc, qbc_ok};
 
 /// One recording of an `.rrd`: rows per entity (temporal data only) and its timelines.
@@ -10,9 +12,7 @@ type Recording = (BTreeMap<String, usize>, Vec<String>);
 
 /// The recordings of an `.rrd` and its number of blueprints.
 pub fn read_rrd(path: &std::path::Path) -> (Vec<Recording>, usize) {
-    let mut file = std::fs::File::open(path).expect("open rrd");
-    let stores = rerun::ChunkStore::from_rrd_reader(&rerun::ChunkStoreConfig::DEFAULT, &mut file)
-        .expect("Rerun reads the rrd back");
+    let stores = stores(path);
     let blueprints = stores.keys().filter(|id| !id.is_recording()).count();
     let recordings = stores
         .iter()
@@ -30,6 +30,37 @@ pub fn read_rrd(path: &std::path::Path) -> (Vec<Recording>, usize) {
         })
         .collect();
     (recordings, blueprints)
+}
+
+/// The stores (recordings and blueprints) of an `.rrd`, as Rerun's own loader reads them.
+fn stores(path: &std::path::Path) -> BTreeMap<rerun::StoreId, rerun::ChunkStore> {
+    let mut file = std::fs::File::open(path).expect("open rrd");
+    rerun::ChunkStore::from_rrd_reader(&rerun::ChunkStoreConfig::DEFAULT, &mut file)
+        .expect("Rerun reads the rrd back")
+}
+
+/// The scalars logged at `entity` in every recording of an `.rrd`, by log time (each
+/// episode's own, so one map holds them all).
+fn scalars(path: &std::path::Path, entity: &str) -> BTreeMap<i64, Vec<f64>> {
+    let component = rerun::Scalars::descriptor_scalars().component;
+    let mut out = BTreeMap::new();
+    for store in stores(path).values() {
+        for chunk in store.iter_physical_chunks() {
+            if chunk.entity_path().to_string().trim_start_matches('/') != entity {
+                continue;
+            }
+            let times = chunk
+                .iter_indices(&"log_time".into())
+                .map(|(t, _)| t.as_i64());
+            for (t, v) in times.zip(chunk.iter_slices::<f64>(component)) {
+                assert!(
+                    out.insert(t, v.to_vec()).is_none(),
+                    "{entity}: two rows at {t}"
+                );
+            }
+        }
+    }
+    out
 }
 
 #[test]
@@ -126,6 +157,59 @@ fn saved_recordings_hold_every_entity_on_the_three_timelines() {
     let mut want = vec![lengths[0], lengths[1]];
     want.sort();
     assert_eq!(seen, want);
+
+    // The values, not only the rows: each frame's ρ, surprise and contradiction as `qbc score`
+    // wrote them, whatever the batch (`--batch-size 3` splits every episode), and the policy's
+    // output the same at either batch size. They are found by the `log_time` timeline, so it
+    // holds the source log's clock (Rerun's own wall-clock `log_time` once overwrote it).
+    let samples =
+        qbc_schemas::curation::read_samples(&scores.join("samples.parquet")).expect("samples");
+    let by_time: BTreeMap<i64, _> = samples.iter().map(|s| (s.log_time_ns, s)).collect();
+    let small = tmp.path("small.rrd");
+    qbc_ok(&[
+        &"viz",
+        &demo.join("dataset"),
+        &"--model",
+        &demo.join("runs/q0.8-seed0"),
+        &"--scores",
+        &scores,
+        &"--episodes",
+        &format!("{},{}", shown[0], shown[1]),
+        &"--attention",
+        &"none",
+        &"--batch-size",
+        &"3",
+        &"--save",
+        &small,
+    ]);
+    for (entity, of) in [
+        (
+            "curation/rho",
+            (|s: &SampleScore| s.rho) as fn(&SampleScore) -> f32,
+        ),
+        ("curation/surprise", |s| s.surprise),
+        ("curation/contradiction", |s| s.contradiction),
+    ] {
+        let logged = scalars(&rrd, entity);
+        assert_eq!(logged.len(), lengths[0] + lengths[1], "{entity}");
+        for (t, v) in &logged {
+            let s = by_time
+                .get(t)
+                .unwrap_or_else(|| panic!("{entity}: no frame at log time {t}"));
+            assert_eq!(v, &[f64::from(of(s))], "{entity} at log time {t}");
+        }
+        assert_eq!(scalars(&small, entity), logged, "{entity} at batch size 3");
+    }
+    let (mean, mean_small) = (scalars(&rrd, "policy/mean"), scalars(&small, "policy/mean"));
+    assert_eq!(mean.len(), lengths[0] + lengths[1]);
+    assert!(mean.keys().eq(mean_small.keys()));
+    for ((t, a), b) in mean.iter().zip(mean_small.values()) {
+        let close = a.len() == 2 && a.iter().zip(b).all(|(a, b)| (a - b).abs() < 1e-5);
+        assert!(
+            close,
+            "policy mean at log time {t}: {a:?} at batch 64, {b:?} at 3"
+        );
+    }
 
     // Stopped by Ctrl-C once the file is being written: exit 130, and neither the `.rrd` nor
     // its temporary file is left.

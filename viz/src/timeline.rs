@@ -576,6 +576,9 @@ impl<'a> Recordings<'a> {
             Sink::Connect(url) => builder.connect_grpc_opts(url.clone())?,
             Sink::Spawn => builder.spawn()?,
         };
+        // The SDK stamps every row with a `log_time` of its own, the wall clock when it was
+        // logged, over the source log's clock that this timeline holds (DESIGN §9).
+        rec.set_log_time_enabled(false);
         start(&rec, attention, layout)?;
         Ok(rec)
     }
