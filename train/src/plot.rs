@@ -69,8 +69,9 @@ pub struct BarChart {
     pub y_label: String,
     /// (left edge, right edge, height, highlighted).
     pub bars: Vec<(f64, f64, f64, bool)>,
-    /// A label above each bar (e.g. its episode), drawn when there are few enough bars to
-    /// read them; empty for none.
+    /// A label above each bar (e.g. its episode): upright where they fit side by side, else
+    /// turned to read upwards, and where even those would overlap only the highlighted bars'
+    /// (each clear of the one before); empty for none.
     pub labels: Vec<String>,
     /// The x axis counts (ranks): ticks only at whole numbers.
     pub integer_x: bool,
@@ -237,42 +238,120 @@ fn draw_line(c: &LineChart, area: &DrawingArea<BitMapBackend, Shift>) -> DrawRes
     Ok(())
 }
 
-/// More bars than this and their labels would overlap: they are left out.
-const MAX_BAR_LABELS: usize = 40;
+/// How a bar chart's labels are drawn, from the room a bar has (`pitch`, pixels between bar
+/// centres) and the largest label's size (`widest` × `height`, pixels, upright).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum BarLabels {
+    /// Upright above each bar: they fit side by side.
+    Upright,
+    /// Turned to read upwards above each bar: upright ones would overlap.
+    Turned,
+    /// Turned, above the highlighted bars only (the ones a reader looks for), each clear of
+    /// the one before: even turned ones would overlap.
+    Highlighted,
+}
+
+impl BarLabels {
+    /// Upright needs the widest label and a 4-pixel gap per bar, turned the text height and 1.
+    fn fitting(pitch: f64, (widest, height): (u32, u32)) -> BarLabels {
+        if f64::from(widest + 4) <= pitch {
+            BarLabels::Upright
+        } else if f64::from(height + 1) <= pitch {
+            BarLabels::Turned
+        } else {
+            BarLabels::Highlighted
+        }
+    }
+}
+
+/// Pixels between a label and the top of its bar.
+const LABEL_GAP: i32 = 3;
 
 fn draw_bar(c: &BarChart, area: &DrawingArea<BitMapBackend, Shift>) -> DrawResult {
+    let bars: Vec<_> = (c
+        .bars
+        .iter()
+        .zip(c.labels.iter().map(Some).chain(std::iter::repeat(None))))
+    .filter(|(b, _)| b.2.is_finite())
+    .collect();
     let xs = span(c.bars.iter().flat_map(|b| [b.0, b.1]));
-    let ys = span(c.bars.iter().map(|b| b.2).chain([0.0]));
+    let mut ys = span(c.bars.iter().map(|b| b.2).chain([0.0]));
+    let font = (FAMILY, 12).into_font();
+    let upright = TextStyle::from(font.clone()).pos(Pos::new(HPos::Center, VPos::Bottom));
+    let mut size = (0, 0);
+    for (_, label) in &bars {
+        if let Some(label) = label {
+            let (w, h) = area.estimate_text_size(label, &upright)?;
+            size = (size.0.max(w), size.1.max(h));
+        }
+    }
+    // The plot inside the axes of `axes`: the panel less its caption, label areas and margins.
+    let (width, height) = area.dim_in_pixel();
+    let plot = (
+        f64::from(width.saturating_sub(60 + 2 * 12).max(1)),
+        f64::from(height.saturating_sub(40 + 2 * 12 + 18 + 10).max(1)),
+    );
+    let pitch = plot.0 * (xs.end - xs.start).recip() * bar_spacing(&c.bars);
+    let layout = BarLabels::fitting(pitch, size);
+    // Room above the tallest bar for its label: a share `f` of the plot's height.
+    let extent = if layout == BarLabels::Upright {
+        size.1
+    } else {
+        size.0
+    };
+    if size.0 > 0 {
+        let f = (f64::from(extent) + f64::from(LABEL_GAP) + 2.0) / plot.1;
+        let top = bars.iter().map(|(b, _)| b.2).fold(0.0, f64::max);
+        if f < 0.5 {
+            ys.end = ys.end.max((top - f * ys.start) / (1.0 - f));
+        }
+    }
     let mut chart = axes(
         area,
         [&c.title, &c.x_label, &c.y_label],
-        xs,
+        xs.clone(),
         ys,
         c.integer_x,
     )?;
-    if c.bars.len() <= MAX_BAR_LABELS {
-        let style =
-            TextStyle::from((FAMILY, 12).into_font()).pos(Pos::new(HPos::Center, VPos::Bottom));
-        chart.draw_series(
-            c.bars
-                .iter()
-                .zip(&c.labels)
-                .filter(|(b, _)| b.2.is_finite())
-                .map(|(&(a, b, h, _), label)| {
-                    Text::new(label.clone(), ((a + b) / 2.0, h.max(0.0)), style.clone())
-                }),
-        )?;
+    let style = match layout {
+        BarLabels::Upright => upright,
+        _ => TextStyle::from(font.transform(FontTransform::Rotate270))
+            .pos(Pos::new(HPos::Left, VPos::Center)),
+    };
+    // In `Highlighted`, a label is drawn only if its bar's centre is a text height from the last.
+    let clear = f64::from(size.1 + 1) / plot.0 * (xs.end - xs.start);
+    let mut last = f64::NEG_INFINITY;
+    let mut labels = Vec::new();
+    for &(&(a, b, h, hot), label) in &bars {
+        let (Some(label), centre) = (label, (a + b) / 2.0) else {
+            continue;
+        };
+        if layout == BarLabels::Highlighted && !(hot && centre - last >= clear) {
+            continue;
+        }
+        last = centre;
+        labels.push(
+            EmptyElement::at((centre, h.max(0.0)))
+                + Text::new(label.to_string(), (0, -LABEL_GAP), style.clone()),
+        );
     }
-    chart.draw_series(
-        c.bars
-            .iter()
-            .filter(|b| b.2.is_finite())
-            .map(|&(a, b, h, hot)| {
-                let color = if hot { PALETTE[3] } else { PALETTE[0] };
-                Rectangle::new([(a, 0.0), (b, h)], color.filled())
-            }),
-    )?;
+    chart.draw_series(labels)?;
+    chart.draw_series(bars.iter().map(|&(&(a, b, h, hot), _)| {
+        let color = if hot { PALETTE[3] } else { PALETTE[0] };
+        Rectangle::new([(a, 0.0), (b, h)], color.filled())
+    }))?;
     Ok(())
+}
+
+/// The smallest distance between the centres of neighbouring bars (in x units), or the
+/// width of the one bar.
+fn bar_spacing(bars: &[(f64, f64, f64, bool)]) -> f64 {
+    let mut centres: Vec<f64> = bars.iter().map(|b| (b.0 + b.1) / 2.0).collect();
+    centres.sort_by(f64::total_cmp);
+    (centres.windows(2).map(|w| w[1] - w[0]))
+        .filter(|d| *d > 0.0)
+        .reduce(f64::min)
+        .unwrap_or_else(|| bars.first().map_or(1.0, |b| (b.1 - b.0).abs()))
 }
 
 #[cfg(test)]
@@ -314,6 +393,61 @@ mod tests {
         let red = img.pixels().filter(|p| p.0[0] > 180 && p.0[1] < 80).count();
         assert!(dark > 500, "axes and text drawn: {dark}");
         assert!(red > 100, "highlighted bar and mark drawn: {red}");
+        Ok(())
+    }
+
+    #[test]
+    fn bar_labels_stand_upright_turn_or_keep_to_highlighted_bars_as_room_allows() {
+        // A 14x12-pixel label: upright needs 14 + 4 pixels per bar, turned 12 + 1.
+        assert_eq!(BarLabels::fitting(18.0, (14, 12)), BarLabels::Upright);
+        assert_eq!(BarLabels::fitting(17.9, (14, 12)), BarLabels::Turned);
+        assert_eq!(BarLabels::fitting(13.0, (14, 12)), BarLabels::Turned);
+        assert_eq!(BarLabels::fitting(12.9, (14, 12)), BarLabels::Highlighted);
+        // The ranking's bars sit at x - 0.9 .. x - 0.1: their centres are 1 apart.
+        let ranks: Vec<_> = (1..=4)
+            .map(|x| (x as f64 - 0.9, x as f64 - 0.1, 1.0, false))
+            .collect();
+        assert!((bar_spacing(&ranks) - 1.0).abs() < 1e-12);
+        assert!((bar_spacing(&ranks[..1]) - 0.8).abs() < 1e-12);
+    }
+
+    /// The dark pixels of a 900x360 ranking of `n` bars, with episode labels or without.
+    fn ink_of_ranking(n: usize, labelled: bool, hot: impl Fn(usize) -> bool) -> Result<usize> {
+        let bar = BarChart {
+            bars: (1..=n)
+                .map(|x| (x as f64 - 0.9, x as f64 - 0.1, x as f64, hot(x)))
+                .collect(),
+            labels: match labelled {
+                true => (1..=n).map(|x| (100 + x).to_string()).collect(),
+                false => Vec::new(),
+            },
+            integer_x: true,
+            ..BarChart::default()
+        };
+        let img = image::load_from_memory(&png(900, 360, &[Chart::Bar(bar)])?)
+            .map_err(|e| Error::Plot(e.to_string()))?
+            .to_rgb8();
+        Ok(img
+            .pixels()
+            .filter(|p| p.0.iter().all(|&c| c < 100))
+            .count())
+    }
+
+    #[test]
+    fn many_bars_keep_their_labels() -> Result<()> {
+        // 48 episodes (more than the 40 that used to lose every label) are labelled, turned.
+        let gained = ink_of_ranking(48, true, |_| false)? - ink_of_ranking(48, false, |_| false)?;
+        assert!(
+            gained > 48 * 20,
+            "every bar's label drawn: {gained} dark pixels"
+        );
+        // At 300 there is room for the few highlighted ones only.
+        let hot = |x: usize| x % 100 == 7;
+        let gained = ink_of_ranking(300, true, hot)? - ink_of_ranking(300, false, hot)?;
+        assert!(
+            (3 * 20..3 * 150).contains(&gained),
+            "three labels drawn: {gained} dark pixels"
+        );
         Ok(())
     }
 
