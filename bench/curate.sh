@@ -20,8 +20,7 @@ case $setting in
   paper-epochs) train=(--lr 1e-5 --batch-size 512) ;;
   *) echo "setting: demo, paper or paper-epochs" >&2; exit 2 ;;
 esac
-# The package set of bench/ingest.sh: another set unifies other features and rebuilds rerun.
-cargo build --release --quiet -p qbc -p qbc-ingest -p qbc-sim --bin qbc --example bench_logs --example jpeg_floor
+source bench/build.sh
 bin=${CARGO_TARGET_DIR:-target}/release/qbc
 # One Markdown row of a scored run: RUN SETTING SIM SEED [EPOCH].
 row() {

@@ -8,7 +8,7 @@ cd "$(dirname "$0")/.."
 logs=${1:-3}
 epochs=${2:-5}
 work=${BENCH_DIR:-target/bench-epoch}
-cargo build --release --quiet -p qbc -p qbc-sim -p qbc-train --bin qbc --example bench_logs --example bench_step
+source bench/build.sh
 bin=${CARGO_TARGET_DIR:-target}/release
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs)"
 rm -rf "$work" && mkdir -p "$work"

@@ -8,7 +8,7 @@ logs=${1:-8}
 size=${2:-320x240}
 work=${BENCH_DIR:-target/bench-ingest}
 python3 -m pip install --quiet --disable-pip-version-check "rosbags==0.11.9" "pyarrow==26.0.1" "pillow==13.0.0"
-cargo build --release --quiet -p qbc -p qbc-ingest -p qbc-sim --bin qbc --example bench_logs --example jpeg_floor
+source bench/build.sh
 bin=${CARGO_TARGET_DIR:-target}/release
 rm -rf "$work" && mkdir -p "$work"
 "$bin/examples/bench_logs" "$work/logs" "$logs" "$size" > /dev/null

@@ -11,7 +11,7 @@ cd "$(dirname "$0")/.."
 megabytes=${1:-2048}
 size=${2:-640x480}
 work=${BENCH_DIR:-target/bench-long-log}
-cargo build --release --quiet -p qbc -p qbc-ingest --bin qbc --example long_log
+source bench/build.sh
 bin=${CARGO_TARGET_DIR:-target}/release
 mkdir -p "$work"
 log="$work/long-$megabytes-$size.mcap"

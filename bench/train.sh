@@ -6,7 +6,7 @@ cd "$(dirname "$0")/.."
 warmup=${1:-3}
 steps=${2:-5}
 python=${TORCH_PYTHON:-python3}
-cargo build --release --quiet -p qbc-train --example bench_step
+source bench/build.sh
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs)"
 RAYON_NUM_THREADS=2 "${CARGO_TARGET_DIR:-target}/release/examples/bench_step" "$warmup" "$steps"
 "$python" bench/train_torch.py "$warmup" "$steps" 2
