@@ -408,7 +408,7 @@ pub struct ScoreArgs {
     /// Other episodes each frame's action is compared with: the K whose nearest image (24x24
     /// grey thumbnails) is nearest, one frame each; 0 compares none, at least 3 otherwise (a
     /// majority; fewer other episodes than 3 compare nothing). The search is exhaustive:
-    /// its time grows with the square of the frames (about 3.5 s for 15 000 frames on 2 cores).
+    /// its time grows with the square of the frames (about 3.7 s for 15 000 frames on 2 cores).
     #[arg(long, default_value_t = scoring().neighbours, value_name = "K")]
     pub neighbours: usize,
     /// The least spread of the neighbours' actions per dimension (action units): agreeing

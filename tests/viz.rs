@@ -49,8 +49,8 @@ fn scalars(path: &std::path::Path, entity: &str) -> BTreeMap<i64, Vec<f64>> {
             if chunk.entity_path().to_string().trim_start_matches('/') != entity {
                 continue;
             }
-            let times = chunk
-                .iter_indices(&"log_time".into())
+            // The rows that hold the component, as `iter_slices` yields them.
+            let times = (chunk.iter_component_indices("log_time".into(), component))
                 .map(|(t, _)| t.as_i64());
             for (t, v) in times.zip(chunk.iter_slices::<f64>(component)) {
                 assert!(
@@ -165,6 +165,7 @@ fn saved_recordings_hold_every_entity_on_the_three_timelines() {
     let samples =
         qbc_schemas::curation::read_samples(&scores.join("samples.parquet")).expect("samples");
     let by_time: BTreeMap<i64, _> = samples.iter().map(|s| (s.log_time_ns, s)).collect();
+    assert_eq!(by_time.len(), samples.len(), "a log time per frame");
     let small = tmp.path("small.rrd");
     qbc_ok(&[
         &"viz",
@@ -204,7 +205,8 @@ fn saved_recordings_hold_every_entity_on_the_three_timelines() {
     assert_eq!(mean.len(), lengths[0] + lengths[1]);
     assert!(mean.keys().eq(mean_small.keys()));
     for ((t, a), b) in mean.iter().zip(mean_small.values()) {
-        let close = a.len() == 2 && a.iter().zip(b).all(|(a, b)| (a - b).abs() < 1e-5);
+        let close = a.len() == 2 && b.len() == 2;
+        let close = close && a.iter().zip(b).all(|(a, b)| (a - b).abs() < 1e-5);
         assert!(
             close,
             "policy mean at log time {t}: {a:?} at batch 64, {b:?} at 3"

@@ -19,7 +19,7 @@
 //! Images are compared as grey thumbnails ([`THUMBNAIL_SIDE`] squared block means): coarse
 //! enough that a frame's noise and a few pixels of offset do not matter, fine enough that the
 //! sign's size (its distance) does. The search is exhaustive (`O(frames²)` dot products
-//! through candle's matrix product): about 3.5 s for 15 426 frames on two cores (BENCHMARKS), so ten
+//! through candle's matrix product): about 3.7 s for 15 426 frames on two cores (BENCHMARKS), so ten
 //! times the frames take about a hundred times as long. (An approximate index would be a
 //! dependency of its own for a step that is seconds at the scale of a personal dataset.)
 

@@ -132,6 +132,15 @@ fn span(values: impl Iterator<Item = f64>) -> Range<f64> {
     lo - pad..hi + pad
 }
 
+/// The caption's font size of [`axes`], in pixels.
+const CAPTION: u32 = 18;
+/// The margin around a panel of [`axes`], in pixels.
+const MARGIN: u32 = 12;
+/// The height of the x axis' tick labels and description in [`axes`], in pixels.
+const X_LABEL_AREA: u32 = 40;
+/// The width of the y axis' tick labels and description in [`axes`], in pixels.
+const Y_LABEL_AREA: u32 = 60;
+
 type Axes<'a, 'b> =
     ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
@@ -159,10 +168,10 @@ fn axes<'a, 'b>(
         10
     };
     let mut chart = ChartBuilder::on(area)
-        .caption(title, (FAMILY, 18))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
+        .caption(title, (FAMILY, CAPTION))
+        .margin(MARGIN)
+        .x_label_area_size(X_LABEL_AREA)
+        .y_label_area_size(Y_LABEL_AREA)
         .build_cartesian_2d(xs, ys)?;
     let mut mesh = chart.configure_mesh();
     mesh.x_desc(x_label)
@@ -267,6 +276,12 @@ impl BarLabels {
 /// Pixels between a label and the top of its bar.
 const LABEL_GAP: i32 = 3;
 
+/// The top of a y range from `start` to `end` that leaves the share `f` of its height above
+/// `top` (the tallest bar) for a label; `None` when that would leave the bars less than half.
+fn headroom(start: f64, end: f64, top: f64, f: f64) -> Option<f64> {
+    (f < 0.5).then(|| end.max((top - f * start) / (1.0 - f)))
+}
+
 fn draw_bar(c: &BarChart, area: &DrawingArea<BitMapBackend, Shift>) -> DrawResult {
     let bars: Vec<_> = (c
         .bars
@@ -285,27 +300,34 @@ fn draw_bar(c: &BarChart, area: &DrawingArea<BitMapBackend, Shift>) -> DrawResul
             size = (size.0.max(w), size.1.max(h));
         }
     }
-    // The plot inside the axes of `axes`: the panel less its caption, label areas and margins.
+    // The plot inside the axes of `axes`: the panel less its caption (and the space under
+    // it), label areas and margins. Known before drawing, to fit the labels to it.
     let (width, height) = area.dim_in_pixel();
     let plot = (
-        f64::from(width.saturating_sub(60 + 2 * 12).max(1)),
-        f64::from(height.saturating_sub(40 + 2 * 12 + 18 + 10).max(1)),
+        f64::from(width.saturating_sub(Y_LABEL_AREA + 2 * MARGIN).max(1)),
+        f64::from(
+            height
+                .saturating_sub(X_LABEL_AREA + 2 * MARGIN + CAPTION + 10)
+                .max(1),
+        ),
     );
-    let pitch = plot.0 * (xs.end - xs.start).recip() * bar_spacing(&c.bars);
-    let layout = BarLabels::fitting(pitch, size);
-    // Room above the tallest bar for its label: a share `f` of the plot's height.
-    let extent = if layout == BarLabels::Upright {
-        size.1
-    } else {
-        size.0
+    let x_per_pixel = (xs.end - xs.start) / plot.0;
+    let layout = BarLabels::fitting(bar_spacing(&c.bars) / x_per_pixel, size);
+    // The label's (width, height) as drawn: turned ones stand on their side.
+    let drawn = match layout {
+        BarLabels::Upright => size,
+        _ => (size.1, size.0),
     };
-    if size.0 > 0 {
-        let f = (f64::from(extent) + f64::from(LABEL_GAP) + 2.0) / plot.1;
-        let top = bars.iter().map(|(b, _)| b.2).fold(0.0, f64::max);
-        if f < 0.5 {
-            ys.end = ys.end.max((top - f * ys.start) / (1.0 - f));
+    // Room above the tallest bar for its label, or no labels where there is none.
+    let top = bars.iter().map(|(b, _)| b.2).fold(0.0, f64::max);
+    let room = f64::from(drawn.1) + f64::from(LABEL_GAP) + 2.0;
+    let labelled = match headroom(ys.start, ys.end, top, room / plot.1) {
+        Some(end) if size.0 > 0 => {
+            ys.end = end;
+            true
         }
-    }
+        _ => false,
+    };
     let mut chart = axes(
         area,
         [&c.title, &c.x_label, &c.y_label],
@@ -318,28 +340,33 @@ fn draw_bar(c: &BarChart, area: &DrawingArea<BitMapBackend, Shift>) -> DrawResul
         _ => TextStyle::from(font.transform(FontTransform::Rotate270))
             .pos(Pos::new(HPos::Left, VPos::Center)),
     };
-    // In `Highlighted`, a label is drawn only if its bar's centre is a text height from the last.
-    let clear = f64::from(size.1 + 1) / plot.0 * (xs.end - xs.start);
-    let mut last = f64::NEG_INFINITY;
-    let mut labels = Vec::new();
-    for &(&(a, b, h, hot), label) in &bars {
-        let (Some(label), centre) = (label, (a + b) / 2.0) else {
-            continue;
-        };
-        if layout == BarLabels::Highlighted && !(hot && centre - last >= clear) {
-            continue;
-        }
-        last = centre;
-        labels.push(
-            EmptyElement::at((centre, h.max(0.0)))
-                + Text::new(label.to_string(), (0, -LABEL_GAP), style.clone()),
-        );
-    }
-    chart.draw_series(labels)?;
     chart.draw_series(bars.iter().map(|&(&(a, b, h, hot), _)| {
         let color = if hot { PALETTE[3] } else { PALETTE[0] };
         Rectangle::new([(a, 0.0), (b, h)], color.filled())
     }))?;
+    // A label stands on the tallest bar under it (a wide one spans its neighbours too). In
+    // `Highlighted`, one is drawn only if its bar's centre is a label's width from the last.
+    let half = f64::from(drawn.0) / 2.0 * x_per_pixel;
+    let mut last = f64::NEG_INFINITY;
+    let mut labels = Vec::new();
+    for &(&(a, b, _, hot), label) in bars.iter().filter(|_| labelled) {
+        let (Some(label), centre) = (label, (a + b) / 2.0) else {
+            continue;
+        };
+        if layout == BarLabels::Highlighted && !(hot && centre - last > 2.0 * half) {
+            continue;
+        }
+        last = centre;
+        let under = (bars.iter())
+            .filter(|(b, _)| b.0.min(b.1) <= centre + half && b.0.max(b.1) >= centre - half)
+            .map(|(b, _)| b.2)
+            .fold(0.0, f64::max);
+        labels.push(
+            EmptyElement::at((centre, under))
+                + Text::new(label.to_string(), (0, -LABEL_GAP), style.clone()),
+        );
+    }
+    chart.draw_series(labels)?;
     Ok(())
 }
 
@@ -409,6 +436,20 @@ mod tests {
             .collect();
         assert!((bar_spacing(&ranks) - 1.0).abs() < 1e-12);
         assert!((bar_spacing(&ranks[..1]) - 0.8).abs() < 1e-12);
+    }
+
+    #[test]
+    fn headroom_leaves_the_asked_share_above_the_tallest_bar() {
+        let share = |start: f64, end: f64, top: f64| (end - top) / (end - start);
+        // Bars up to 10 on 0..10: the range grows to 12.5, whose top fifth is above 10.
+        let end = headroom(0.0, 10.0, 10.0, 0.2).expect("room");
+        assert!((end - 12.5).abs() < 1e-12 && (share(0.0, end, 10.0) - 0.2).abs() < 1e-12);
+        // From -5: 15, a quarter of 20 above 10.
+        let end = headroom(-5.0, 10.0, 10.0, 0.25).expect("room");
+        assert!((end - 15.0).abs() < 1e-12 && (share(-5.0, end, 10.0) - 0.25).abs() < 1e-12);
+        // Room enough already: unchanged. Half the plot or more: no labels.
+        assert_eq!(headroom(0.0, 100.0, 10.0, 0.2), Some(100.0));
+        assert_eq!(headroom(0.0, 10.0, 10.0, 0.5), None);
     }
 
     /// The dark pixels of a 900x360 ranking of `n` bars, with episode labels or without.

@@ -1,7 +1,8 @@
 //! Closed-loop drives on the Rerun timelines (`qbc drive --save`): one recording per trial,
-//! on the dataset layout of [`crate::timeline`], so a drive reads like an episode: the frame the
-//! policy saw with its attention overlays and the sign's box, the action it drove with, and
-//! how far the chair was from the stop line and the centre line.
+//! on the dataset layout of [`crate::timeline`] (without `log_time`: a trial has no source
+//! log), so a drive reads like an episode: the frame the policy saw with its attention overlays
+//! and the sign's box, the action it drove with, and how far the chair was from the stop line
+//! and the centre line.
 
 use std::sync::atomic::AtomicBool;
 

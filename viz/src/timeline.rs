@@ -577,7 +577,8 @@ impl<'a> Recordings<'a> {
             Sink::Spawn => builder.spawn()?,
         };
         // The SDK stamps every row with a `log_time` of its own, the wall clock when it was
-        // logged, over the source log's clock that this timeline holds (DESIGN §9).
+        // logged, over the source log's clock that this timeline holds (DESIGN §9). So a
+        // closed-loop trial, with no source log, has `frame_index` and `timestamp` only.
         rec.set_log_time_enabled(false);
         start(&rec, attention, layout)?;
         Ok(rec)
